@@ -1,0 +1,114 @@
+"""The small surface every backend implements, and the registry that picks one by name.
+
+Modelled on python-can's BusABC and interface registry: the loop only ever sees ``Backend``; a backend
+registers itself under a name with its own options model, and the config selects it with
+``backend.name``. Hardware (``drivers``) and simulation (``sim_backend``) plug in the same way.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+from pydantic import BaseModel
+
+if TYPE_CHECKING:
+    from myod.config import Config
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One cycle's sensors for every muscle (config order), already normalised by the calibration.
+
+    l: tendon length in [-1, 1]; s: spring in [-alpha, 1 - alpha] (0 = pretension, -alpha = slack);
+    x = l + beta * s, the controller's input. ``valid`` is False where a reading is missing or stale.
+    """
+
+    time: float
+    l: np.ndarray
+    s: np.ndarray
+    x: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command:
+    """Normalised tendon set points in [-1, 1] for every muscle (config order)."""
+
+    setpoint: np.ndarray
+
+
+class Backend(ABC):
+    """A robot, real or simulated, as the control loop sees it."""
+
+    #: True when ``advance`` moves the robot's own time (simulators): lockstep is possible.
+    supports_lockstep: bool = False
+
+    @abstractmethod
+    def read(self) -> Measurement:
+        """The latest sensors. Never blocks longer than a small fraction of a control period."""
+
+    @abstractmethod
+    def write(self, command: Command) -> None:
+        """Send set points. Must not block the loop."""
+
+    def advance(self, period_s: float) -> None:
+        """Let one control period of robot time pass. Hardware: time passes by itself, nothing to do."""
+
+    def ground_truth(self) -> dict | None:
+        """What only a simulator knows (pose, shoulder displacement); None on hardware."""
+        return None
+
+    def close(self) -> None:
+        """Release the bus or the simulator."""
+
+    def __enter__(self) -> "Backend":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _no_check(config: "Config") -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    """What a backend registers: its options model, a constructor, and an optional config check
+    (e.g. "the muscles match the model") that raises ``ConfigError`` naming the key."""
+
+    options: type[BaseModel]
+    factory: Callable[["Config"], Backend]
+    check: Callable[["Config"], None] = _no_check
+
+
+# name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).
+_BUILTIN = {
+    "sim": "sim_backend.backend:ENTRY",
+}
+_registry: dict[str, BackendEntry] = {}
+
+
+def register_backend(name: str, entry: BackendEntry) -> None:
+    _registry[name] = entry
+
+
+def backend_names() -> list[str]:
+    return sorted(set(_BUILTIN) | set(_registry))
+
+
+def backend_entry(name: str) -> BackendEntry:
+    if name not in _registry:
+        if name not in _BUILTIN:
+            raise KeyError(f"unknown backend {name!r}; known: {', '.join(backend_names())}")
+        module, attribute = _BUILTIN[name].split(":")
+        _registry[name] = getattr(importlib.import_module(module), attribute)
+    return _registry[name]
+
+
+def create_backend(config: "Config") -> Backend:
+    return backend_entry(config.backend.name).factory(config)

@@ -1,0 +1,118 @@
+"""``myod``: the command line. ``myod run`` drives the robot (by default the virtual arm) with DEP."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import time
+
+from rich.console import Console
+from rich.live import Live
+
+from myod.backend import create_backend
+from myod.config import DEFAULT_CONFIG, ConfigError, load_config
+from myod.loop import ControlLoop
+from myod.status import StatusTracker, status_line, status_table, summary
+
+log = logging.getLogger("myod")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="myod", description="Self-organised DEP control for tendon-driven robots.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the control loop (default: the virtual arm, until Ctrl-C)")
+    run.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML config (default: %(default)s)")
+    run.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this much robot time")
+    run.add_argument("--lockstep", action="store_true",
+                     help="simulation only: advance exactly one period per cycle, as fast as possible")
+    run.add_argument("--seed", type=int, help="override the config's seed")
+    return parser
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the loop checks it every cycle and ends cleanly."""
+
+    def __init__(self) -> None:
+        self.set = False
+        self.signal_name = ""
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.set = True
+        self.signal_name = signal.Signals(signum).name
+
+
+def _run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    if args.seed is not None:
+        config = config.model_copy(update={"seed": args.seed})
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration: must be > 0 (got {args.duration})")
+    if args.lockstep and args.duration is None:
+        raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
+
+    stop = _StopFlag()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    backend = create_backend(config)
+    try:
+        if args.lockstep and not backend.supports_lockstep:
+            raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
+        loop = ControlLoop(config, backend)
+        tracker = StatusTracker(loop, backend)
+        console = Console(stderr=True)
+        interactive = console.is_terminal and not args.lockstep
+        next_report = time.monotonic() + (0.25 if interactive else 1.0)
+
+        def observe(cycle):  # noqa: ANN001 - a Cycle
+            nonlocal next_report
+            tracker(cycle)
+            now = time.monotonic()
+            if now >= next_report:
+                next_report = now + (0.25 if interactive else 1.0)
+                if interactive:
+                    live.update(status_table(tracker.snapshot(), config.robot, config.backend.name))
+                elif not args.lockstep:
+                    log.info("%s", status_line(tracker.snapshot()))
+
+        log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
+                 " (lockstep)" if args.lockstep else "")
+        if interactive:
+            with Live(status_table(tracker.snapshot(), config.robot, config.backend.name),
+                      console=console, refresh_per_second=4) as live:
+                loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
+                         on_cycle=observe)
+        else:
+            live = None
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
+                     on_cycle=observe)
+    finally:
+        backend.close()
+    if stop.set:
+        log.info("stopped by %s", stop.signal_name)
+    figures = summary(loop, tracker)
+    width = max(len(k) for k in figures)
+    print("summary:")
+    for key, value in figures.items():
+        print(f"  {key:<{width}}  {value}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)
+    try:
+        return _run(args)
+    except ConfigError as exc:
+        print(f"myod: configuration error\n{_indent(str(exc))}", file=sys.stderr)
+        return 2
+
+
+def _indent(text: str) -> str:
+    return "\n".join("  " + line for line in text.splitlines())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""The daemon's configuration: YAML validated by pydantic on load.
+
+Every problem is reported with the dotted key it concerns (``dep.kappa: ...``) so a user can fix the
+file without reading a traceback; the CLI turns ``ConfigError`` into exit code 2.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim.yaml"
+
+
+class ConfigError(Exception):
+    """A config file that cannot be used; the message names each offending key."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class MuscleCalibration(_Section):
+    length_min_m: float = Field(description="tendon rest length (motor position) at l = -1, metres")
+    length_max_m: float = Field(description="tendon rest length at l = +1, metres")
+    spring_max_m: float = Field(gt=0, description="spring elongation at full scale, metres")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "MuscleCalibration":
+        if not self.length_min_m < self.length_max_m:
+            raise ValueError("length_min_m must be smaller than length_max_m")
+        return self
+
+
+class Muscle(_Section):
+    name: str = Field(min_length=1)
+    id: int = Field(ge=0, le=255, description="muscle index on the bus / in the model")
+    connected: bool = True
+    calibration: MuscleCalibration | None = Field(
+        default=None, description="omit for the virtual arm to use the calibration derived from its model")
+
+
+class Periodicity(_Section):
+    enabled: bool = False
+    period_steps: int = Field(default=100, ge=2, description="T in control steps; the delay is T/2")
+
+    @field_validator("period_steps")
+    @classmethod
+    def _even(cls, value: int) -> int:
+        if value % 2:
+            raise ValueError("must be even (the delay is T/2 steps)")
+        return value
+
+
+class DEPConfig(_Section):
+    kappa: float = Field(default=0.4, gt=0, description="loop gain of the row-normalised C")
+    tau: float = Field(default=40.0, ge=1, description="history time scale of C, control steps")
+    theta: int = Field(default=1, ge=1, description="time lag of the learning rule, control steps")
+    r: float = Field(default=1e-3, gt=0, description="regularisation of 1/|xdot|^2")
+    lam: float = Field(default=1e-6, gt=0, description="regularisation of the row normalisation")
+    bias: float = 0.0
+    periodicity: Periodicity = Periodicity()
+
+    @field_validator("kappa", "tau", "r", "lam", "bias")
+    @classmethod
+    def _finite(cls, value: float) -> float:
+        if not math.isfinite(value):
+            raise ValueError("must be a finite number")
+        return value
+
+
+class Sensors(_Section):
+    alpha: float = Field(default=0.1, gt=0, lt=1, description="pretension: s = 0 at alpha of full scale")
+    beta: float | Literal["auto"] = Field(
+        default="auto", description="x = l + beta*s; auto: spring_max / half range, so x tracks path length")
+
+    @field_validator("beta")
+    @classmethod
+    def _positive(cls, value: float | str) -> float | str:
+        if value != "auto" and not (math.isfinite(value) and value > 0):
+            raise ValueError("must be 'auto' or a finite number > 0")
+        return value
+
+
+class BackendConfig(_Section):
+    name: str = "sim"
+    options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
+
+
+class Config(_Section):
+    robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$")
+    rate_hz: float = Field(default=100.0, gt=0, le=1000)
+    seed: int = 0
+    backend: BackendConfig = BackendConfig()
+    dep: DEPConfig = DEPConfig()
+    sensors: Sensors = Sensors()
+    muscles: list[Muscle] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _unique_muscles(self) -> "Config":
+        for attribute in ("name", "id"):
+            seen: set = set()
+            for muscle in self.muscles:
+                value = getattr(muscle, attribute)
+                if value in seen:
+                    raise ValueError(f"muscles: duplicate {attribute} {value!r}")
+                seen.add(value)
+        if not any(m.connected for m in self.muscles):
+            raise ValueError("muscles: at least one muscle must be connected")
+        return self
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def muscle_names(self) -> list[str]:
+        return [m.name for m in self.muscles]
+
+    def backend_options(self) -> BaseModel:
+        """The backend's own options model, validated (ConfigError names backend.options.<key>)."""
+        from myod.backend import backend_entry
+
+        try:
+            entry = backend_entry(self.backend.name)
+        except KeyError as exc:
+            raise ConfigError(f"backend.name: {exc.args[0]}") from None
+        try:
+            return entry.options.model_validate(self.backend.options)
+        except ValidationError as exc:
+            raise ConfigError(_describe(exc, prefix=("backend", "options"))) from None
+
+
+def _describe(exc: ValidationError, prefix: tuple = ()) -> str:
+    lines = []
+    for error in exc.errors():
+        loc = prefix + tuple(error["loc"])
+        key = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
+        message = error["msg"].removeprefix("Value error, ")
+        if error["type"] == "extra_forbidden":
+            message = "unknown key"
+        elif error["type"] != "missing":
+            message += f" (got {error['input']!r})"
+        lines.append(f"{key or 'config'}: {message}")
+    return "\n".join(lines)
+
+
+def parse_config(data: Any, source: str = "config") -> Config:
+    """Validate a loaded YAML document, including the backend's own options and muscle set."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping of keys at the top level")
+    try:
+        config = Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc)) from None
+    config.backend_options()
+    from myod.backend import backend_entry
+
+    backend_entry(config.backend.name).check(config)
+    return config
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    return parse_config(data, str(path))

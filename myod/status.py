@@ -1,0 +1,111 @@
+"""What the operator sees while myod runs and after: live figures and the end-of-run summary.
+
+``StatusTracker`` observes cycles (cheaply: heavy work only a few times a second); renderers turn its
+snapshot into a rich table for a terminal or a single log line for journald and pipes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rich.table import Table
+
+from myod.backend import Backend
+from myod.loop import ControlLoop, Cycle
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    robot_time_s: float
+    rate_hz: float
+    steps: int
+    overruns: int
+    invalid_cycles: int
+    kappa: float
+    tau: float
+    mean_abs_y: float
+    spring_min: float
+    spring_max: float
+    slack_fraction: float
+
+
+class StatusTracker:
+    """Observes the loop; keeps a rate estimate, recent |y| and spring range, and (sim) tip motion."""
+
+    def __init__(self, loop: ControlLoop, backend: Backend, ground_truth_every: int = 10) -> None:
+        self.loop = loop
+        self.backend = backend
+        self._every = ground_truth_every
+        self._window_start = time.monotonic()
+        self._window_steps = 0
+        self._rate = 0.0
+        self._y_abs = 0.0
+        self._s = np.zeros(len(loop.connected))
+        self._tips: list[list[float]] = []
+
+    def __call__(self, cycle: Cycle) -> None:
+        self._window_steps += 1
+        if cycle.y is not None:
+            self._y_abs = 0.98 * self._y_abs + 0.02 * float(np.abs(cycle.y).mean())
+        self._s = cycle.measurement.s
+        if cycle.index % self._every == 0:
+            truth = self.backend.ground_truth()
+            if truth is not None:
+                self._tips.append(truth["tip_position_m"])
+        now = time.monotonic()
+        if now - self._window_start >= 1.0:
+            self._rate = self._window_steps / (now - self._window_start)
+            self._window_start, self._window_steps = now, 0
+
+    def snapshot(self) -> Snapshot:
+        stats, dep = self.loop.stats, self.loop.controller
+        s = self._s[self.loop.connected]
+        return Snapshot(
+            robot_time_s=stats.robot_time_s, rate_hz=self._rate, steps=stats.steps, overruns=stats.overruns,
+            invalid_cycles=stats.invalid_cycles, kappa=dep.kappa, tau=dep.tau, mean_abs_y=self._y_abs,
+            spring_min=float(s.min()), spring_max=float(s.max()), slack_fraction=stats.slack_fraction)
+
+    @property
+    def tip_std_m(self) -> float | None:
+        """Standard deviation of the tip position over the run (norm over x, y, z); sim only."""
+        if len(self._tips) < 2:
+            return None
+        return float(np.linalg.norm(np.std(np.array(self._tips), axis=0)))
+
+
+def status_table(snap: Snapshot, robot: str, backend: str) -> Table:
+    table = Table(title=f"myod: {robot} ({backend})", title_justify="left", show_header=False, box=None)
+    table.add_column(style="bold cyan")
+    table.add_column()
+    table.add_row("time", f"{snap.robot_time_s:9.2f} s   {snap.steps} steps")
+    table.add_row("rate", f"{snap.rate_hz:7.1f} Hz   overruns {snap.overruns}   invalid {snap.invalid_cycles}")
+    table.add_row("kappa / tau", f"{snap.kappa:.3g} / {snap.tau:.3g}")
+    table.add_row("mean |y|", f"{snap.mean_abs_y:.3f}")
+    table.add_row("spring s", f"{snap.spring_min:+.3f} .. {snap.spring_max:+.3f}   slack {100 * snap.slack_fraction:.1f} %")
+    table.add_row("", "[dim]Ctrl-C stops[/dim]")
+    return table
+
+
+def status_line(snap: Snapshot) -> str:
+    return (f"t={snap.robot_time_s:.2f}s rate={snap.rate_hz:.1f}Hz overruns={snap.overruns} "
+            f"invalid={snap.invalid_cycles} kappa={snap.kappa:.3g} tau={snap.tau:.3g} "
+            f"mean_abs_y={snap.mean_abs_y:.3f} spring={snap.spring_min:+.3f}..{snap.spring_max:+.3f} "
+            f"slack={100 * snap.slack_fraction:.1f}%")
+
+
+def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, float | int | None]:
+    """End-of-run figures (printed by ``myod run``; also handy in tests)."""
+    stats = loop.stats
+    return {
+        "steps": stats.steps,
+        "control_time_s": round(stats.steps * loop.period_s, 6),
+        "wall_time_s": round(stats.wall_s, 3),
+        "real_time_factor": round((stats.steps * loop.period_s) / stats.wall_s, 1) if stats.wall_s else None,
+        "overruns": stats.overruns,
+        "invalid_cycles": stats.invalid_cycles,
+        "motion_amplitude_x": round(stats.motion_amplitude, 4),
+        "tip_motion_std_m": None if tracker.tip_std_m is None else round(tracker.tip_std_m, 4),
+        "slack_fraction": round(stats.slack_fraction, 4),
+    }

@@ -1,0 +1,240 @@
+"""The MuJoCo virtual arm: physics and motor models only.
+
+Set points (motor rest lengths, metres) go in; raw sensor readings (quantised motor position and spring
+elongation, metres) and ground truth come out. Nothing here knows about DEP, normalisation or the
+config: the backends (``sim_backend.backend`` in process, the emulated CAN boards later) translate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from myod.numeric import clip
+
+MODEL_PATH = Path(__file__).with_name("models") / "myoarm.xml"
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """What makes the virtual motors behave like real geared motors.
+
+    The first-order lag lives in the MJCF (actuator timeconst, 50 ms); the rest is applied here. Without
+    lag and speed limit a 100 Hz DEP loop locks into a Nyquist chatter (REFERENCE.md 1).
+    """
+
+    speed_limit_m_s: float = 0.2
+    encoder_quantum_m: float = 1e-5
+    spring_quantum_m: float = 1e-4
+    spring_noise_m: float = 2e-5
+
+
+@dataclass(frozen=True)
+class RawReading:
+    """One sample of every muscle's sensors as the boards would measure them.
+
+    ``values`` is (2, n) metres: row 0 the motor position (tendon rest length), row 1 the spring
+    elongation; one array so that the conversions downstream cost one numpy call per step, not two.
+    """
+
+    time: float
+    values: np.ndarray
+
+    @property
+    def motor_position_m(self) -> np.ndarray:
+        return self.values[0]
+
+    @property
+    def spring_elongation_m(self) -> np.ndarray:
+        return self.values[1]
+
+
+@dataclass
+class GroundTruth:
+    """What only a simulator knows: the arm's true pose."""
+
+    time: float
+    shoulder_elevation_deg: float
+    shoulder_azimuth_deg: float
+    shoulder_quat: np.ndarray
+    elbow_deg: float
+    shoulder_displacement_m: np.ndarray
+    tip_position_m: np.ndarray
+    joint_speed_rad_s: float = field(default=0.0)
+
+
+class VirtualArm:
+    """The arm-shoulder system with 11 series-elastic muscles, stepped at the model's 1 kHz."""
+
+    def __init__(
+        self,
+        *,
+        seed: int = 0,
+        disconnected: tuple[str, ...] | list[str] = (),
+        motor: MotorModel | None = None,
+        model_path: Path | str = MODEL_PATH,
+        tip_attachment: str | None = None,
+    ) -> None:
+        """``tip_attachment``: MJCF text whose worldbody bodies are hung on the arm's ``tip`` site, their
+        names prefixed ``tip/`` (a pendulum, a bottle: the scenarios' loads)."""
+        spec = mujoco.MjSpec.from_file(str(model_path))
+        if tip_attachment is not None:
+            spec.attach(mujoco.MjSpec.from_string(tip_attachment), prefix="tip/", site="tip")
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.motor = motor or MotorModel()
+        self.muscles: tuple[str, ...] = tuple(
+            mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(self.model.nu)
+        )
+        unknown = sorted(set(disconnected) - set(self.muscles))
+        if unknown:
+            raise ValueError(f"unknown muscle(s) {unknown}; the model has {list(self.muscles)}")
+        self.connected = np.array([name not in disconnected for name in self.muscles])
+        self.spring_stiffness = self.model.actuator_gainprm[:, 0].copy()
+        # A disconnected tendon exerts no force: zero its spring (gain and length bias).
+        self.model.actuator_gainprm[~self.connected, 0] = 0.0
+        self.model.actuator_biasprm[~self.connected, 1] = 0.0
+        self._joint = {name: self.model.joint(name) for name in
+                       ("shoulder_dx", "shoulder_dy", "shoulder_dz", "shoulder", "elbow")}
+        self._tip_sensor = self.model.sensor("tip_pos").adr[0]
+        self.timestep = float(self.model.opt.timestep)
+        m = self.motor
+        self._raw = np.empty((2, self.model.nu))
+        # Springs only pull (elongation >= 0); a disconnected muscle's spring always reads 0.
+        self._raw_low = np.vstack([np.full(self.model.nu, -np.inf), np.zeros(self.model.nu)])
+        self._raw_high = np.vstack([np.full(self.model.nu, np.inf), np.where(self.connected, np.inf, 0.0)])
+        self._quantum = np.array([[m.encoder_quantum_m], [m.spring_quantum_m]])
+        self._inv_quantum = 1.0 / self._quantum
+        self._low = self.model.actuator_ctrlrange[:, 0].copy()
+        self._high = self.model.actuator_ctrlrange[:, 1].copy()
+        self._target = np.zeros(self.model.nu)
+        self.reset(seed)
+
+    # -- state -------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Arm hanging, tendons at their neutral path lengths minus nothing (caller sets targets)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._noise_block, self._noise_next = np.empty((0, self.model.nu)), 0
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self._target = self.data.ten_length[: self.model.nu].copy()
+        self.data.ctrl[:] = self._target
+        self.data.act[:] = self._target
+
+    def perturb_pose(self, max_angle_rad: float) -> None:
+        """Tilt the shoulder by a small random angle (seeded), so a run starts off exact symmetry."""
+        axis = self._rng.normal(size=3)
+        axis[2] = 0.0
+        axis /= np.linalg.norm(axis)
+        tilt, quat = np.zeros(4), np.zeros(4)
+        mujoco.mju_axisAngle2Quat(tilt, axis, self._rng.uniform(0, max_angle_rad))
+        adr = self._joint["shoulder"].qposadr[0]
+        mujoco.mju_mulQuat(quat, self.data.qpos[adr : adr + 4], tilt)
+        self.data.qpos[adr : adr + 4] = quat
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_motor_range(self, low_m: np.ndarray, high_m: np.ndarray) -> None:
+        """Motors can never be driven outside this (calibrated) range of rest lengths."""
+        self.model.actuator_ctrlrange[:, 0] = low_m
+        self.model.actuator_ctrlrange[:, 1] = high_m
+        self._low, self._high = np.array(low_m, dtype=float), np.array(high_m, dtype=float)
+
+    def place_motors(self, position_m: np.ndarray) -> None:
+        """Put motors (and their targets) at a position instantly: initial conditions only."""
+        position = clip(position_m, self.model.actuator_ctrlrange[:, 0], self.model.actuator_ctrlrange[:, 1])
+        self._target = position.copy()
+        self.data.ctrl[:] = position
+        self.data.act[:] = position
+        mujoco.mj_forward(self.model, self.data)
+
+    def command(self, rest_length_m: np.ndarray) -> None:
+        """Set the motors' target rest lengths (metres); reached with lag and speed limit."""
+        self._target = clip(rest_length_m, self._low, self._high)
+
+    def advance(self, duration_s: float) -> None:
+        """Run physics for ``duration_s`` (a whole number of 1 ms steps)."""
+        nstep = max(1, round(duration_s / self.timestep))
+        max_move = self.motor.speed_limit_m_s * nstep * self.timestep
+        ctrl = self.data.ctrl
+        ctrl += clip(self._target - ctrl, -max_move, max_move)
+        mujoco.mj_step(self.model, self.data, nstep)
+
+    # -- measurements ------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def tendon_lengths(self) -> np.ndarray:
+        return self.data.ten_length[: self.model.nu].copy()
+
+    def spring_elongation(self) -> np.ndarray:
+        """True elongation of each spring (m); zero when slack or disconnected."""
+        elong = np.maximum(0.0, self.data.ten_length[: self.model.nu] - self.data.act)
+        elong[~self.connected] = 0.0
+        return elong
+
+    def read(self) -> RawReading:
+        """Quantised, slightly noisy sensor readings as the boards would report them."""
+        values = self._raw
+        values[0] = self.data.act
+        np.subtract(self.data.ten_length[: self.model.nu], self.data.act, out=values[1])
+        values[1] += self._noise()  # noise on a slack spring is cut off below with the slack itself
+        clip(values, self._raw_low, self._raw_high, out=values)
+        values *= self._inv_quantum
+        np.rint(values, out=values)
+        values *= self._quantum
+        return RawReading(float(self.data.time), values.copy())
+
+    def _noise(self) -> np.ndarray:
+        """Spring sensor noise, drawn in seeded blocks (one draw per call is the costly part)."""
+        if self._noise_next >= len(self._noise_block):
+            self._noise_block = self._rng.normal(0.0, self.motor.spring_noise_m, (1000, self.model.nu))
+            self._noise_next = 0
+        self._noise_next += 1
+        return self._noise_block[self._noise_next - 1]
+
+    def ground_truth(self) -> GroundTruth:
+        d, j = self.data, self._joint
+        qadr = j["shoulder"].qposadr[0]
+        quat = d.qpos[qadr : qadr + 4].copy()
+        arm_axis = np.zeros(3)
+        mujoco.mju_rotVecQuat(arm_axis, np.array([0.0, 0.0, -1.0]), quat)
+        elevation = np.degrees(np.arccos(np.clip(-arm_axis[2], -1.0, 1.0)))
+        azimuth = np.degrees(np.arctan2(arm_axis[1], arm_axis[0]))
+        disp = np.array([d.qpos[j[n].qposadr[0]] for n in ("shoulder_dx", "shoulder_dy", "shoulder_dz")])
+        return GroundTruth(
+            time=self.time,
+            shoulder_elevation_deg=float(elevation),
+            shoulder_azimuth_deg=float(azimuth),
+            shoulder_quat=quat,
+            elbow_deg=float(np.degrees(d.qpos[j["elbow"].qposadr[0]])),
+            shoulder_displacement_m=disp,
+            tip_position_m=d.sensordata[self._tip_sensor : self._tip_sensor + 3].copy(),
+            joint_speed_rad_s=float(np.linalg.norm(d.qvel[3:])),
+        )
+
+    # -- calibration -------------------------------------------------------------------------------
+    def settle_neutral(self, pretension_m: float, settle_s: float = 3.0, rounds: int = 4) -> np.ndarray:
+        """Motor positions that leave every tendon at ``pretension_m`` elongation with the arm at rest.
+
+        Found by letting the arm settle under gravity and correcting the motors, a few rounds. The arm is
+        left at rest in that pose (time reset to 0): runs start from the neutral posture, not from a jolt.
+        This is how the virtual arm's default calibration is derived from the model.
+        """
+        self.reset()
+        rest = self.tendon_lengths() - pretension_m
+        saved = self.model.actuator_ctrlrange.copy()
+        self.set_motor_range(np.zeros_like(rest), np.full_like(rest, 10.0))
+        for _ in range(rounds):
+            self.place_motors(rest)
+            self.advance(settle_s)
+            rest = self.tendon_lengths() - pretension_m
+        self.set_motor_range(saved[:, 0], saved[:, 1])
+        self.data.qvel[:] = 0.0
+        self.data.time = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        return rest

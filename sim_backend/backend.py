@@ -1,0 +1,117 @@
+"""The ``sim`` backend: the virtual arm in the daemon's own process, for fast lockstep runs.
+
+Translates between the loop's normalised world (``myod.calibration``) and the arm's metres. The CAN
+path (emulated boards on a bus) wraps the same ``VirtualArm``.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from myod.backend import Backend, BackendEntry, Command, Measurement
+from myod.calibration import Calibration
+from myod.config import Config, ConfigError
+from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
+
+
+def model_muscles() -> list[str]:
+    """Muscle names in the MJCF (its actuators), read without compiling the model."""
+    root = ET.parse(MODEL_PATH).getroot()
+    return [a.get("name") for a in root.find("actuator")]
+
+
+class SimOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    motor_half_range_m: float = Field(default=0.012, gt=0, description="default calibration: l = +-1 is +-this")
+    spring_max_m: float = Field(default=0.05, gt=0, description="default calibration: spring full scale")
+    speed_limit_m_s: float = Field(default=0.2, gt=0)
+    encoder_quantum_m: float = Field(default=1e-5, gt=0)
+    spring_quantum_m: float = Field(default=1e-4, gt=0)
+    spring_noise_m: float = Field(default=2e-5, ge=0)
+    initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
+
+
+def check(config: Config) -> None:
+    names = model_muscles()
+    configured = config.muscle_names
+    missing = [n for n in names if n not in configured]
+    unknown = [n for n in configured if n not in names]
+    problems = [f"muscles: missing muscle {n!r}" for n in missing]
+    problems += [f"muscles: unknown muscle {n!r}" for n in unknown]
+    if problems:
+        raise ConfigError("\n".join(problems) + f"\n  (the virtual arm has: {', '.join(names)})")
+
+
+def default_calibration(arm: VirtualArm, options: SimOptions, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Derived from the model: at rest every tendon sits at pretension with l = 0, s = 0."""
+    n = len(arm.muscles)
+    spring_max = np.full(n, options.spring_max_m)
+    centre = arm.settle_neutral(pretension_m=alpha * options.spring_max_m)
+    return centre - options.motor_half_range_m, centre + options.motor_half_range_m, spring_max
+
+
+class SimBackend(Backend):
+    supports_lockstep = True
+
+    def __init__(self, config: Config) -> None:
+        options: SimOptions = config.backend_options()  # type: ignore[assignment]
+        motor = MotorModel(
+            speed_limit_m_s=options.speed_limit_m_s,
+            encoder_quantum_m=options.encoder_quantum_m,
+            spring_quantum_m=options.spring_quantum_m,
+            spring_noise_m=options.spring_noise_m,
+        )
+        self.arm = VirtualArm(
+            seed=config.seed, motor=motor, disconnected=[m.name for m in config.muscles if not m.connected]
+        )
+        # Config order may differ from model order: index maps config -> model.
+        self._order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
+        low, high, spring_max = default_calibration(self.arm, options, config.sensors.alpha)
+        low, high, spring_max = low[self._order], high[self._order], spring_max[self._order]
+        for i, muscle in enumerate(config.muscles):
+            if muscle.calibration is not None:
+                low[i], high[i] = muscle.calibration.length_min_m, muscle.calibration.length_max_m
+                spring_max[i] = muscle.calibration.spring_max_m
+        beta = config.sensors.beta
+        beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(len(low), float(beta))
+        self.calibration = Calibration(low, high, spring_max, config.sensors.alpha, beta)
+        model_low, model_high = np.empty(len(low)), np.empty(len(low))
+        model_low[self._order], model_high[self._order] = low, high
+        self.arm.set_motor_range(model_low, model_high)
+        self.arm.place_motors(0.5 * (model_low + model_high))
+        self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
+        self._valid = np.ones(len(low), dtype=bool)
+        self._same_order = bool(np.array_equal(self._order, np.arange(len(self._order))))
+        self._to_config = np.argsort(self._order)  # model index -> config index
+
+    def read(self) -> Measurement:
+        raw = self.arm.read()
+        values = raw.values if self._same_order else raw.values[:, self._order]
+        l, s, x = self.calibration.normalise(values)
+        return Measurement(raw.time, l, s, x, self._valid)
+
+    def write(self, command: Command) -> None:
+        target = self.calibration.setpoint_m(command.setpoint)
+        self.arm.command(target if self._same_order else target[self._to_config])
+
+    def advance(self, period_s: float) -> None:
+        self.arm.advance(period_s)
+
+    def ground_truth(self) -> dict:
+        truth = self.arm.ground_truth()
+        return {
+            "time": truth.time,
+            "shoulder_elevation_deg": truth.shoulder_elevation_deg,
+            "shoulder_azimuth_deg": truth.shoulder_azimuth_deg,
+            "elbow_deg": truth.elbow_deg,
+            "shoulder_displacement_m": truth.shoulder_displacement_m.tolist(),
+            "tip_position_m": truth.tip_position_m.tolist(),
+        }
+
+
+ENTRY = BackendEntry(options=SimOptions, factory=SimBackend, check=check)

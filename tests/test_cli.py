@@ -1,0 +1,49 @@
+"""``myod run`` as a user runs it: lockstep summary, real-time logging, clean stops on signals."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+
+
+def summary_of(stdout: str) -> dict[str, str]:
+    lines = stdout.split("summary:", 1)[1].strip().splitlines()
+    return dict(line.split(None, 1) for line in lines)
+
+
+def test_lockstep_run_prints_a_summary():
+    proc = subprocess.run(MYOD + ["run", "--duration", "20", "--lockstep", "--seed", "3"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    figures = summary_of(proc.stdout)
+    assert figures["steps"] == "2000" and float(figures["control_time_s"]) == 20.0
+    assert float(figures["real_time_factor"]) > 1.0  # much faster than real time
+    assert float(figures["tip_motion_std_m"]) > 0.02  # the arm moved
+    assert 0.0 <= float(figures["slack_fraction"]) <= 1.0
+
+
+def test_lockstep_needs_a_duration():
+    proc = subprocess.run(MYOD + ["run", "--lockstep"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--lockstep: needs --duration" in proc.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
+    proc = subprocess.Popen(MYOD + ["run"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.5)
+        assert proc.poll() is None, proc.stderr.read()  # runs until stopped
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert err.count("rate=") >= 1 and "kappa=0.4" in err  # one status line per second, not a live table
+    assert f"stopped by {sig.name}" in err and "Traceback" not in err
+    assert int(summary_of(out)["steps"]) > 50

@@ -1,0 +1,126 @@
+"""The control loop on the real virtual arm: determinism, moving from C = 0, rate keeping, command limits."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from conftest import make_config
+from myod.backend import create_backend
+from myod.loop import ControlLoop
+
+
+def lockstep(config, seconds, observe=None):
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    loop.run(duration_s=seconds, lockstep=True, on_cycle=observe)
+    return loop, backend
+
+
+def trajectory(config, seconds):
+    xs = []
+    loop, _ = lockstep(config, seconds, lambda c: xs.append(c.measurement.x.copy()))
+    return np.array(xs), loop.controller.C.copy()
+
+
+def test_lockstep_is_bit_for_bit_deterministic(default_data):
+    config = make_config(default_data)
+    xs_a, C_a = trajectory(config, 5.0)
+    xs_b, C_b = trajectory(config, 5.0)
+    assert xs_a.tobytes() == xs_b.tobytes() and C_a.tobytes() == C_b.tobytes()
+    xs_c, _ = trajectory(make_config(default_data, seed=1), 5.0)
+    assert not np.array_equal(xs_a, xs_c)  # the seed matters
+
+
+def tip_std_per_window(config, seconds, window_s=10.0):
+    """Standard deviation of the tip position (norm over x, y, z) in consecutive windows."""
+    tips = []
+
+    def observe(cycle):
+        if cycle.index % 5 == 0:
+            tips.append(backend_ref[0].ground_truth()["tip_position_m"])
+
+    backend_ref = []
+    backend = create_backend(config)
+    backend_ref.append(backend)
+    ControlLoop(config, backend).run(duration_s=seconds, lockstep=True, on_cycle=observe)
+    per_window = int(window_s * config.rate_hz / 5)
+    tips = np.array(tips)
+    return [float(np.linalg.norm(tips[i:i + per_window].std(axis=0))) for i in range(0, len(tips), per_window)]
+
+
+def test_arm_starts_moving_from_C_zero_and_keeps_moving(default_data):
+    """The whole point of DEP: at the default kappa the free arm moves by itself, within 10 s, for good."""
+    stds = tip_std_per_window(make_config(default_data), 40.0)
+    assert all(s > 0.02 for s in stds), stds  # > 2 cm of tip motion in every 10 s window
+
+
+def test_below_critical_kappa_the_arm_stays_still(default_data):
+    """The check above can fail: with a tiny loop gain the same arm settles and stays."""
+    stds = tip_std_per_window(make_config(default_data, **{"dep.kappa": 0.05}), 30.0)
+    assert all(s < 0.005 for s in stds[1:]), stds
+
+
+def test_papers_configuration_with_two_shoulder_muscles_disconnected_moves(default_data):
+    for muscle in default_data["muscles"]:
+        if muscle["name"] in ("shoulder_lat", "shoulder_med"):
+            muscle["connected"] = False
+    config = make_config(default_data)
+    loop, backend = lockstep(config, 1.0)
+    assert loop.controller.n_sensors == 9
+    stds = tip_std_per_window(config, 30.0)
+    assert all(s > 0.02 for s in stds), stds
+
+
+def test_commands_stay_in_calibrated_range_whatever_the_controller_says(default_data):
+    config = make_config(default_data)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    hostile = iter([np.full(11, 7.0), np.full(11, -7.0), np.full(11, np.nan)] * 100)
+    loop.controller.step = lambda x: next(hostile)  # the watchdog is the only path to the motors
+    commands = []
+    loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: commands.append(c.command.setpoint))
+    commands = np.array(commands)
+    assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
+    act, cal = backend.arm.data.act, backend.calibration
+    assert np.all(act >= cal.length_min_m - 1e-12) and np.all(act <= cal.length_max_m + 1e-12)
+
+
+def test_real_time_loop_keeps_its_rate_and_counts_overruns(default_data):
+    config = make_config(default_data)
+    loop = ControlLoop(config, create_backend(config))
+    stats = loop.run(duration_s=0.5)
+    assert stats.steps == 50 and stats.wall_s >= 0.49  # paced by the clock, not as fast as possible
+    slow = ControlLoop(config, create_backend(config))
+    stats = slow.run(duration_s=0.2, on_cycle=lambda c: time.sleep(0.025) if c.index % 2 == 0 else None)
+    assert stats.overruns >= 5  # every slow cycle misses its deadline and is counted
+
+
+def test_invalid_sensors_hold_the_last_command(default_data):
+    config = make_config(default_data)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    loop.run(duration_s=1.0, lockstep=True)
+    read = backend.read
+    C = loop.controller.C.copy()
+
+    def broken():
+        m = read()
+        m.x[3] = np.nan
+        return m
+
+    backend.read = broken
+    last = loop.watchdog.hold().setpoint
+    cycle = loop.step()
+    assert cycle.y is None and np.array_equal(cycle.command.setpoint, last)
+    assert loop.stats.invalid_cycles == 1 and np.array_equal(loop.controller.C, C)
+
+
+def test_lockstep_refused_for_backends_that_cannot(default_data):
+    config = make_config(default_data)
+    backend = create_backend(config)
+    backend.supports_lockstep = False
+    with pytest.raises(RuntimeError, match="lockstep"):
+        ControlLoop(config, backend).run(duration_s=1.0, lockstep=True)
