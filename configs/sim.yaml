@@ -5,7 +5,7 @@ rate_hz: 100          # control rate (Hz)
 seed: 0               # seeds the virtual arm's start pose and sensor noise
 
 backend:
-  name: sim
+  name: sim-can
   options:
     motor_half_range_m: 0.012  # l = +-1 is the neutral rest length +-12 mm
     spring_max_m: 0.05         # spring full scale 50 mm (100 N at 2000 N/m)

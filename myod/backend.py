@@ -62,6 +62,10 @@ class Backend(ABC):
         """What only a simulator knows (pose, shoulder displacement); None on hardware."""
         return None
 
+    def health(self) -> dict:
+        """Counters and flags worth reporting (rejected frames, board states); empty if none."""
+        return {}
+
     def close(self) -> None:
         """Release the bus or the simulator."""
 
@@ -89,6 +93,8 @@ class BackendEntry:
 # name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).
 _BUILTIN = {
     "sim": "sim_backend.backend:ENTRY",
+    "sim-can": "sim_backend.sim_can:ENTRY",
+    "can": "drivers.can_backend:ENTRY",
 }
 _registry: dict[str, BackendEntry] = {}
 

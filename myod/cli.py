@@ -11,7 +11,7 @@ import time
 from rich.console import Console
 from rich.live import Live
 
-from myod.backend import create_backend
+from myod.backend import backend_entry, create_backend
 from myod.config import DEFAULT_CONFIG, ConfigError, load_config
 from myod.loop import ControlLoop
 from myod.status import StatusTracker, status_line, status_table, summary
@@ -28,6 +28,16 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--lockstep", action="store_true",
                      help="simulation only: advance exactly one period per cycle, as fast as possible")
     run.add_argument("--seed", type=int, help="override the config's seed")
+    run.add_argument("--can-log", metavar="FILE",
+                     help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
+    sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
+    sim.add_argument("--config", default=str(DEFAULT_CONFIG), help="virtual-arm config (default: %(default)s)")
+    sim.add_argument("--listen", default="127.0.0.1:29536", metavar="HOST:PORT",
+                     help="serve the boards' bus over TCP, socketcand protocol (default: %(default)s)")
+    sim.add_argument("--interface", help="use this python-can interface instead, e.g. socketcan")
+    sim.add_argument("--channel", help="with --interface: its channel, e.g. vcan0")
+    sim.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    sim.add_argument("--seed", type=int, help="override the config's seed")
     return parser
 
 
@@ -47,6 +57,11 @@ def _run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.seed is not None:
         config = config.model_copy(update={"seed": args.seed})
+    if args.can_log:
+        if "can_log" not in backend_entry(config.backend.name).options.model_fields:
+            raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
+        options = dict(config.backend.options, can_log=args.can_log)
+        config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
     if args.duration is not None and args.duration <= 0:
         raise ConfigError(f"--duration: must be > 0 (got {args.duration})")
     if args.lockstep and args.duration is None:
@@ -92,10 +107,42 @@ def _run(args: argparse.Namespace) -> int:
     if stop.set:
         log.info("stopped by %s", stop.signal_name)
     figures = summary(loop, tracker)
+    health = backend.health()
+    if health:
+        figures["backend"] = health
+    _print_summary(figures)
+    return 0
+
+
+def _print_summary(figures: dict) -> None:
     width = max(len(k) for k in figures)
     print("summary:")
     for key, value in figures.items():
         print(f"  {key:<{width}}  {value}")
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from sim_backend.process import SimProcess
+
+    config = load_config(args.config)
+    if args.seed is not None:
+        config = config.model_copy(update={"seed": args.seed})
+    if (args.interface is None) != (args.channel is None):
+        raise ConfigError("--interface and --channel: give both or neither")
+    host, _, port = args.listen.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--listen: expected HOST:PORT, got {args.listen!r}")
+    stop = _StopFlag()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    process = SimProcess(config, listen=(host, int(port)), interface=args.interface, channel=args.channel)
+    try:
+        log.info("virtual arm boards on %s", process.where)
+        process.run(should_stop=lambda: stop.set, duration_s=args.duration)
+    finally:
+        process.close()
+    _print_summary({"tip_motion_std_m": process.tip_motion_std_m(),
+                    "boards": {b.index: {"state": b.state, "latched": b.latched} for b in process.emulator.boards}})
     return 0
 
 
@@ -104,7 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
     try:
-        return _run(args)
+        return {"run": _run, "sim": _sim}[args.command](args)
+    except ConnectionError as exc:
+        print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)
+        return 1
     except ConfigError as exc:
         print(f"myod: configuration error\n{_indent(str(exc))}", file=sys.stderr)
         return 2

@@ -153,6 +153,8 @@ def parse_config(data: Any, source: str = "config") -> Config:
     """Validate a loaded YAML document, including the backend's own options and muscle set."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of keys at the top level")
+    # Top-level keys starting with "x-" hold YAML anchors for reuse (as in compose files): not config.
+    data = {key: value for key, value in data.items() if not str(key).startswith("x-")}
     try:
         config = Config.model_validate(data)
     except ValidationError as exc:

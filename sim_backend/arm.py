@@ -218,7 +218,7 @@ class VirtualArm:
         )
 
     # -- calibration -------------------------------------------------------------------------------
-    def settle_neutral(self, pretension_m: float, settle_s: float = 3.0, rounds: int = 4) -> np.ndarray:
+    def settle_neutral(self, pretension_m: float | np.ndarray, settle_s: float = 3.0, rounds: int = 4) -> np.ndarray:
         """Motor positions that leave every tendon at ``pretension_m`` elongation with the arm at rest.
 
         Found by letting the arm settle under gravity and correcting the motors, a few rounds. The arm is

@@ -47,19 +47,16 @@ def check(config: Config) -> None:
         raise ConfigError("\n".join(problems) + f"\n  (the virtual arm has: {', '.join(names)})")
 
 
-def default_calibration(arm: VirtualArm, options: SimOptions, alpha: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Derived from the model: at rest every tendon sits at pretension with l = 0, s = 0."""
-    n = len(arm.muscles)
-    spring_max = np.full(n, options.spring_max_m)
-    centre = arm.settle_neutral(pretension_m=alpha * options.spring_max_m)
-    return centre - options.motor_half_range_m, centre + options.motor_half_range_m, spring_max
+class VirtualArmSetup:
+    """The virtual arm built from a config: muscles, calibration, start posture. Shared by ``sim`` and
+    ``sim-can``.
 
+    Motor positions are measured from an encoder zero at each muscle's neutral rest length (where the arm
+    settles under gravity with every tendon at pretension), as a homed board would report them. The
+    default calibration is l = +-1 at +-``motor_half_range_m`` from there.
+    """
 
-class SimBackend(Backend):
-    supports_lockstep = True
-
-    def __init__(self, config: Config) -> None:
-        options: SimOptions = config.backend_options()  # type: ignore[assignment]
+    def __init__(self, config: Config, options: SimOptions) -> None:
         motor = MotorModel(
             speed_limit_m_s=options.speed_limit_m_s,
             encoder_quantum_m=options.encoder_quantum_m,
@@ -69,38 +66,26 @@ class SimBackend(Backend):
         self.arm = VirtualArm(
             seed=config.seed, motor=motor, disconnected=[m.name for m in config.muscles if not m.connected]
         )
-        # Config order may differ from model order: index maps config -> model.
-        self._order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
-        low, high, spring_max = default_calibration(self.arm, options, config.sensors.alpha)
-        low, high, spring_max = low[self._order], high[self._order], spring_max[self._order]
-        for i, muscle in enumerate(config.muscles):
+        # Config order may differ from model order: order[k] is the model index of config muscle k.
+        self.order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
+        n = len(self.order)
+        low, high = np.full(n, -options.motor_half_range_m), np.full(n, options.motor_half_range_m)
+        spring_max = np.full(n, options.spring_max_m)
+        for k, muscle in enumerate(config.muscles):
             if muscle.calibration is not None:
-                low[i], high[i] = muscle.calibration.length_min_m, muscle.calibration.length_max_m
-                spring_max[i] = muscle.calibration.spring_max_m
-        beta = config.sensors.beta
-        beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(len(low), float(beta))
-        self.calibration = Calibration(low, high, spring_max, config.sensors.alpha, beta)
-        model_low, model_high = np.empty(len(low)), np.empty(len(low))
-        model_low[self._order], model_high[self._order] = low, high
-        self.arm.set_motor_range(model_low, model_high)
-        self.arm.place_motors(0.5 * (model_low + model_high))
+                low[k], high[k] = muscle.calibration.length_min_m, muscle.calibration.length_max_m
+                spring_max[k] = muscle.calibration.spring_max_m
+        alpha, beta = config.sensors.alpha, config.sensors.beta
+        beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(n, float(beta))
+        self.calibration = Calibration(low, high, spring_max, alpha, beta)
+        pretension = np.empty(n)
+        pretension[self.order] = alpha * spring_max
+        self.home_m = self.arm.settle_neutral(pretension_m=pretension)
+        model_low, model_high = np.empty(n), np.empty(n)
+        model_low[self.order], model_high[self.order] = low, high
+        self.arm.set_motor_range(self.home_m + model_low, self.home_m + model_high)
+        self.arm.place_motors(self.home_m + 0.5 * (model_low + model_high))
         self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
-        self._valid = np.ones(len(low), dtype=bool)
-        self._same_order = bool(np.array_equal(self._order, np.arange(len(self._order))))
-        self._to_config = np.argsort(self._order)  # model index -> config index
-
-    def read(self) -> Measurement:
-        raw = self.arm.read()
-        values = raw.values if self._same_order else raw.values[:, self._order]
-        l, s, x = self.calibration.normalise(values)
-        return Measurement(raw.time, l, s, x, self._valid)
-
-    def write(self, command: Command) -> None:
-        target = self.calibration.setpoint_m(command.setpoint)
-        self.arm.command(target if self._same_order else target[self._to_config])
-
-    def advance(self, period_s: float) -> None:
-        self.arm.advance(period_s)
 
     def ground_truth(self) -> dict:
         truth = self.arm.ground_truth()
@@ -112,6 +97,40 @@ class SimBackend(Backend):
             "shoulder_displacement_m": truth.shoulder_displacement_m.tolist(),
             "tip_position_m": truth.tip_position_m.tolist(),
         }
+
+
+class SimBackend(Backend):
+    """The virtual arm called directly: no bus in between, the fastest lockstep."""
+
+    supports_lockstep = True
+
+    def __init__(self, config: Config) -> None:
+        self.setup = VirtualArmSetup(config, config.backend_options())  # type: ignore[arg-type]
+        self.arm, self.calibration, order = self.setup.arm, self.setup.calibration, self.setup.order
+        self._same_order = bool(np.array_equal(order, np.arange(len(order))))
+        self._order, self._to_config = order, np.argsort(order)  # config -> model, model -> config
+        self._home = np.vstack([self.setup.home_m, np.zeros(len(order))])  # encoder zero; springs from 0
+        self._valid = np.ones(len(order), dtype=bool)
+
+    def read(self) -> Measurement:
+        raw = self.arm.read()
+        values = raw.values - self._home
+        if not self._same_order:
+            values = values[:, self._order]
+        l, s, x = self.calibration.normalise(values)
+        return Measurement(raw.time, l, s, x, self._valid)
+
+    def write(self, command: Command) -> None:
+        target = self.calibration.setpoint_m(command.setpoint)
+        if not self._same_order:
+            target = target[self._to_config]
+        self.arm.command(target + self.setup.home_m)
+
+    def advance(self, period_s: float) -> None:
+        self.arm.advance(period_s)
+
+    def ground_truth(self) -> dict:
+        return self.setup.ground_truth()
 
 
 ENTRY = BackendEntry(options=SimOptions, factory=SimBackend, check=check)

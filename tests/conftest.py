@@ -19,6 +19,13 @@ def default_data() -> dict:
     return yaml.safe_load(DEFAULT_CONFIG.read_text())
 
 
+@pytest.fixture
+def direct_data(default_data) -> dict:
+    """The default config on the in-process ``sim`` backend (no CAN in between): the fast lockstep."""
+    default_data["backend"]["name"] = "sim"
+    return default_data
+
+
 def make_config(data: dict, **changes) -> Config:
     """parse_config on a deep copy of ``data`` with dotted-key changes, e.g. ``**{"dep.kappa": 0.1}``."""
     data = copy.deepcopy(data)

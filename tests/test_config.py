@@ -15,7 +15,7 @@ from myod.config import ConfigError, load_config
 
 def test_default_config_loads():
     config = load_config()
-    assert config.backend.name == "sim" and config.rate_hz == 100
+    assert config.backend.name == "sim-can" and config.rate_hz == 100
     assert len(config.muscles) == 11 and all(m.connected for m in config.muscles)
 
 

@@ -25,12 +25,12 @@ def trajectory(config, seconds):
     return np.array(xs), loop.controller.C.copy()
 
 
-def test_lockstep_is_bit_for_bit_deterministic(default_data):
-    config = make_config(default_data)
+def test_lockstep_is_bit_for_bit_deterministic(direct_data):
+    config = make_config(direct_data)
     xs_a, C_a = trajectory(config, 5.0)
     xs_b, C_b = trajectory(config, 5.0)
     assert xs_a.tobytes() == xs_b.tobytes() and C_a.tobytes() == C_b.tobytes()
-    xs_c, _ = trajectory(make_config(default_data, seed=1), 5.0)
+    xs_c, _ = trajectory(make_config(direct_data, seed=1), 5.0)
     assert not np.array_equal(xs_a, xs_c)  # the seed matters
 
 
@@ -51,31 +51,31 @@ def tip_std_per_window(config, seconds, window_s=10.0):
     return [float(np.linalg.norm(tips[i:i + per_window].std(axis=0))) for i in range(0, len(tips), per_window)]
 
 
-def test_arm_starts_moving_from_C_zero_and_keeps_moving(default_data):
+def test_arm_starts_moving_from_C_zero_and_keeps_moving(direct_data):
     """The whole point of DEP: at the default kappa the free arm moves by itself, within 10 s, for good."""
-    stds = tip_std_per_window(make_config(default_data), 40.0)
+    stds = tip_std_per_window(make_config(direct_data), 40.0)
     assert all(s > 0.02 for s in stds), stds  # > 2 cm of tip motion in every 10 s window
 
 
-def test_below_critical_kappa_the_arm_stays_still(default_data):
+def test_below_critical_kappa_the_arm_stays_still(direct_data):
     """The check above can fail: with a tiny loop gain the same arm settles and stays."""
-    stds = tip_std_per_window(make_config(default_data, **{"dep.kappa": 0.05}), 30.0)
+    stds = tip_std_per_window(make_config(direct_data, **{"dep.kappa": 0.05}), 30.0)
     assert all(s < 0.005 for s in stds[1:]), stds
 
 
-def test_papers_configuration_with_two_shoulder_muscles_disconnected_moves(default_data):
-    for muscle in default_data["muscles"]:
+def test_papers_configuration_with_two_shoulder_muscles_disconnected_moves(direct_data):
+    for muscle in direct_data["muscles"]:
         if muscle["name"] in ("shoulder_lat", "shoulder_med"):
             muscle["connected"] = False
-    config = make_config(default_data)
+    config = make_config(direct_data)
     loop, backend = lockstep(config, 1.0)
     assert loop.controller.n_sensors == 9
     stds = tip_std_per_window(config, 30.0)
     assert all(s > 0.02 for s in stds), stds
 
 
-def test_commands_stay_in_calibrated_range_whatever_the_controller_says(default_data):
-    config = make_config(default_data)
+def test_commands_stay_in_calibrated_range_whatever_the_controller_says(direct_data):
+    config = make_config(direct_data)
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
     hostile = iter([np.full(11, 7.0), np.full(11, -7.0), np.full(11, np.nan)] * 100)
@@ -84,12 +84,12 @@ def test_commands_stay_in_calibrated_range_whatever_the_controller_says(default_
     loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: commands.append(c.command.setpoint))
     commands = np.array(commands)
     assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
-    act, cal = backend.arm.data.act, backend.calibration
-    assert np.all(act >= cal.length_min_m - 1e-12) and np.all(act <= cal.length_max_m + 1e-12)
+    motor, cal = backend.arm.data.act - backend.setup.home_m, backend.calibration
+    assert np.all(motor >= cal.length_min_m - 1e-12) and np.all(motor <= cal.length_max_m + 1e-12)
 
 
-def test_real_time_loop_keeps_its_rate_and_counts_overruns(default_data):
-    config = make_config(default_data)
+def test_real_time_loop_keeps_its_rate_and_counts_overruns(direct_data):
+    config = make_config(direct_data)
     loop = ControlLoop(config, create_backend(config))
     stats = loop.run(duration_s=0.5)
     assert stats.steps == 50 and stats.wall_s >= 0.49  # paced by the clock, not as fast as possible
@@ -98,8 +98,8 @@ def test_real_time_loop_keeps_its_rate_and_counts_overruns(default_data):
     assert stats.overruns >= 5  # every slow cycle misses its deadline and is counted
 
 
-def test_invalid_sensors_hold_the_last_command(default_data):
-    config = make_config(default_data)
+def test_invalid_sensors_hold_the_last_command(direct_data):
+    config = make_config(direct_data)
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
     loop.run(duration_s=1.0, lockstep=True)
@@ -118,8 +118,8 @@ def test_invalid_sensors_hold_the_last_command(default_data):
     assert loop.stats.invalid_cycles == 1 and np.array_equal(loop.controller.C, C)
 
 
-def test_lockstep_refused_for_backends_that_cannot(default_data):
-    config = make_config(default_data)
+def test_lockstep_refused_for_backends_that_cannot(direct_data):
+    config = make_config(direct_data)
     backend = create_backend(config)
     backend.supports_lockstep = False
     with pytest.raises(RuntimeError, match="lockstep"):

@@ -140,8 +140,8 @@ def test_the_shoulder_dislocates_when_every_tendon_is_slack(neutral):
     assert arm.ground_truth().shoulder_displacement_m[2] < -0.02  # the head dropped out of the socket
 
 
-def test_sim_backend_normalises_and_maps_set_points(default_data):
-    config = make_config(default_data)
+def test_sim_backend_normalises_and_maps_set_points(direct_data):
+    config = make_config(direct_data)
     backend = create_backend(config)
     m = backend.read()
     assert np.allclose(m.x, 0.0, atol=0.02) and np.allclose(m.l, 0.0, atol=1e-3)  # neutral posture
@@ -151,5 +151,5 @@ def test_sim_backend_normalises_and_maps_set_points(default_data):
         backend.advance(0.01)
     m = backend.read()
     assert np.allclose(m.l, -1.0, atol=1e-3) and np.all(m.l >= -1.0)  # fully in, never further
-    cal = backend.calibration
-    assert np.all(backend.arm.data.act >= cal.length_min_m[backend._to_config] - 1e-9)
+    motor_from_zero = backend.arm.data.act - backend.setup.home_m
+    assert np.all(motor_from_zero >= backend.calibration.length_min_m[backend._to_config] - 1e-9)

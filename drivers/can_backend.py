@@ -1,0 +1,376 @@
+"""The CAN backend: the muscle boards over any python-can bus (SocketCAN on the robot).
+
+Per cycle ``read()`` drains the receive queue without waiting, decodes every frame through the DBC and
+keeps the latest status per muscle; ``write()`` sends the host heartbeat (Sync) and one set-point frame
+per board. Nothing arriving is trusted blindly: unknown IDs, wrong lengths and out-of-range values are
+counted per reason and logged; sequence gaps are counted; a muscle whose status is older than
+``stale_after_cycles`` reads as invalid (never silently reused). A board that reboots gets its
+configuration again and stays disarmed until the operator calls ``arm()``. Send errors (ENOBUFS) and
+bus errors are counted and reported, never raised into the loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from typing import Callable
+
+import can
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers import protocol as proto
+from drivers.protocol import FrameError, Protocol
+from myod.backend import Backend, BackendEntry, Command, Measurement
+from myod.calibration import Calibration
+from myod.config import Config, ConfigError
+
+log = logging.getLogger(__name__)
+
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit (linux/can/error.h)
+MAX_FRAMES_PER_READ = 2000  # bounds read() even on a flooded bus
+
+
+class DriverOptions(BaseModel):
+    """How the driver treats the boards; shared by the hardware and the embedded-simulator backends."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    host_timeout_ms: int = Field(default=100, ge=10, le=10000,
+                                 description="boards hold at pretension when host frames stop this long")
+    stale_after_cycles: int = Field(default=3, ge=1, description="a muscle's status older than this is invalid")
+    bringup_timeout_s: float = Field(default=3.0, gt=0, description="how long start-up waits for every board")
+    max_length_excursion: float = Field(default=1.5, gt=1, description="|l| beyond this (normalised) is implausible")
+    can_log: str | None = Field(default=None, description="write all traffic here (python-can writer by "
+                                "extension: .log for cantools, .asc, .blf, .csv)")
+
+
+class CanOptions(DriverOptions):
+    interface: str = Field(default="socketcan", description="python-can interface name")
+    channel: str = Field(default="can0")
+    bitrate: int = Field(default=1_000_000, gt=0)
+    bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments (e.g. host, port)")
+
+
+class RateLimitedLog:
+    """First occurrence of each reason logged at WARNING, then every ``every``-th: a flooded bus
+    must not flood the journal."""
+
+    def __init__(self, every: int = 1000) -> None:
+        self.every = every
+        self.counts: Counter[str] = Counter()
+
+    def __call__(self, reason: str, message: str, *args: object) -> None:
+        self.counts[reason] += 1
+        n = self.counts[reason]
+        if n == 1 or n % self.every == 0:
+            log.warning(message + " (%d so far)", *args, n)
+
+
+def calibration_from_config(config: Config) -> Calibration:
+    missing = [m.name for m in config.muscles if m.calibration is None]
+    if missing:
+        raise ConfigError("\n".join(f"muscles[{config.muscle_names.index(n)}].calibration: required for the CAN "
+                                    f"backend (muscle {n!r})" for n in missing))
+    low = np.array([m.calibration.length_min_m for m in config.muscles])
+    high = np.array([m.calibration.length_max_m for m in config.muscles])
+    spring_max = np.array([m.calibration.spring_max_m for m in config.muscles])
+    beta = config.sensors.beta
+    beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(len(low), float(beta))
+    return Calibration(low, high, spring_max, config.sensors.alpha, beta)
+
+
+class BoardLink:
+    """What the host knows about one board."""
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+        self.state: int | None = None
+        self.latched = 0
+        self.armed_by_operator = False
+        self.waiting_for_rearm = False
+        self.reboots = 0
+        self.last_heartbeat: float | None = None
+
+
+class CanBackend(Backend):
+    def __init__(self, config: Config, bus: can.BusABC | None = None, options: DriverOptions | None = None,
+                 calibration: Calibration | None = None) -> None:
+        self.config = config
+        self.options = options or config.backend_options()
+        self.protocol = Protocol()
+        self.calibration = calibration or calibration_from_config(config)
+        self.bus = bus if bus is not None else self._open_bus(self.options)
+        self.ids = np.array([m.id for m in config.muscles])
+        self.connected = np.array([m.connected for m in config.muscles])
+        n = len(self.ids)
+        self._index_of_id = {int(i): k for k, i in enumerate(self.ids)}
+        self.boards = {b: BoardLink(b) for b in sorted({proto.board_of(int(i)) for i in self.ids})}
+        self._raw = np.zeros((2, n))  # metres: [motor position; spring displacement]
+        self._seq = np.full(n, -1)
+        self._last_cycle = np.full(n, -(10**9))
+        self._cycle = 0
+        self._sync_seq = 0
+        self.counters: Counter[str] = Counter()
+        self.bus_off = False
+        self._warn = RateLimitedLog()
+        self._logger: can.Listener | None = can.Logger(self.options.can_log) if self.options.can_log else None
+        self._time = 0.0
+        self._on_board = {b: np.array([proto.board_of(int(i)) == b for i in self.ids]) for b in self.boards}
+
+    @staticmethod
+    def _open_bus(options: CanOptions) -> can.BusABC:
+        kwargs = dict(options.bus_kwargs)
+        if options.interface not in ("virtual", "socketcand"):
+            kwargs.setdefault("bitrate", options.bitrate)
+        return can.Bus(interface=options.interface, channel=options.channel, **kwargs)
+
+    # -- bring-up ----------------------------------------------------------------------------------
+    def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
+        """Wait for every board's heartbeat, configure them, arm them. Raises if a board stays silent.
+
+        ``pump`` lets time pass while waiting (the embedded simulator advances its boards here).
+        """
+        deadline = time.monotonic() + self.options.bringup_timeout_s
+        while any(b.state is None for b in self.boards.values()):
+            if time.monotonic() > deadline:
+                silent = [b.index for b in self.boards.values() if b.state is None]
+                raise ConnectionError(f"no heartbeat from board(s) {silent} within {self.options.bringup_timeout_s} s")
+            self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=0))
+            pump()
+            self._drain()
+        latched = {b.index: b.latched for b in self.boards.values() if b.latched}
+        if latched:  # starting myod is the operator's explicit request to run again
+            log.warning("boards report faults latched before start-up (%s): clearing them", latched)
+            self.clear_faults()
+        for board in self.boards.values():
+            self.configure(board.index)
+        attempts = 0
+        while any(b.state != proto.ARMED for b in self.boards.values()):
+            if time.monotonic() > deadline:
+                states = {b.index: proto.STATE_NAMES.get(b.state, b.state) for b in self.boards.values()}
+                raise ConnectionError(f"boards did not arm within {self.options.bringup_timeout_s} s: {states}")
+            if attempts % 20 == 0:  # (re-)send ARM to the boards not armed yet; their Ack confirms
+                for board in self.boards.values():
+                    if board.state != proto.ARMED:
+                        self.arm(board.index)
+            attempts += 1
+            self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=0))
+            pump()
+            self._drain()
+
+    def configure(self, board: int) -> None:
+        """Push the volatile configuration: host timeout, status period, pretension per muscle."""
+        send = lambda command, muscle, value: self._send(self.protocol.encode(  # noqa: E731
+            "Command", board, Command=command, Muscle=muscle, Value=int(value)))
+        send(proto.CMD_TIMEOUT, 0, self.options.host_timeout_ms)
+        send(proto.CMD_STATUS_PERIOD, 0, round(self.config.period_s * 1e6))
+        pretension_m = self.calibration.alpha * self.calibration.spring_max_m
+        for k, bus_id in enumerate(self.ids):
+            if proto.board_of(int(bus_id)) == board:
+                value = round(pretension_m[k] * 1e6) if self.connected[k] else -1
+                send(proto.CMD_PRETENSION, proto.slot_of(int(bus_id)), value)
+        for slot in range(proto.SLOTS_PER_BOARD):  # unused motors: hold their position
+            if proto.SLOTS_PER_BOARD * board + slot not in self._index_of_id:
+                send(proto.CMD_PRETENSION, slot, -1)
+
+    def arm(self, board: int | None = None) -> None:
+        """Operator action: let the board(s) follow set points again (after a reboot or a cleared fault)."""
+        for link in self.boards.values():
+            if board is None or link.index == board:
+                self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_ARM, Muscle=0, Value=0))
+                link.armed_by_operator, link.waiting_for_rearm = True, False
+
+    def clear_faults(self, board: int | None = None) -> None:
+        for link in self.boards.values():
+            if board is None or link.index == board:
+                self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_CLEAR_FAULTS, Muscle=0,
+                                                Value=0))
+
+    def estop(self) -> None:
+        self._send(self.protocol.encode("EStop", None, Engage=1))
+
+    # -- the cycle ---------------------------------------------------------------------------------
+    def read(self) -> Measurement:
+        self._cycle += 1
+        self._drain()
+        fresh = (self._cycle - self._last_cycle) <= self.options.stale_after_cycles
+        stale = ~fresh & (self._cycle > self.options.stale_after_cycles)
+        if stale.any():
+            self.counters["stale_cycles"] += 1
+        l, s, x = self.calibration.normalise(self._raw)
+        valid = fresh & (np.abs((self._raw[0] - self.calibration.centre_m) / self.calibration.half_range_m)
+                         <= self.options.max_length_excursion)
+        for link in self.boards.values():
+            if link.state != proto.ARMED:  # held by its board, not following us: not ours to control
+                valid &= ~self._on_board[link.index]
+        return Measurement(self._time, l, s, x, valid)
+
+    def write(self, command: Command) -> None:
+        metres = self.calibration.setpoint_m(command.setpoint)
+        self._sync_seq = (self._sync_seq + 1) % 65536
+        self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=1))
+        for board in self.boards:
+            signals = {f"Setpoint{s}": 0.0 for s in range(proto.SLOTS_PER_BOARD)}
+            for slot in range(proto.SLOTS_PER_BOARD):
+                k = self._index_of_id.get(proto.SLOTS_PER_BOARD * board + slot)
+                if k is not None:
+                    signals[f"Setpoint{slot}"] = round(float(metres[k]) * 1000.0, 2)
+            # In range by construction: set points are clamped to the calibration, which _check keeps
+            # inside the DBC's set-point range.
+            self._send(self.protocol.encode("Setpoints", board, checked=False, Mode=proto.MODE_POSITION, **signals))
+
+    def advance(self, period_s: float) -> None:
+        self._time += period_s
+
+    def health(self) -> dict:
+        return {
+            "counters": dict(self.counters),
+            "bus_off": self.bus_off,
+            "boards": {b.index: {"state": proto.STATE_NAMES.get(b.state, b.state), "latched": b.latched,
+                                 "reboots": b.reboots, "waiting_for_rearm": b.waiting_for_rearm}
+                       for b in self.boards.values()},
+        }
+
+    def close(self) -> None:
+        """Disarm the boards (they hold at pretension, no fault latched), then release the bus."""
+        try:
+            for link in self.boards.values():
+                self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_DISARM, Muscle=0, Value=0))
+        finally:
+            if self._logger is not None:
+                self._logger.stop()
+            self.bus.shutdown()
+
+    # -- frames ------------------------------------------------------------------------------------
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanError as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
+            self.counters["send_errors"] += 1
+            self._warn("send_error", "CAN send failed: %s", exc)
+            return
+        if self._logger is not None:
+            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self.options.channel
+            self._logger.on_message_received(msg)
+
+    def _drain(self) -> None:
+        for _ in range(MAX_FRAMES_PER_READ):
+            try:
+                msg = self.bus.recv(timeout=0)
+            except can.CanError as exc:
+                self.counters["recv_errors"] += 1
+                self._warn("recv_error", "CAN receive failed: %s", exc)
+                return
+            if msg is None:
+                return
+            if self._logger is not None:
+                self._logger.on_message_received(msg)
+            self._handle(msg)
+
+    def _handle(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.counters["error_frames"] += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF and not self.bus_off:
+                self.bus_off = True
+                log.error("CAN bus-off reported by the controller: no frame reaches the boards")
+            return
+        try:
+            frame = self.protocol.decode(msg)
+        except FrameError as exc:
+            self.counters[exc.reason] += 1
+            self._warn(exc.reason, "rejected CAN frame: %s", exc)
+            return
+        handler = getattr(self, f"_on_{frame.kind.lower()}", None)
+        if handler is not None:
+            handler(frame)
+
+    def _on_status(self, frame: proto.Frame) -> None:
+        k = self._index_of_id.get(frame.node)
+        if k is None:
+            self.counters["unknown_muscle"] += 1
+            return
+        seq = int(frame.signals["Sequence"])
+        if self._seq[k] >= 0:
+            gap = (seq - self._seq[k]) % 256
+            if gap == 0:
+                self.counters["sequence_repeat"] += 1
+                return  # the same sample again: never counts as fresh
+            if gap > 1:
+                self.counters["sequence_gap"] += gap - 1
+                self._warn("sequence_gap", "muscle %d: %d status frame(s) lost", frame.node, gap - 1)
+        self._seq[k] = seq
+        self._raw[0, k] = frame.signals["Position"] / 1000.0
+        self._raw[1, k] = max(0.0, frame.signals["Spring"] / 1000.0)
+        self._last_cycle[k] = self._cycle
+        if frame.signals["Faults"]:
+            self.counters["muscle_fault_bits"] += 1
+
+    def _on_heartbeat(self, frame: proto.Frame) -> None:
+        link = self.boards.get(frame.node)
+        if link is None:
+            self.counters["unknown_board"] += 1
+            return
+        state = int(frame.signals["State"])
+        if state == proto.BOOT and link.state is not None:
+            link.reboots += 1
+            link.waiting_for_rearm = True
+            log.error("board %d rebooted: configuration re-sent, waiting for the operator to re-arm", link.index)
+            self.configure(link.index)
+        link.state = proto.UNCONFIGURED if state == proto.BOOT else state
+        link.latched = int(frame.signals["LatchedFaults"])
+        link.last_heartbeat = self._time
+
+    def _on_ack(self, frame: proto.Frame) -> None:
+        link = self.boards.get(frame.node)
+        if link is None:
+            return
+        command, result = int(frame.signals["Command"]), int(frame.signals["Result"])
+        if command == proto.CMD_ARM and result == 0:
+            link.state = proto.ARMED
+        elif result != 0:
+            self.counters["commands_rejected"] += 1
+            log.warning("board %d rejected command %d", link.index, command)
+
+    def _on_fault(self, frame: proto.Frame) -> None:
+        link = self.boards.get(frame.node)
+        code = int(frame.signals["Code"])
+        self.counters[f"board_fault_{code}"] += 1
+        if link is not None:
+            link.state = proto.HOLD
+        log.error("board %s fault %d (muscle %d): holding at pretension until cleared", frame.node, code,
+                  int(frame.signals["Muscle"]))
+
+
+def _check(config: Config) -> None:
+    calibration_from_config(config)
+    _check_ids(config)
+    low, high = Protocol().signal_range("Setpoints", 0, "Setpoint0")
+    bad = [f"muscles[{k}].calibration: length range must lie within the protocol's set-point range "
+           f"[{low / 1000:g}, {high / 1000:g}] m from the encoder zero"
+           for k, m in enumerate(config.muscles)
+           if not (low <= m.calibration.length_min_m * 1000 and m.calibration.length_max_m * 1000 <= high)]
+    if bad:
+        raise ConfigError("\n".join(bad))
+
+
+def _check_ids(config: Config) -> None:
+    n = Protocol().n_muscles
+    bad = [f"muscles[{k}].id: {m.id} is not on the bus (the DBC defines muscle ids 0..{n - 1})"
+           for k, m in enumerate(config.muscles) if m.id >= n]
+    if bad:
+        raise ConfigError("\n".join(bad))
+
+
+def _create(config: Config) -> CanBackend:
+    backend = CanBackend(config)
+    try:
+        backend.start()
+    except BaseException:
+        backend.close()
+        raise
+    return backend
+
+
+ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check)

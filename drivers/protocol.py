@@ -1,0 +1,113 @@
+"""The muscle-board CAN protocol, as defined by ``configs/myoarm.dbc`` (the single source of truth).
+
+Encoding and decoding go through cantools only; nothing else packs bytes. Frames are named
+``<Kind>_<B|M><node>`` in the DBC (``Status_M3``, ``Setpoints_B0``); this module turns them into
+``(kind, node, signals)`` and back, and rejects what the DBC does not allow with a reason the driver
+counts: an unknown ID, a wrong length, a value outside the signal's range.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import cantools
+
+DBC_PATH = Path(__file__).resolve().parent.parent / "configs" / "myoarm.dbc"
+SLOTS_PER_BOARD = 4
+
+# Board states (Heartbeat State) and set-point modes, as in the DBC's value tables.
+BOOT, UNCONFIGURED, READY, ARMED, HOLD, FAULT = range(6)
+STATE_NAMES = {BOOT: "BOOT", UNCONFIGURED: "UNCONFIGURED", READY: "READY", ARMED: "ARMED", HOLD: "HOLD", FAULT: "FAULT"}
+MODE_HOLD, MODE_POSITION, MODE_DISPLACEMENT = 0, 1, 2
+# Board commands (Command Command) and fault codes (Fault Code).
+CMD_TIMEOUT, CMD_PRETENSION, CMD_STATUS_PERIOD, CMD_ARM, CMD_DISARM, CMD_CLEAR_FAULTS, CMD_REBOOT = range(1, 8)
+FAULT_HOST_TIMEOUT, FAULT_ESTOP, FAULT_OVER_TENSION = 1, 2, 3
+LATCHED_HOST_TIMEOUT, LATCHED_ESTOP = 1, 2
+
+
+class FrameError(ValueError):
+    """A frame the protocol does not allow; ``reason`` is a short key the driver counts."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Frame:
+    kind: str
+    node: int | None
+    signals: dict[str, float]
+
+
+_NAME = re.compile(r"^(?P<kind>[A-Za-z]+)(?:_(?P<scope>[BM])(?P<node>\d+))?$")
+
+
+class Protocol:
+    """The DBC, indexed for the hot path: one dict lookup per frame each way."""
+
+    def __init__(self, dbc_path: Path | str = DBC_PATH) -> None:
+        self.db = cantools.database.load_file(str(dbc_path))
+        self._by_id: dict[int, tuple[str, int | None, cantools.database.Message, list]] = {}
+        self._by_kind: dict[tuple[str, int | None], cantools.database.Message] = {}
+        for message in self.db.messages:
+            match = _NAME.match(message.name)
+            if match is None:
+                raise ValueError(f"{dbc_path}: message name {message.name!r} is not <Kind>_<B|M><n>")
+            node = None if match["node"] is None else int(match["node"])
+            limits = [(s.name, s.minimum, s.maximum, abs(s.scale) / 2) for s in message.signals]
+            self._by_id[message.frame_id] = (match["kind"], node, message, limits)
+            self._by_kind[(match["kind"], node)] = message
+        self.n_boards = 1 + max(node for (kind, node) in self._by_kind if kind == "Setpoints")
+        self.n_muscles = 1 + max(node for (kind, node) in self._by_kind if kind == "Status")
+
+    def message(self, kind: str, node: int | None = None) -> cantools.database.Message:
+        try:
+            return self._by_kind[(kind, node)]
+        except KeyError:
+            raise KeyError(f"the DBC has no {kind} frame for node {node}") from None
+
+    def encode(self, kind: str, node: int | None = None, *, checked: bool = True, **signals: float) -> can.Message:
+        """A frame ready to send. Values outside the DBC's ranges raise (cantools' strict mode).
+
+        ``checked=False`` skips that check (2.5x faster): only for the per-cycle frames whose values the
+        caller has already clamped into range (set points, status).
+        """
+        message = self.message(kind, node)
+        return can.Message(arbitration_id=message.frame_id, data=message.encode(signals, strict=checked),
+                           is_extended_id=False)
+
+    def signal_range(self, kind: str, node: int | None, signal: str) -> tuple[float, float]:
+        s = self.message(kind, node).get_signal_by_name(signal)
+        return s.minimum, s.maximum
+
+    def decode(self, msg: can.Message) -> Frame:
+        """Decode and validate a received frame; raise ``FrameError`` for anything not in the DBC."""
+        if msg.is_error_frame:
+            raise FrameError("error_frame", f"id 0x{msg.arbitration_id:x}")
+        if msg.is_extended_id or msg.is_remote_frame:
+            raise FrameError("unknown_id", f"{'extended' if msg.is_extended_id else 'remote'} frame "
+                                           f"0x{msg.arbitration_id:x}")
+        entry = self._by_id.get(msg.arbitration_id)
+        if entry is None:
+            raise FrameError("unknown_id", f"0x{msg.arbitration_id:03x}")
+        kind, node, message, limits = entry
+        if msg.dlc != message.length or len(msg.data) != message.length:
+            raise FrameError("wrong_length", f"{message.name} has {len(msg.data)} bytes, expected {message.length}")
+        signals = message.decode(bytes(msg.data), decode_choices=False)
+        for name, low, high, tolerance in limits:
+            value = signals[name]
+            if (low is not None and value < low - tolerance) or (high is not None and value > high + tolerance):
+                raise FrameError("out_of_range", f"{message.name}.{name} = {value} outside [{low}, {high}]")
+        return Frame(kind, node, signals)
+
+
+def board_of(muscle_id: int) -> int:
+    return muscle_id // SLOTS_PER_BOARD
+
+
+def slot_of(muscle_id: int) -> int:
+    return muscle_id % SLOTS_PER_BOARD

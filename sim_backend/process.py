@@ -1,0 +1,80 @@
+"""``myod sim``: the virtual arm and its boards as a process of their own, reached over a bus.
+
+The boards run in real time on a 1 ms tick (status goes out at the period the host configures). The
+bus is either served over TCP in the socketcand protocol (default, 127.0.0.1:29536; works without any
+kernel CAN support) or a real python-can interface such as SocketCAN on vcan0.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+
+import can
+import numpy as np
+
+from myod.config import Config, ConfigError
+from sim_backend.backend import SimOptions, VirtualArmSetup
+from sim_backend.boards import BoardEmulator
+from sim_backend.socketcand import SocketcandServer
+
+log = logging.getLogger(__name__)
+TICK_S = 0.001
+_channels = itertools.count()
+
+
+class SimProcess:
+    def __init__(self, config: Config, *, listen: tuple[str, int] | None = ("127.0.0.1", 29536),
+                 interface: str | None = None, channel: str | None = None) -> None:
+        if config.backend.name not in ("sim", "sim-can"):
+            raise ConfigError(f"backend.name: myod sim needs a virtual-arm config (sim or sim-can), "
+                              f"got {config.backend.name!r}")
+        options = SimOptions.model_validate({k: v for k, v in config.backend.options.items()
+                                             if k in SimOptions.model_fields})
+        self.setup = VirtualArmSetup(config, options)
+        self.server: SocketcandServer | None = None
+        if interface is not None:
+            self.bus = can.Bus(interface=interface, channel=channel)
+            self.where = f"{interface} {channel}"
+        else:
+            virtual = f"myod-sim-{next(_channels)}"
+            self.bus = can.Bus(interface="virtual", channel=virtual, receive_own_messages=False)
+            self.server = SocketcandServer(virtual, host=listen[0], port=listen[1])
+            host, port = self.server.address[:2]
+            self.where = f"socketcand tcp {host}:{port}, bus can0"
+        bus_ids = [0] * len(self.setup.arm.muscles)
+        for muscle, model_index in zip(config.muscles, self.setup.order):
+            bus_ids[model_index] = muscle.id
+        self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
+        self.tips: list[list[float]] = []
+
+    def run(self, should_stop=lambda: False, duration_s: float | None = None) -> None:
+        """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines."""
+        if self.server is not None:
+            self.server.start()
+        self.emulator.start()
+        start = deadline = time.monotonic()
+        ticks = 0
+        while not should_stop() and (duration_s is None or ticks * TICK_S < duration_s):
+            self.emulator.advance(TICK_S)
+            ticks += 1
+            if ticks % 100 == 0:
+                self.tips.append(self.setup.ground_truth()["tip_position_m"])
+            deadline += TICK_S
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:  # fell far behind (machine stalled): resynchronise, do not burst
+                deadline = time.monotonic()
+        log.info("virtual arm stopped after %.1f s", time.monotonic() - start)
+
+    def tip_motion_std_m(self) -> float | None:
+        if len(self.tips) < 2:
+            return None
+        return float(np.linalg.norm(np.std(np.array(self.tips), axis=0)))
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+        self.bus.shutdown()
