@@ -109,6 +109,7 @@ class CanBackend(Backend):
         self.boards = {b: BoardLink(b) for b in sorted({proto.board_of(int(i)) for i in self.ids})}
         self._raw = np.zeros((2, n))  # metres: [motor position; spring displacement]
         self._seq = np.full(n, -1)
+        self._echo = np.zeros(n, dtype=int)  # the Sync sequence each muscle's latest sample followed
         self._last_cycle = np.full(n, -(10**9))
         self._cycle = 0
         self._sync_seq = 0
@@ -117,6 +118,7 @@ class CanBackend(Backend):
         self._warn = RateLimitedLog()
         self._logger: can.Listener | None = can.Logger(self.options.can_log) if self.options.can_log else None
         self._time = 0.0
+        self._channel_name = getattr(self.options, "channel", "can0")  # as it appears in traffic logs
         self._on_board = {b: np.array([proto.board_of(int(i)) == b for i in self.ids]) for b in self.boards}
 
     @staticmethod
@@ -161,7 +163,8 @@ class CanBackend(Backend):
             self._drain()
 
     def configure(self, board: int) -> None:
-        """Push the volatile configuration: host timeout, status period, pretension per muscle."""
+        """Push the volatile configuration: host timeout, status period, pretension and hold position
+        (the calibration centre, l = 0: the neutral posture) per muscle."""
         send = lambda command, muscle, value: self._send(self.protocol.encode(  # noqa: E731
             "Command", board, Command=command, Muscle=muscle, Value=int(value)))
         send(proto.CMD_TIMEOUT, 0, self.options.host_timeout_ms)
@@ -171,6 +174,7 @@ class CanBackend(Backend):
             if proto.board_of(int(bus_id)) == board:
                 value = round(pretension_m[k] * 1e6) if self.connected[k] else -1
                 send(proto.CMD_PRETENSION, proto.slot_of(int(bus_id)), value)
+                send(proto.CMD_HOLD_POSITION, proto.slot_of(int(bus_id)), round(self.calibration.centre_m[k] * 1e6))
         for slot in range(proto.SLOTS_PER_BOARD):  # unused motors: hold their position
             if proto.SLOTS_PER_BOARD * board + slot not in self._index_of_id:
                 send(proto.CMD_PRETENSION, slot, -1)
@@ -195,10 +199,14 @@ class CanBackend(Backend):
     def read(self) -> Measurement:
         self._cycle += 1
         self._drain()
-        fresh = (self._cycle - self._last_cycle) <= self.options.stale_after_cycles
-        stale = ~fresh & (self._cycle > self.options.stale_after_cycles)
+        # Fresh: arrived recently AND sampled recently (a delayed frame arrives on time but old).
+        limit = self.options.stale_after_cycles
+        age = (self._sync_seq - self._echo) % 256
+        fresh = ((self._cycle - self._last_cycle) <= limit) & (age <= limit)
+        stale = ~fresh & (self._cycle > limit)
         if stale.any():
             self.counters["stale_cycles"] += 1
+            self._warn("stale", "stale status from muscle id(s) %s", self.ids[stale].tolist())
         l, s, x = self.calibration.normalise(self._raw)
         valid = fresh & (np.abs((self._raw[0] - self.calibration.centre_m) / self.calibration.half_range_m)
                          <= self.options.max_length_excursion)
@@ -252,7 +260,7 @@ class CanBackend(Backend):
             self._warn("send_error", "CAN send failed: %s", exc)
             return
         if self._logger is not None:
-            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self.options.channel
+            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self._channel_name
             self._logger.on_message_received(msg)
 
     def _drain(self) -> None:
@@ -301,6 +309,7 @@ class CanBackend(Backend):
                 self.counters["sequence_gap"] += gap - 1
                 self._warn("sequence_gap", "muscle %d: %d status frame(s) lost", frame.node, gap - 1)
         self._seq[k] = seq
+        self._echo[k] = int(frame.signals["SyncEcho"])
         self._raw[0, k] = frame.signals["Position"] / 1000.0
         self._raw[1, k] = max(0.0, frame.signals["Spring"] / 1000.0)
         self._last_cycle[k] = self._cycle

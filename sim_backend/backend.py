@@ -33,6 +33,8 @@ class SimOptions(BaseModel):
     encoder_quantum_m: float = Field(default=1e-5, gt=0)
     spring_quantum_m: float = Field(default=1e-4, gt=0)
     spring_noise_m: float = Field(default=2e-5, ge=0)
+    mechanical_half_range_m: float = Field(default=0.04, gt=0, description="motors' travel either side of the "
+                                           "neutral rest length (boards may use it all to hold tension)")
     initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
 
 
@@ -83,7 +85,8 @@ class VirtualArmSetup:
         self.home_m = self.arm.settle_neutral(pretension_m=pretension)
         model_low, model_high = np.empty(n), np.empty(n)
         model_low[self.order], model_high[self.order] = low, high
-        self.arm.set_motor_range(self.home_m + model_low, self.home_m + model_high)
+        travel = max(options.mechanical_half_range_m, float(np.abs(np.concatenate([low, high])).max()))
+        self.arm.set_motor_range(self.home_m - travel, self.home_m + travel)
         self.arm.place_motors(self.home_m + 0.5 * (model_low + model_high))
         self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
 

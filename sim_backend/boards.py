@@ -3,8 +3,9 @@
 Each board serves up to 4 muscles (muscle id = 4 * board + slot) and behaves as the protocol in
 ``configs/myoarm.dbc`` says: boot-up frame, volatile configuration pushed by the host, status at the
 configured period, housekeeping, heartbeat, and the board-side safety: if host frames stop for longer
-than the configured timeout, or an E-stop arrives, the board holds its tendons at pretension (spring
-displacement control: it takes slack up, never lets go) and latches a fault that only an explicit
+than the configured timeout, or an E-stop arrives, the board holds: each motor goes (speed-limited) to its
+configured hold position (the posture where every tendon is at pretension), shortening further wherever
+that would leave a spring below a third of pretension, so the arm is held and no tendon goes slack; and it latches a fault that only an explicit
 CLEAR_FAULTS lifts. ``faults`` injects the failures tests need: dropped, delayed or corrupted frames,
 silent boards, and ``reboot(board)``.
 """
@@ -51,6 +52,7 @@ class BoardFirmware:
     timeout_s: float = DEFAULT_TIMEOUT_S
     status_period_s: float = DEFAULT_STATUS_PERIOD_S
     pretension_m: list[float | None] = field(default_factory=lambda: [None] * proto.SLOTS_PER_BOARD)
+    hold_position_m: list[float] = field(default_factory=lambda: [0.0] * proto.SLOTS_PER_BOARD)
     mode: int = proto.MODE_HOLD
     setpoint_m: list[float] = field(default_factory=lambda: [0.0] * proto.SLOTS_PER_BOARD)
     enabled: bool = False
@@ -88,6 +90,7 @@ class BoardEmulator:
         for model_index, bus_id in enumerate(bus_ids):
             self.boards[proto.board_of(bus_id)].muscles[proto.slot_of(bus_id)] = model_index
         self._last_host_frame = 0.0
+        self._sync_echo = 0
         self._next_status = 0.0
         self._next_heartbeat = 0.0
         self._raw = arm.read()  # the boards' latest sample; sensors are read once per status period
@@ -136,6 +139,7 @@ class BoardEmulator:
 
     def _on_sync(self, frame: proto.Frame) -> None:
         self._host_seen()
+        self._sync_echo = int(frame.signals["Sequence"]) % 256
         for board in self.boards:
             board.enabled = bool(frame.signals["Enable"])
 
@@ -160,6 +164,8 @@ class BoardEmulator:
             board.timeout_s = value / 1000.0
         elif command == proto.CMD_PRETENSION and slot < proto.SLOTS_PER_BOARD:
             board.pretension_m[slot] = value / 1e6  # < 0: no tendon on this motor, hold its position
+        elif command == proto.CMD_HOLD_POSITION and slot < proto.SLOTS_PER_BOARD:
+            board.hold_position_m[slot] = value / 1e6
         elif command == proto.CMD_STATUS_PERIOD and value > 0:
             board.status_period_s = value / 1e6
         elif command == proto.CMD_ARM:
@@ -208,7 +214,9 @@ class BoardEmulator:
                 elif following and board.mode == proto.MODE_DISPLACEMENT:
                     target[i] = path[i] - board.setpoint_m[slot]
                 elif pretension is not None and pretension >= 0 and board.state != proto.UNCONFIGURED:
-                    target[i] = path[i] - pretension  # hold at pretension: take up slack, never let go
+                    # Hold: the posture (where every tendon is at pretension), and wherever the arm is
+                    # elsewhere never let a spring fall below a third of pretension (take up slack).
+                    target[i] = min(self.home_m[i] + board.hold_position_m[slot], path[i] - pretension / 3)
         return target
 
     def advance(self, duration_s: float) -> None:
@@ -242,10 +250,10 @@ class BoardEmulator:
         raw = self._raw
         # Physical values as Python floats, clamped to the DBC's ranges (numpy scalars are slow in
         # cantools' scaling), so the frames can be encoded unchecked.
-        position = np.clip(np.round((raw.motor_position_m - self.home_m) * 1000.0, 3), -8388.0, 8388.0).tolist()
+        position = np.clip(np.round((raw.motor_position_m - self.home_m) * 1000.0, 3), -524.0, 524.0).tolist()
         spring = np.minimum(np.round(raw.spring_elongation_m * 1000.0, 2), 327.0).tolist()
         speed = (raw.motor_position_m - self._prev_position) * (1000.0 / max(since_s, 1e-6))
-        velocity = np.clip(np.rint(speed), -2048, 2047).astype(int).tolist()
+        velocity = (4 * np.clip(np.rint(speed / 4), -128, 127).astype(int)).tolist()
         self._prev_position = raw.motor_position_m.copy()
         self._status_count += 1
         for board in self.boards:
@@ -255,7 +263,8 @@ class BoardEmulator:
                 board.sequence[slot] = (board.sequence[slot] + 1) % 256
                 msg = self.protocol.encode(
                     "Status", proto.SLOTS_PER_BOARD * board.index + slot, checked=False, Position=position[i],
-                    Spring=spring[i], Velocity=velocity[i], Sequence=board.sequence[slot], Faults=0)
+                    Spring=spring[i], Velocity=velocity[i], Sequence=board.sequence[slot],
+                    SyncEcho=self._sync_echo, Faults=0)
                 self._send(board, msg, status=True)
             if self._status_count % AUX_EVERY == 0:
                 tension = np.abs(self.arm.data.actuator_force)
@@ -289,8 +298,11 @@ class BoardEmulator:
             return can.Message(arbitration_id=msg.arbitration_id, data=msg.data[:5], is_extended_id=False)
         if kind == 1:
             return can.Message(arbitration_id=0x7F0 + int(self._rng.integers(16)), data=msg.data, is_extended_id=False)
+        # A flipped sign bit in the spring field (position taken from the DBC): an impossible tension.
+        spring = self.protocol.message("Status", 0).get_signal_by_name("Spring")
+        bit = spring.start + spring.length - 1
         junk = bytearray(msg.data)
-        junk[3:5] = b"\x00\x80"  # spring displacement -327.68 mm: impossible
+        junk[bit // 8] ^= 1 << (bit % 8)
         return can.Message(arbitration_id=msg.arbitration_id, data=junk, is_extended_id=False)
 
     def _release_delayed(self) -> None:

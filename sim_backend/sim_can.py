@@ -41,7 +41,11 @@ class SimCanBackend(CanBackend):
         self.emulator = BoardEmulator(arm, board_bus, bus_ids, self.setup.home_m, seed=config.seed)
         super().__init__(config, bus=host_bus, options=options, calibration=self.setup.calibration)
         self.emulator.start()
-        self.start(pump=self.emulator.process)
+        try:
+            self.start(pump=self.emulator.process)
+        except BaseException:
+            self.close()
+            raise
         self.emulator.publish_status()  # the first cycle reads the start posture, as ``sim`` does
 
     def advance(self, period_s: float) -> None:

@@ -10,7 +10,7 @@
     humeral_head  0.05 kg; three slide joints under the ball joint. The socket is the upper limit of
                   shoulder_dz (hard, solreflimit 4 ms); below it a weak 300 N/m spring is all that holds
                   the head, so when the tendons go slack the arm's weight pulls the head out of the socket
-                  (dislocation). Lateral slides are stiffer (glenoid rim, 8000 N/m, +-25 mm).
+                  (dislocation). Lateral slides are stiff (glenoid rim, 40000 N/m, +-10 mm).
     upper_arm     0.6 kg, 0.30 m; ball joint "shoulder" (cone limit 110 deg, damping 0.2 N m s/rad).
     forearm       0.4 kg, 0.28 m; hinge "elbow" (flexion towards +x, 0..140 deg, damping 0.05 N m s/rad).
     hand          0.1 kg at the forearm tip; site "tip" is the attachment point for scenario loads.
@@ -59,8 +59,8 @@
 
       <body name="humeral_head">
         <inertial pos="0 0 0" mass="0.05" diaginertia="2e-5 2e-5 2e-5"/>
-        <joint name="shoulder_dx" type="slide" axis="1 0 0" range="-0.025 0.025" stiffness="8000" damping="20"/>
-        <joint name="shoulder_dy" type="slide" axis="0 1 0" range="-0.025 0.025" stiffness="8000" damping="20"/>
+        <joint name="shoulder_dx" type="slide" axis="1 0 0" range="-0.01 0.01" stiffness="40000" damping="60"/>
+        <joint name="shoulder_dy" type="slide" axis="0 1 0" range="-0.01 0.01" stiffness="40000" damping="60"/>
         <joint name="shoulder_dz" type="slide" axis="0 0 1" range="-0.08 0" stiffness="300" damping="10"
                solreflimit="0.004 1"/>
         <geom type="sphere" size="0.03" rgba="0.85 0.85 0.9 1"/>

@@ -1,0 +1,245 @@
+"""The CAN path: the DBC, the driver against the emulated boards, and every fault the emulator injects."""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+
+from conftest import make_config
+from drivers import protocol as proto
+from drivers.protocol import FrameError, Protocol
+from myod.backend import Command, create_backend
+from myod.config import ConfigError
+from myod.loop import ControlLoop
+
+
+# -- the protocol ------------------------------------------------------------------------------------
+def test_function_codes_put_safety_first():
+    p = Protocol()
+    ids = {m.name: m.frame_id for m in p.db.messages}
+    assert ids["EStop"] == 0 and min(ids.values()) == 0  # wins every arbitration
+    assert max(v for k, v in ids.items() if k.startswith("Fault")) < ids["Sync"]
+    assert ids["Sync"] < min(v for k, v in ids.items() if k.startswith("Setpoints"))
+    assert max(v for k, v in ids.items() if k.startswith("Setpoints")) < ids["Status_M0"]
+    assert all(v <= 0x7FF for v in ids.values())  # classic 11-bit identifiers
+    assert p.n_boards == 3 and p.n_muscles == 12
+
+
+def test_round_trip_and_rejections():
+    p = Protocol()
+    msg = p.encode("Status", 5, Position=-3.21, Spring=12.5, Velocity=-40, Sequence=9, SyncEcho=3, Faults=0)
+    frame = p.decode(msg)
+    assert (frame.kind, frame.node) == ("Status", 5)
+    assert frame.signals["Position"] == pytest.approx(-3.21) and frame.signals["Spring"] == pytest.approx(12.5)
+    cases = [
+        (can.Message(arbitration_id=0x7F3, data=b"", is_extended_id=False), "unknown_id"),
+        (can.Message(arbitration_id=0x285, data=bytes(msg.data[:6]), is_extended_id=False), "wrong_length"),
+        (can.Message(arbitration_id=0x285, data=bytes(8), is_extended_id=True), "unknown_id"),
+    ]
+    junk = bytearray(msg.data)
+    junk[2:5] = b"\x00\x00\xf8"  # spring displacement far below zero
+    cases.append((can.Message(arbitration_id=0x285, data=junk, is_extended_id=False), "out_of_range"))
+    for bad, reason in cases:
+        with pytest.raises(FrameError) as info:
+            p.decode(bad)
+        assert info.value.reason == reason
+    with pytest.raises(Exception):
+        p.encode("Setpoints", 0, Mode=1, Setpoint0=500.0, Setpoint1=0, Setpoint2=0, Setpoint3=0)
+
+
+# -- the driver against the emulated boards ----------------------------------------------------------
+@pytest.fixture
+def rig(default_data):
+    """The default config: the CAN driver and the emulated boards on a virtual bus, plus its loop."""
+    config = make_config(default_data)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    yield loop, backend, backend.emulator
+    backend.close()
+
+
+def run(loop, seconds):
+    loop.run(duration_s=seconds, lockstep=True)
+    return loop.backend.health()
+
+
+def test_bring_up_arms_every_board(rig):
+    loop, backend, emulator = rig
+    health = backend.health()
+    assert {b["state"] for b in health["boards"].values()} == {"ARMED"}
+    assert all(b.state == proto.ARMED and b.configured for b in emulator.boards)
+    health = run(loop, 2.0)
+    assert health["counters"] == {} and loop.stats.invalid_cycles == 0
+
+
+def test_lockstep_through_can_is_deterministic(default_data):
+    def trajectory(data):
+        config = make_config(data)
+        backend = create_backend(config)
+        xs = []
+        ControlLoop(config, backend).run(duration_s=3.0, lockstep=True,
+                                         on_cycle=lambda c: xs.append(c.measurement.x.copy()))
+        backend.close()
+        return np.array(xs)
+
+    a, b = trajectory(default_data), trajectory(default_data)
+    assert a.tobytes() == b.tobytes()
+    default_data["seed"] = 5
+    assert not np.array_equal(a, trajectory(default_data))
+
+
+def test_the_arm_moves_through_the_can_path(rig):
+    loop, backend, _ = rig
+    tips = []
+    loop.run(duration_s=20.0, lockstep=True,
+             on_cycle=lambda c: tips.append(backend.ground_truth()["tip_position_m"]) if c.index % 10 == 0 else None)
+    assert np.linalg.norm(np.std(np.array(tips)[100:], axis=0)) > 0.02
+
+
+def test_dropped_frames_are_counted_as_sequence_gaps(rig):
+    loop, backend, emulator = rig
+    emulator.faults.drop_probability = 0.2
+    health = run(loop, 3.0)
+    assert health["counters"]["sequence_gap"] > 300  # ~20 % of 3300 status frames
+    assert loop.stats.steps == 300  # and the loop went on
+
+
+def test_delayed_frames_are_stale_and_never_used(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.faults.delay_periods = 6
+    cycles = []
+    loop.run(duration_s=1.0, lockstep=True, on_cycle=cycles.append)
+    assert backend.health()["counters"]["stale_cycles"] >= 90
+    assert all(c.y is None for c in cycles[10:])  # old samples never reach the controller
+    assert not cycles[-1].measurement.valid.any()
+    emulator.faults.delay_periods = 0
+    run(loop, 0.5)
+    assert loop.step().y is not None  # fresh again: back to control
+
+
+def test_corrupt_frames_are_rejected_counted_and_never_acted_on(rig):
+    loop, backend, emulator = rig
+    emulator.faults.corrupt_probability = 0.3
+    alpha = loop.config.sensors.alpha
+    springs = []
+    loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: springs.append(c.measurement.s))
+    counters = backend.health()["counters"]
+    assert counters["unknown_id"] > 0 and counters["wrong_length"] > 0 and counters["out_of_range"] > 0
+    springs = np.array(springs)
+    assert np.all(np.isfinite(springs)) and springs.min() >= -alpha  # no garbage got through
+
+
+def test_a_silent_board_makes_its_muscles_stale(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.faults.silent_boards = {1}
+    cycle = None
+    for _ in range(10):
+        cycle = loop.step()
+    on_board_1 = np.array([proto.board_of(m.id) == 1 for m in loop.config.muscles])
+    assert not cycle.measurement.valid[on_board_1].any() and cycle.measurement.valid[~on_board_1].all()
+    assert cycle.y is None and backend.health()["counters"]["stale_cycles"] >= 5
+    emulator.faults.silent_boards = set()
+    for _ in range(3):
+        cycle = loop.step()
+    assert cycle.measurement.valid.all() and cycle.y is not None
+
+
+def test_a_rebooted_board_is_reconfigured_and_waits_for_the_operator(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.reboot(2)
+    run(loop, 1.0)
+    board = backend.health()["boards"][2]
+    assert board["reboots"] == 1 and board["waiting_for_rearm"] and board["state"] != "ARMED"
+    assert emulator.boards[2].configured and emulator.boards[2].state == proto.READY  # config re-sent
+    assert not loop.step().measurement.valid[[m.id >= 8 for m in loop.config.muscles]].any()
+    backend.arm(2)  # the operator
+    run(loop, 0.2)
+    assert backend.health()["boards"][2]["state"] == "ARMED" and loop.step().measurement.valid.all()
+
+
+def hold_check(emulator, backend):
+    """Held in a posture near pretension: no tendon below a third of pretension, the mean close to it."""
+    spring = emulator.arm.spring_elongation()
+    pretension = backend.calibration.alpha * backend.calibration.spring_max_m
+    assert np.all(spring >= pretension / 3 - 0.001), spring
+    assert abs(spring.mean() - pretension.mean()) < 0.004, spring
+
+
+def test_host_silence_makes_boards_hold_at_pretension_and_latch(rig):
+    loop, backend, emulator = rig
+    run(loop, 2.0)
+    for _ in range(100):  # the host stops talking; physics goes on
+        emulator.advance(0.01)
+    assert all(b.state == proto.HOLD and b.latched & proto.LATCHED_HOST_TIMEOUT for b in emulator.boards)
+    hold_check(emulator, backend)
+    backend.read()
+    assert backend.health()["counters"]["board_fault_1"] == 3
+    backend.arm()  # not enough: the fault is latched
+    emulator.advance(0.01)
+    backend.read()
+    assert all(b.state == proto.HOLD for b in emulator.boards)
+    assert backend.health()["counters"]["commands_rejected"] == 3
+    backend.clear_faults()
+    backend.arm()
+    run(loop, 0.2)
+    assert all(b.state == proto.ARMED for b in emulator.boards)
+
+
+def test_estop_holds_at_pretension(rig):
+    loop, backend, emulator = rig
+    run(loop, 2.0)
+    backend.estop()
+    run(loop, 1.0)  # the loop keeps sending set points: the boards ignore them
+    assert all(b.state == proto.HOLD and b.latched & proto.LATCHED_ESTOP for b in emulator.boards)
+    hold_check(emulator, backend)
+
+
+def test_send_errors_do_not_stop_the_loop(rig):
+    loop, backend, _ = rig
+    real_send, calls = backend.bus.send, [0]
+
+    def flaky(msg, timeout=None):
+        calls[0] += 1
+        if calls[0] % 3 == 0:
+            raise can.CanOperationError("Transmit buffer full [Error Code 105]")
+        real_send(msg, timeout)
+
+    backend.bus.send = flaky
+    run(loop, 1.0)
+    assert backend.health()["counters"]["send_errors"] > 50 and loop.stats.steps == 100
+
+
+def test_bus_off_and_strangers_are_reported(rig):
+    loop, backend, emulator = rig
+    emulator.bus.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))  # CAN_ERR_BUSOFF
+    emulator.bus.send(can.Message(arbitration_id=0x7E5, data=b"\x01", is_extended_id=False))
+    health = run(loop, 0.1)
+    assert health["bus_off"] and health["counters"]["error_frames"] == 1 and health["counters"]["unknown_id"] == 1
+
+
+def test_can_backend_needs_calibration_and_reachable_boards(default_data, tmp_path, capsys):
+    default_data["backend"] = {"name": "can", "options": {"interface": "virtual", "channel": "nobody-here",
+                                                          "bringup_timeout_s": 0.3}}
+    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: required for the CAN backend"):
+        make_config(default_data)
+    for muscle in default_data["muscles"]:
+        muscle["calibration"] = {"length_min_m": -0.012, "length_max_m": 0.012, "spring_max_m": 0.05}
+    config = make_config(default_data)
+    with pytest.raises(ConnectionError, match=r"no heartbeat from board\(s\) \[0, 1, 2\]"):
+        create_backend(config)
+    default_data["muscles"][0]["calibration"]["length_max_m"] = 0.5
+    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: length range must lie within"):
+        make_config(default_data)
+
+
+def test_set_points_never_leave_the_calibrated_range(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    backend.write(Command(np.full(11, 9.0)))
+    emulator.advance(0.01)
+    for board in emulator.boards:
+        assert all(abs(s) <= 0.012 + 1e-5 for s in board.setpoint_m)

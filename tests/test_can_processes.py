@@ -1,0 +1,109 @@
+"""The CAN path across processes and files: traffic logs decoded by cantools, myod sim + myod run over
+TCP (socketcand), and SocketCAN on vcan where the kernel has it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+import yaml
+
+from conftest import REPO
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+DBC = str(REPO / "configs" / "myoarm.dbc")
+
+
+def test_can_log_is_decoded_by_cantools_with_the_dbc(tmp_path):
+    log = tmp_path / "run.log"
+    proc = subprocess.run(MYOD + ["run", "--duration", "1", "--lockstep", "--can-log", str(log)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", DBC], stdin=log.open(),
+                             capture_output=True, text=True, timeout=120)
+    assert decoded.returncode == 0, decoded.stderr
+    out = decoded.stdout
+    for name in ("Status_M0(", "Status_M10(", "Setpoints_B2(", "Sync(", "Heartbeat_B1(", "Command_B0("):
+        assert name in out, name
+    assert out.count("Status_M3(") >= 100  # one per cycle
+    assert "Unknown" not in out
+
+
+def test_can_log_in_asc_and_blf(tmp_path):
+    for suffix in (".asc", ".blf"):
+        path = tmp_path / f"run{suffix}"
+        proc = subprocess.run(MYOD + ["run", "--duration", "0.5", "--lockstep", "--can-log", str(path)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        ids = {msg.arbitration_id for msg in can.LogReader(str(path))}
+        assert {0x100, 0x200, 0x280} <= ids
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def summary_of(stdout: str) -> dict[str, str]:
+    lines = stdout.split("summary:", 1)[1].strip().splitlines()
+    return dict(line.split(None, 1) for line in lines)
+
+
+def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    daemon_config = tmp_path / "daemon.yaml"
+    daemon_config.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--listen", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # wait until it listens
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "12"],
+                             capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, run.stderr
+        figures = summary_of(run.stdout)
+        assert figures["steps"] == "1200" and float(figures["motion_amplitude_x"]) > 0.1
+        assert "'ARMED'" in figures["backend"] and "stale" not in figures["backend"]
+        sim.send_signal(signal.SIGTERM)
+        out, err = sim.communicate(timeout=30)
+    finally:
+        sim.kill()
+    assert sim.returncode == 0, err
+    assert float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
+
+
+def has_vcan() -> bool:
+    return hasattr(socket, "AF_CAN") and Path("/sys/class/net/vcan0").exists()
+
+
+@pytest.mark.skipif(not has_vcan(), reason="needs SocketCAN with vcan0 (tools/setup-vcan); this kernel has none")
+def test_daemon_and_simulator_over_vcan(tmp_path):
+    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config["backend"]["options"].update(interface="socketcan", channel="vcan0", bus_kwargs={})
+    daemon_config = tmp_path / "daemon.yaml"
+    daemon_config.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--interface", "socketcan", "--channel", "vcan0"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)
+        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "5"],
+                             capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, run.stderr
+        assert float(summary_of(run.stdout)["motion_amplitude_x"]) > 0.05
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=30)
