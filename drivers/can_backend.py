@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
+from collections import Counter, deque
 from typing import Callable
 
 import can
@@ -118,6 +118,9 @@ class CanBackend(Backend):
         self._warn = RateLimitedLog()
         self._logger: can.Listener | None = can.Logger(self.options.can_log) if self.options.can_log else None
         self._time = 0.0
+        # Reaction time: newest status frame of this cycle received -> last set point sent (seconds).
+        self.reaction_times: deque[float] = deque(maxlen=10_000)
+        self._newest_status = 0.0
         self._channel_name = getattr(self.options, "channel", "can0")  # as it appears in traffic logs
         self._on_board = {b: np.array([proto.board_of(int(i)) == b for i in self.ids]) for b in self.boards}
 
@@ -228,12 +231,18 @@ class CanBackend(Backend):
             # In range by construction: set points are clamped to the calibration, which _check keeps
             # inside the DBC's set-point range.
             self._send(self.protocol.encode("Setpoints", board, checked=False, Mode=proto.MODE_POSITION, **signals))
+        if self._newest_status:
+            self.reaction_times.append(time.time() - self._newest_status)
+            self._newest_status = 0.0
 
     def advance(self, period_s: float) -> None:
         self._time += period_s
 
     def health(self) -> dict:
+        reaction = np.array(self.reaction_times) * 1e3
         return {
+            "reaction_ms_p50_p99": [round(float(np.percentile(reaction, q)), 3) for q in (50, 99)]
+            if len(reaction) else None,
             "counters": dict(self.counters),
             "bus_off": self.bus_off,
             "boards": {b.index: {"state": proto.STATE_NAMES.get(b.state, b.state), "latched": b.latched,
@@ -313,6 +322,7 @@ class CanBackend(Backend):
         self._raw[0, k] = frame.signals["Position"] / 1000.0
         self._raw[1, k] = max(0.0, frame.signals["Spring"] / 1000.0)
         self._last_cycle[k] = self._cycle
+        self._newest_status = max(self._newest_status, frame.timestamp)
         if frame.signals["Faults"]:
             self.counters["muscle_fault_bits"] += 1
 

@@ -28,6 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--lockstep", action="store_true",
                      help="simulation only: advance exactly one period per cycle, as fast as possible")
     run.add_argument("--seed", type=int, help="override the config's seed")
+    run.add_argument("--backend", metavar="NAME",
+                     help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
@@ -57,6 +59,8 @@ def _run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.seed is not None:
         config = config.model_copy(update={"seed": args.seed})
+    if args.backend is not None:
+        config = _with_backend_name(config, args.backend)
     if args.can_log:
         if "can_log" not in backend_entry(config.backend.name).options.model_fields:
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
@@ -112,6 +116,15 @@ def _run(args: argparse.Namespace) -> int:
         figures["backend"] = health
     _print_summary(figures)
     return 0
+
+
+def _with_backend_name(config, name: str):
+    """The config with another backend, validated again (its options must suit the new backend)."""
+    from myod.config import parse_config
+
+    data = config.model_dump()
+    data["backend"]["name"] = name
+    return parse_config(data, "--backend")
 
 
 def _print_summary(figures: dict) -> None:

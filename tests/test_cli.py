@@ -47,3 +47,13 @@ def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
     assert err.count("rate=") >= 1 and "kappa=0.4" in err  # one status line per second, not a live table
     assert f"stopped by {sig.name}" in err and "Traceback" not in err
     assert int(summary_of(out)["steps"]) > 50
+
+
+def test_backend_override_runs_the_direct_simulator_and_rejects_unknown_names():
+    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--duration", "2", "--lockstep"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "backend" not in summary_of(proc.stdout)  # no CAN driver health: the arm was called directly
+    proc = subprocess.run(MYOD + ["run", "--backend", "nope", "--duration", "1", "--lockstep"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "backend.name: unknown backend 'nope'" in proc.stderr

@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""Measure what the README promises: DEP step time and the virtual arm's lockstep real-time factor.
+"""Measure what the README promises: DEP step time, lockstep real-time factors, the CAN path.
 
     python tools/bench.py [--quick]
 
-Targets (issue 2): DEP step <= 20 us at n = 11; lockstep >= 50x real time. Timings are best-of-N
-medians on whatever machine runs this; they are printed, never asserted (shared machines are noisy).
+Targets: DEP step <= 20 us at n = 11; lockstep (``sim``) >= 50x real time; CAN reaction time (newest
+status frame received -> last set-point frame sent, over the virtual bus) p99 <= 1 ms; 200 Hz with 11
+muscles at <= 45 % load on classic CAN. Timings are printed, never asserted (shared machines are noisy).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import time
 
 import numpy as np
 
+from drivers.protocol import Protocol, bus_load
 from myod.backend import create_backend
 from myod.config import load_config
 from myod.dep import DEP
@@ -34,22 +36,50 @@ def dep_step_us(n: int, steps: int, repeats: int) -> float:
     return min(best)
 
 
-def lockstep_rtf(seconds: float, repeats: int) -> tuple[float, float]:
-    """(real-time factor of the whole loop, of the physics alone) for the default config."""
-    config = load_config()
+def with_backend(config, name: str, **changes):
+    backend = config.backend.model_copy(update={"name": name})
+    return config.model_copy(update={"backend": backend, **changes})
+
+
+def lockstep_rtf(config, seconds: float, repeats: int) -> float:
     factors = []
     for _ in range(repeats):
-        loop = ControlLoop(config, create_backend(config))
+        backend = create_backend(config)
+        loop = ControlLoop(config, backend)
         start = time.perf_counter()
         loop.run(duration_s=seconds, lockstep=True)
         factors.append(seconds / (time.perf_counter() - start))
-    backend = create_backend(config)
+        backend.close()
+    return statistics.median(factors)
+
+
+def physics_rtf(config, seconds: float) -> float:
     import mujoco
 
+    backend = create_backend(with_backend(config, "sim"))
     start = time.perf_counter()
     mujoco.mj_step(backend.arm.model, backend.arm.data, int(seconds * 1000))
-    physics = seconds / (time.perf_counter() - start)
-    return statistics.median(factors), physics
+    return seconds / (time.perf_counter() - start)
+
+
+def can_path(config, rate_hz: float, seconds: float) -> tuple[float, float, float]:
+    """(reaction p50 ms, p99 ms, frames per simulated second) through the driver and emulated boards."""
+    config = with_backend(config, "sim-can", rate_hz=rate_hz)
+    backend = create_backend(config)
+    frames_before = backend.emulator.frames_received
+    sent = [0]
+    real_send = backend.emulator.bus.send
+
+    def counting_send(msg, timeout=None):
+        sent[0] += 1
+        real_send(msg, timeout)
+
+    backend.emulator.bus.send = counting_send
+    ControlLoop(config, backend).run(duration_s=seconds, lockstep=True)
+    reaction = np.array(backend.reaction_times) * 1e3
+    frames = (backend.emulator.frames_received - frames_before + sent[0]) / seconds
+    backend.close()
+    return float(np.percentile(reaction, 50)), float(np.percentile(reaction, 99)), frames
 
 
 def main() -> None:
@@ -61,10 +91,23 @@ def main() -> None:
     for n in (11, 32, 128):
         target = "   target <= 20 us" if n == 11 else ""
         print(f"  n = {n:3d}: {dep_step_us(n, steps, repeats):7.1f} us{target}")
-    rtf, physics = lockstep_rtf(seconds, 3 if not args.quick else 1)
-    print(f"lockstep, default config, {seconds:g} s simulated")
-    print(f"  whole loop:   {rtf:6.1f}x real time   target >= 50x")
-    print(f"  physics only: {physics:6.1f}x real time   (MuJoCo at 1 kHz, no Python per step)")
+    config = load_config()
+    repeats = 1 if args.quick else 3
+    print(f"lockstep, default config, {seconds:g} s simulated (median of {repeats})")
+    print(f"  sim (in process):       {lockstep_rtf(with_backend(config, 'sim'), seconds, repeats):6.1f}x real time"
+          "   target >= 50x")
+    print(f"  sim-can (through CAN):  {lockstep_rtf(config, seconds / 4, repeats):6.1f}x real time")
+    print(f"  physics only:           {physics_rtf(config, seconds):6.1f}x real time   (MuJoCo 1 kHz, no Python)")
+    protocol = Protocol()
+    ids = [m.id for m in config.muscles]
+    print(f"CAN, {len(ids)} muscles, virtual bus: reaction = newest status in -> last set point out"
+          "   target p99 <= 1 ms")
+    for rate in (100, 200, 500):
+        p50, p99, frames = can_path(config, rate, 2.0 if args.quick else 10.0)
+        load = bus_load(protocol, ids, rate)
+        print(f"  {rate:3d} Hz: reaction p50 {p50:5.2f} ms  p99 {p99:5.2f} ms   {frames:6.0f} frames/s measured,"
+              f" {load['frames_per_s']:6.0f} computed, worst-case load {100 * load['load']:5.1f} % of 1 Mbit/s"
+              + ("   target <= 45 %" if rate == 200 else ""))
 
 
 if __name__ == "__main__":
