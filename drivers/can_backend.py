@@ -73,12 +73,10 @@ def calibration_from_config(config: Config) -> Calibration:
     if missing:
         raise ConfigError("\n".join(f"muscles[{config.muscle_names.index(n)}].calibration: required for the CAN "
                                     f"backend (muscle {n!r})" for n in missing))
-    low = np.array([m.calibration.length_min_m for m in config.muscles])
-    high = np.array([m.calibration.length_max_m for m in config.muscles])
-    spring_max = np.array([m.calibration.spring_max_m for m in config.muscles])
-    beta = config.sensors.beta
-    beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(len(low), float(beta))
-    return Calibration(low, high, spring_max, config.sensors.alpha, beta)
+    return Calibration.build([m.calibration.length_min_m for m in config.muscles],
+                             [m.calibration.length_max_m for m in config.muscles],
+                             [m.calibration.spring_max_m for m in config.muscles],
+                             config.sensors.alpha, config.sensors.beta)
 
 
 class BoardLink:

@@ -28,6 +28,15 @@ class Calibration:
     alpha: float
     beta: np.ndarray
 
+    @classmethod
+    def build(cls, length_min_m, length_max_m, spring_max_m, alpha: float, beta: float | str) -> "Calibration":
+        """From per-muscle ranges and the config's ``sensors`` (``beta: auto`` = full scale / half range,
+        so x tracks the muscle path length)."""
+        low, high = np.asarray(length_min_m, float), np.asarray(length_max_m, float)
+        spring_max = np.asarray(spring_max_m, float)
+        beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(len(low), float(beta))
+        return cls(low, high, spring_max, alpha, beta)
+
     def __post_init__(self) -> None:
         # Derived once, as (2, n) arrays over [length row, spring row]: the conversion runs every cycle
         # and numpy's per-call cost, not arithmetic, is what it costs.

@@ -77,9 +77,8 @@ class VirtualArmSetup:
             if muscle.calibration is not None:
                 low[k], high[k] = muscle.calibration.length_min_m, muscle.calibration.length_max_m
                 spring_max[k] = muscle.calibration.spring_max_m
-        alpha, beta = config.sensors.alpha, config.sensors.beta
-        beta = spring_max / (0.5 * (high - low)) if beta == "auto" else np.full(n, float(beta))
-        self.calibration = Calibration(low, high, spring_max, alpha, beta)
+        alpha = config.sensors.alpha
+        self.calibration = Calibration.build(low, high, spring_max, alpha, config.sensors.beta)
         pretension = np.empty(n)
         pretension[self.order] = alpha * spring_max
         self.home_m = self.arm.settle_neutral(pretension_m=pretension)
