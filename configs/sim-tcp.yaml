@@ -22,8 +22,9 @@ sensors:
   alpha: 0.3
 
 # The virtual boards report motor positions from an encoder zero at the neutral posture:
-# +-12 mm around it is l = +-1, as in configs/sim.yaml. On the robot these come from calibration.
+# +-12 mm around it is l = +-1 (+-30 mm for the two-joint muscle), as in configs/sim.yaml. On the robot these come from calibration.
 x-calibration: &cal {length_min_m: -0.012, length_max_m: 0.012, spring_max_m: 0.05}
+x-two-joint: &cal2 {length_min_m: -0.03, length_max_m: 0.03, spring_max_m: 0.05}
 muscles:
   - {name: shoulder_front,     id: 0,  calibration: *cal}
   - {name: shoulder_front_lat, id: 1,  calibration: *cal}
@@ -35,4 +36,4 @@ muscles:
   - {name: shoulder_front_med, id: 7,  calibration: *cal}
   - {name: biceps,             id: 8,  calibration: *cal}
   - {name: triceps,            id: 9,  calibration: *cal}
-  - {name: biarticular,        id: 10, calibration: *cal}
+  - {name: biarticular,        id: 10, calibration: *cal2}

@@ -7,7 +7,8 @@ seed: 0               # seeds the virtual arm's start pose and sensor noise
 backend:
   name: sim-can
   options:
-    motor_half_range_m: 0.012  # l = +-1 is the neutral rest length +-12 mm
+    motor_half_range_m: 0.012  # l = +-1 is the neutral rest length +-12 mm ...
+    two_joint_half_range_m: 0.03  # ... and +-30 mm for the biarticular muscle
     spring_max_m: 0.05         # spring full scale 50 mm (100 N at 2000 N/m)
     speed_limit_m_s: 0.2       # motor speed limit
     initial_tilt_deg: 2.0      # random (seeded) start tilt of the shoulder

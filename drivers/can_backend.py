@@ -188,10 +188,24 @@ class CanBackend(Backend):
                 link.armed_by_operator, link.waiting_for_rearm = True, False
 
     def clear_faults(self, board: int | None = None) -> None:
+        """Clear the boards' latched faults and re-arm them (operator action)."""
         for link in self.boards.values():
             if board is None or link.index == board:
                 self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_CLEAR_FAULTS, Muscle=0,
                                                 Value=0))
+        self.arm(board)
+
+    def faults(self) -> list[str]:
+        found = ["CAN bus-off: no frame reaches the boards"] if self.bus_off else []
+        for link in self.boards.values():
+            if link.waiting_for_rearm:
+                found.append(f"board {link.index} rebooted: re-configured, waiting for the operator to re-arm")
+            elif link.state != proto.ARMED:
+                latched = ", ".join(name for bit, name in ((1, "HOST_TIMEOUT"), (2, "ESTOP"), (4, "OVER_TENSION"),
+                                                           (8, "SENSOR"), (16, "MOTOR_DRIVER")) if link.latched & bit)
+                found.append(f"board {link.index} {proto.STATE_NAMES.get(link.state, link.state)}"
+                             + (f" (latched {latched})" if latched else ""))
+        return found
 
     def estop(self) -> None:
         self._send(self.protocol.encode("EStop", None, Engage=1))
@@ -345,7 +359,7 @@ class CanBackend(Backend):
             return
         command, result = int(frame.signals["Command"]), int(frame.signals["Result"])
         if command == proto.CMD_ARM and result == 0:
-            link.state = proto.ARMED
+            link.state, link.latched = proto.ARMED, 0
         elif result != 0:
             self.counters["commands_rejected"] += 1
             log.warning("board %d rejected command %d", link.index, command)

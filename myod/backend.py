@@ -62,6 +62,17 @@ class Backend(ABC):
         """What only a simulator knows (pose, shoulder displacement); None on hardware."""
         return None
 
+    def faults(self) -> list[str]:
+        """Conditions that must stop the controller, as sentences naming board or muscle (cheap: called
+        every cycle). Empty when all is well."""
+        return []
+
+    def estop(self) -> None:
+        """Tell the robot itself to hold (boards: E-stop frame). The loop holds its set points anyway."""
+
+    def clear_faults(self) -> None:
+        """Operator cleared the faults: clear what the robot latched and let it follow set points again."""
+
     def health(self) -> dict:
         """Counters and flags worth reporting (rejected frames, board states); empty if none."""
         return {}

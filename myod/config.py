@@ -86,6 +86,23 @@ class Sensors(_Section):
         return value
 
 
+class SafetyConfig(_Section):
+    """Thresholds of the tension watchdog and the trips to SAFE_HOLD (README: Safety)."""
+
+    enabled: bool = Field(default=True, description="false: no reflexes, no trips (tests only!)")
+    slack_tension_fraction: float = Field(default=0.25, gt=0, lt=1,
+                                          description="a tendon is slack below this fraction of pretension")
+    slack_debounce_s: float = Field(default=0.03, ge=0, description="slack this long starts the reflex")
+    slack_fault_s: float = Field(default=1.0, gt=0, description="slack this long trips SAFE_HOLD")
+    slack_muscles_fault: int = Field(default=3, ge=1, description="this many slack at once trips SAFE_HOLD")
+    over_tension_s: float = Field(default=0.8, description="s above this blocks further shortening")
+    reflex_rate_per_s: float = Field(default=4.0, gt=0, description="how fast the reflex takes up (l units/s)")
+    setpoint_rate_per_s: float = Field(default=20.0, gt=0, description="set-point rate limit (l units/s)")
+    invalid_cycles_fault: int = Field(default=10, ge=1, description="consecutive cycles with invalid sensors")
+    overruns_fault: int = Field(default=20, ge=1, description="overruns within one second")
+    hold_ramp_s: float = Field(default=1.0, gt=0, description="ramp to the safe posture")
+
+
 class BackendConfig(_Section):
     name: str = "sim"
     options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
@@ -98,6 +115,7 @@ class Config(_Section):
     backend: BackendConfig = BackendConfig()
     dep: DEPConfig = DEPConfig()
     sensors: Sensors = Sensors()
+    safety: SafetyConfig = SafetyConfig()
     muscles: list[Muscle] = Field(min_length=1)
 
     @model_validator(mode="after")

@@ -8,7 +8,10 @@ fast as the CPU allows; with the same seed a run reproduces bit for bit.
 
 from __future__ import annotations
 
+import logging
 import time
+from collections import deque
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -17,6 +20,9 @@ import numpy as np
 from myod.backend import Backend, Command, Measurement
 from myod.config import Config
 from myod.dep import DEP
+from myod.events import Event, EventLog
+from myod.numeric import clip
+from myod.supervisor import CommandRejected, Supervisor
 from myod.watchdog import Watchdog
 
 
@@ -72,38 +78,131 @@ class Cycle:
 
 
 class ControlLoop:
+    """read -> (RUNNING: DEP) -> watchdog -> write, with the supervisor deciding what the set points aim at."""
+
     def __init__(self, config: Config, backend: Backend, controller: DEP | None = None) -> None:
         self.config = config
         self.backend = backend
         self.controller = controller or make_controller(config)
         self.connected = np.array([m.connected for m in config.muscles])
         self._connected_idx = np.flatnonzero(self.connected)
-        self.watchdog = Watchdog(self.connected)
+        self.events = EventLog()
+        self.watchdog = Watchdog(config, self.events)
+        self.supervisor = Supervisor(self.events, trips_enabled=config.safety.enabled)
         self.period_s = config.period_s
         self.stats = LoopStats()
         self._slack_level = -config.sensors.alpha
+        self._hold_step = self.period_s / config.safety.hold_ramp_s
+        self._invalid_run = 0
+        self._overruns: deque[float] = deque()
+        self._backend_faults: list[str] = []
+        self._requests: deque[tuple[str, Future]] = deque()
+        self._in_cycle = False
 
+    # -- operator commands -------------------------------------------------------------------------
+    def submit(self, action: str) -> Future:
+        """From any thread: carried out at the start of the next cycle; the future holds the reply
+        (a message) or raises CommandRejected."""
+        future: Future = Future()
+        self._requests.append((action, future))
+        return future
+
+    def command(self, action: str) -> str:
+        """From the loop's own thread (or while it is not running): carried out now."""
+        return self._carry_out(action)
+
+    def _carry_out(self, action: str) -> str:
+        now = self.stats.robot_time_s
+        reply = self.supervisor.command(action, now)  # raises CommandRejected, changing nothing
+        if action == "estop":
+            self.backend.estop()
+        elif action == "clear_fault":
+            self.backend.clear_faults()
+            self._invalid_run = 0
+        elif action == "reset":
+            self.controller.reset()
+            self.events.add(Event(now, "reset", "controller reset: C = 0"))
+            reply = "controller reset: C = 0"
+        return reply
+
+    def _serve_requests(self) -> None:
+        while self._requests:
+            action, future = self._requests.popleft()
+            try:
+                future.set_result(self._carry_out(action))
+            except CommandRejected as exc:
+                future.set_exception(exc)
+
+    # -- the cycle ---------------------------------------------------------------------------------
     def step(self) -> Cycle:
-        """One control cycle. Invalid or non-finite sensors: hold the last set points, skip learning."""
+        """One control cycle. Invalid or non-finite sensors: no learning, set points held."""
+        self._serve_requests()
         measurement = self.backend.read()
+        now = measurement.time
+        self.supervisor.start(now)
+        self._check_backend(now)
         x = measurement.x[self._connected_idx]
         y = None
-        if measurement.valid.all():
+        valid = bool(measurement.valid[self._connected_idx].all())
+        if valid and self.supervisor.controlling:
             try:
                 y = self.controller.step(x)  # rejects non-finite x, changing nothing
             except ValueError:
-                pass
-        if y is None:
-            self.stats.invalid_cycles += 1
-            command = self.watchdog.hold()
+                valid = False
+        if valid:
+            self._invalid_run = 0
         else:
-            command = self.watchdog.filter(y)
+            self._invalid(measurement, now)
+        command, trips = self.watchdog.filter(self._target(y), measurement)
+        for reason in trips:
+            self.supervisor.trip(reason, now)
         self.backend.write(command)
         self.backend.advance(self.period_s)
         any_slack = bool((measurement.s[self._connected_idx] <= self._slack_level).any())
         self.stats.add(measurement.x, any_slack)
         self.stats.robot_time_s = measurement.time
         return Cycle(self.stats.steps - 1, measurement, y, command)
+
+    def _target(self, y: np.ndarray | None) -> np.ndarray:
+        """What the set points should aim at this cycle, by state."""
+        last = self.watchdog.last
+        if y is not None:
+            last[self._connected_idx] = y
+        elif self.supervisor.holding:  # ramp to the safe posture, l = 0
+            last -= clip(last, -self._hold_step, self._hold_step)
+        return last
+
+    def _invalid(self, measurement: Measurement, now: float) -> None:
+        self.stats.invalid_cycles += 1
+        self._invalid_run += 1
+        limit = self.config.safety.invalid_cycles_fault
+        if self._invalid_run in (limit, 10 * limit):
+            bad = ~measurement.valid | ~np.isfinite(measurement.x)
+            names = [n for n, b, c in zip(self.config.muscle_names, bad, self.connected) if b and c]
+            reason = f"no valid sensor data from {', '.join(names) or 'the robot'} for {self._invalid_run} cycles"
+            if self._invalid_run == limit:
+                self.supervisor.trip(reason, now)
+            else:
+                self.supervisor.fail(reason, now)
+
+    def _check_backend(self, now: float) -> None:
+        faults = self.backend.faults()
+        if faults != self._backend_faults:
+            for fault in faults:
+                if fault not in self._backend_faults:
+                    self.events.add(Event(now, "backend", fault, level=logging.ERROR))
+            self._backend_faults = faults
+            if faults:
+                self.supervisor.trip("; ".join(faults), now)
+
+    def _overrun(self) -> None:
+        self.stats.overruns += 1
+        now = time.monotonic()
+        self._overruns.append(now)
+        while self._overruns and self._overruns[0] < now - 1.0:
+            self._overruns.popleft()
+        if len(self._overruns) == self.config.safety.overruns_fault:
+            self.supervisor.trip(f"{len(self._overruns)} loop overruns within 1 s", self.stats.robot_time_s)
 
     def run(
         self,
@@ -129,9 +228,15 @@ class ControlLoop:
                 deadline += self.period_s
                 now = time.monotonic()
                 if now > deadline:
-                    self.stats.overruns += 1
+                    self._overrun()
                     missed = int((now - deadline) / self.period_s) + 1
                     deadline += missed * self.period_s
                 time.sleep(max(0.0, deadline - time.monotonic()))
-        self.stats.wall_s = time.monotonic() - start
+        self.stats.wall_s += time.monotonic() - start
         return self.stats
+
+    def shutdown(self, *, lockstep: bool = False, on_cycle: Callable[[Cycle], None] | None = None) -> None:
+        """Stop the way a tendon robot must: ramp to the safe posture (tendons at pretension), then
+        return; closing the backend then tells the boards to hold."""
+        self.supervisor.shutdown(self.stats.robot_time_s)
+        self.run(duration_s=self.config.safety.hold_ramp_s + 0.2, lockstep=lockstep, on_cycle=on_cycle)

@@ -1,39 +1,105 @@
-"""The only path from controller output to a command.
+"""The tension watchdog: the only path from a desired set point to a command.
 
-For now it enforces what must hold whatever the controller does: set points inside the calibrated
-range, finite, disconnected muscles held at their centre. The tension watchdog and the safety state
-machine grow here.
+Every cycle, after the controller and before anything goes out, per muscle:
+
+- the set point is finite, rate limited (``setpoint_rate_per_s``) and clamped to [-1, 1] (the
+  calibrated range); disconnected muscles stay at 0;
+- slack: a tendon whose tension is below ``slack_tension_fraction`` of pretension for longer than
+  ``slack_debounce_s`` gets the tension reflex: its set point is shortened at ``reflex_rate_per_s``,
+  overriding the controller, until the tension is back above twice that fraction;
+- over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further;
+- trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once.
+
+Pure numpy on the measurement; nothing here blocks or allocates much.
 """
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
-from myod.backend import Command
+from myod.backend import Command, Measurement
+from myod.config import Config
+from myod.events import Event, EventLog
 from myod.numeric import clip
 
 
 class Watchdog:
-    def __init__(self, connected: np.ndarray) -> None:
-        self.connected = np.asarray(connected, dtype=bool)
-        self._connected_idx = np.flatnonzero(self.connected)
-        self._last = np.zeros(len(self.connected))
+    def __init__(self, config: Config, events: EventLog | None = None) -> None:
+        safety, alpha = config.safety, config.sensors.alpha
+        self.enabled = safety.enabled
+        self.events = events or EventLog()
+        self.names = config.muscle_names
+        self.connected = np.array([m.connected for m in config.muscles])
+        self.dt = config.period_s
+        self.safety = safety
+        n = len(self.names)
+        # s = -alpha is zero tension, s = 0 pretension: tension fraction f = (s + alpha) / alpha.
+        self.slack_level = alpha * (safety.slack_tension_fraction - 1.0)
+        self.release_level = alpha * (min(1.0, 2 * safety.slack_tension_fraction) - 1.0)
+        self._max_step = safety.setpoint_rate_per_s * self.dt
+        self._reflex_step = safety.reflex_rate_per_s * self.dt
+        self._last = np.zeros(n)
+        self.slack_time = np.zeros(n)
+        self.reflex = np.zeros(n, dtype=bool)
+        self.over_tension = np.zeros(n, dtype=bool)
+        self.reflex_count = 0
+        self.slack_cycles = 0  # cycles in which any connected tendon was slack (tension zero or below threshold)
 
-    def hold(self) -> Command:
-        """Repeat the last safe set points (used when there is no valid controller output)."""
-        return Command(self._last.copy())
+    @property
+    def last(self) -> np.ndarray:
+        """The set points most recently sent."""
+        return self._last.copy()
 
-    def filter(self, y: np.ndarray) -> Command:
-        """Controller output for the connected muscles -> set points for all muscles.
-
-        Disconnected muscles stay at 0 (their centre); a non-finite value keeps that muscle's last set point.
-        """
-        setpoint = self._last.copy()
-        if np.isfinite(y).all():
-            setpoint[self._connected_idx] = y
+    def filter(self, target: np.ndarray, measurement: Measurement) -> tuple[Command, list[str]]:
+        """Desired set points (all muscles) -> the command to send, and trip reasons (possibly none)."""
+        last = self._last
+        ok = np.isfinite(target)
+        desired = np.where(ok, target, last)
+        trips: list[str] = []
+        if self.enabled:
+            setpoint = last + clip(desired - last, -self._max_step, self._max_step)
+            trips = self._tension(setpoint, measurement)
         else:
-            ok = np.isfinite(y)
-            setpoint[self._connected_idx[ok]] = y[ok]
+            setpoint = desired
+        setpoint[~self.connected] = 0.0
         clip(setpoint, -1.0, 1.0, out=setpoint)
         self._last = setpoint
-        return Command(setpoint.copy())
+        return Command(setpoint.copy()), trips
+
+    def _tension(self, setpoint: np.ndarray, m: Measurement) -> list[str]:
+        s, watched = m.s, m.valid & self.connected
+        slack = watched & (s < self.slack_level)
+        self.slack_cycles += bool(slack.any())
+        self.slack_time = np.where(slack, self.slack_time + self.dt, np.where(watched, 0.0, self.slack_time))
+        start = ~self.reflex & (self.slack_time > self.safety.slack_debounce_s)
+        stop = self.reflex & watched & (s > self.release_level)
+        for i in np.flatnonzero(start):
+            self.reflex_count += 1
+            self._event(m, "reflex", f"{self.names[i]} slack (s = {s[i]:+.3f}): taking up the tendon", i,
+                        logging.WARNING)
+        for i in np.flatnonzero(stop):
+            self._event(m, "reflex_end", f"{self.names[i]} taut again (s = {s[i]:+.3f})", i)
+        self.reflex = (self.reflex | start) & ~stop
+        if self.reflex.any():  # shorten, whatever the controller wanted
+            setpoint[self.reflex] = np.minimum(setpoint[self.reflex], self._last[self.reflex] - self._reflex_step)
+        over = watched & (s > self.safety.over_tension_s)
+        for i in np.flatnonzero(over & ~self.over_tension):
+            self._event(m, "over_tension", f"{self.names[i]} over-tension (s = {s[i]:+.3f}): no further shortening",
+                        i, logging.WARNING)
+        self.over_tension = over
+        if over.any():
+            setpoint[over] = np.maximum(setpoint[over], self._last[over])
+        trips = []
+        persistent = np.flatnonzero(self.slack_time >= self.safety.slack_fault_s)
+        if len(persistent):
+            trips.append(f"{', '.join(self.names[i] for i in persistent)} slack for "
+                         f"{self.safety.slack_fault_s:g} s despite the reflex")
+        if slack.sum() >= self.safety.slack_muscles_fault:
+            trips.append(f"{int(slack.sum())} tendons slack at once: "
+                         f"{', '.join(self.names[i] for i in np.flatnonzero(slack))}")
+        return trips
+
+    def _event(self, m: Measurement, kind: str, message: str, i: int, level: int = logging.INFO) -> None:
+        self.events.add(Event(m.time, kind, message, muscle=self.names[i], level=level))

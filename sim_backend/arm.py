@@ -7,6 +7,7 @@ config: the backends (``sim_backend.backend`` in process, the emulated CAN board
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,7 +16,13 @@ import numpy as np
 
 from myod.numeric import clip
 
+log = logging.getLogger(__name__)
+
 MODEL_PATH = Path(__file__).with_name("models") / "myoarm.xml"
+# The humeral head counts as dislocated when it is this far from the socket. At rest, with the tendons at
+# pretension, it sits within about 1.5 mm; with every shoulder tendon slack the arm's weight pulls it
+# some 35 mm out.
+DISLOCATION_M = 0.010
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,8 @@ class GroundTruth:
     shoulder_displacement_m: np.ndarray
     tip_position_m: np.ndarray
     joint_speed_rad_s: float = field(default=0.0)
+    dislocated: bool = False
+    dislocations: int = 0
 
 
 class VirtualArm:
@@ -111,6 +120,9 @@ class VirtualArm:
         self._low = self.model.actuator_ctrlrange[:, 0].copy()
         self._high = self.model.actuator_ctrlrange[:, 1].copy()
         self._target = np.zeros(self.model.nu)
+        self._head_adr = np.array([self._joint[n].qposadr[0] for n in ("shoulder_dx", "shoulder_dy", "shoulder_dz")])
+        self.dislocations = 0
+        self.dislocated = False
         self.reset(seed)
 
     # -- state -------------------------------------------------------------------------------------
@@ -162,6 +174,17 @@ class VirtualArm:
         ctrl = self.data.ctrl
         ctrl += clip(self._target - ctrl, -max_move, max_move)
         mujoco.mj_step(self.model, self.data, nstep)
+        self._check_dislocation()
+
+    def _check_dislocation(self) -> None:
+        """Count each time the humeral head leaves its socket by more than DISLOCATION_M."""
+        head = self.data.qpos[self._head_adr]
+        out = float(head @ head) > DISLOCATION_M**2
+        if out and not self.dislocated:
+            self.dislocations += 1
+            log.warning("shoulder dislocated: humeral head %.1f mm from the socket (t = %.2f s)",
+                        1000 * float(np.sqrt(head @ head)), self.time)
+        self.dislocated = out
 
     # -- measurements ------------------------------------------------------------------------------
     @property
@@ -215,7 +238,31 @@ class VirtualArm:
             shoulder_displacement_m=disp,
             tip_position_m=d.sensordata[self._tip_sensor : self._tip_sensor + 3].copy(),
             joint_speed_rad_s=float(np.linalg.norm(d.qvel[3:])),
+            dislocated=self.dislocated,
+            dislocations=self.dislocations,
         )
+
+    def joints_spanned(self) -> list[set[str]]:
+        """Per muscle, which of shoulder and elbow its length depends on (moment arm != 0 at rest)."""
+        m = self.model
+        d = mujoco.MjData(m)
+        d.qpos[:] = self.data.qpos
+        d.qpos[m.joint("elbow").qposadr[0]] += 0.5  # off the elbow's limit
+        mujoco.mj_forward(m, d)
+        base = d.ten_length[: m.nu].copy()
+        spans: list[set[str]] = [set() for _ in range(m.nu)]
+        for joint, ndof in (("shoulder", 3), ("elbow", 1)):
+            for k in range(ndof):
+                qvel = np.zeros(m.nv)
+                qvel[m.joint(joint).dofadr[0] + k] = 0.05
+                qpos = d.qpos.copy()
+                mujoco.mj_integratePos(m, qpos, qvel, 1.0)
+                probe = mujoco.MjData(m)
+                probe.qpos[:] = qpos
+                mujoco.mj_forward(m, probe)
+                for i in np.flatnonzero(np.abs(probe.ten_length[: m.nu] - base) > 1e-4):
+                    spans[i].add(joint)
+        return spans
 
     # -- calibration -------------------------------------------------------------------------------
     def settle_neutral(self, pretension_m: float | np.ndarray, settle_s: float = 3.0, rounds: int = 4) -> np.ndarray:
@@ -234,6 +281,7 @@ class VirtualArm:
             self.advance(settle_s)
             rest = self.tendon_lengths() - pretension_m
         self.set_motor_range(saved[:, 0], saved[:, 1])
+        self.dislocations, self.dislocated = 0, False  # settling is not part of a run
         self.data.qvel[:] = 0.0
         self.data.time = 0.0
         mujoco.mj_forward(self.model, self.data)

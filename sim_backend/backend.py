@@ -28,6 +28,8 @@ class SimOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     motor_half_range_m: float = Field(default=0.012, gt=0, description="default calibration: l = +-1 is +-this")
+    two_joint_half_range_m: float = Field(default=0.03, gt=0, description="the same for muscles spanning "
+                                          "shoulder and elbow, whose path lengths change more")
     spring_max_m: float = Field(default=0.05, gt=0, description="default calibration: spring full scale")
     speed_limit_m_s: float = Field(default=0.2, gt=0)
     encoder_quantum_m: float = Field(default=1e-5, gt=0)
@@ -71,7 +73,10 @@ class VirtualArmSetup:
         # Config order may differ from model order: order[k] is the model index of config muscle k.
         self.order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
         n = len(self.order)
-        low, high = np.full(n, -options.motor_half_range_m), np.full(n, options.motor_half_range_m)
+        spans = self.arm.joints_spanned()
+        half = np.array([options.two_joint_half_range_m if len(spans[i]) > 1 else options.motor_half_range_m
+                         for i in self.order])
+        low, high = -half, half.copy()
         spring_max = np.full(n, options.spring_max_m)
         for k, muscle in enumerate(config.muscles):
             if muscle.calibration is not None:
@@ -98,6 +103,8 @@ class VirtualArmSetup:
             "elbow_deg": truth.elbow_deg,
             "shoulder_displacement_m": truth.shoulder_displacement_m.tolist(),
             "tip_position_m": truth.tip_position_m.tolist(),
+            "dislocated": truth.dislocated,
+            "dislocations": truth.dislocations,
         }
 
 

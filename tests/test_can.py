@@ -114,9 +114,13 @@ def test_delayed_frames_are_stale_and_never_used(rig):
     assert backend.health()["counters"]["stale_cycles"] >= 90
     assert all(c.y is None for c in cycles[10:])  # old samples never reach the controller
     assert not cycles[-1].measurement.valid.any()
+    assert loop.supervisor.state.value in ("SAFE_HOLD", "FAULT") and "no valid sensor data" in loop.supervisor.reason
     emulator.faults.delay_periods = 0
     run(loop, 0.5)
-    assert loop.step().y is not None  # fresh again: back to control
+    assert loop.step().y is None  # fresh again, but holding until the operator says otherwise
+    loop.command("clear_fault")
+    loop.command("resume")
+    assert loop.step().y is not None
 
 
 def test_corrupt_frames_are_rejected_counted_and_never_acted_on(rig):
@@ -241,5 +245,8 @@ def test_set_points_never_leave_the_calibrated_range(rig):
     run(loop, 0.5)
     backend.write(Command(np.full(11, 9.0)))
     emulator.advance(0.01)
+    half_range = {m.id: h for m, h in zip(loop.config.muscles, backend.calibration.half_range_m)}
     for board in emulator.boards:
-        assert all(abs(s) <= 0.012 + 1e-5 for s in board.setpoint_m)
+        for slot, setpoint in enumerate(board.setpoint_m):
+            limit = half_range.get(proto.SLOTS_PER_BOARD * board.index + slot, 0.0)
+            assert abs(setpoint) <= limit + 1e-5

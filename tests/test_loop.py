@@ -112,7 +112,7 @@ def test_invalid_sensors_hold_the_last_command(direct_data):
         return m
 
     backend.read = broken
-    last = loop.watchdog.hold().setpoint
+    last = loop.watchdog.last
     cycle = loop.step()
     assert cycle.y is None and np.array_equal(cycle.command.setpoint, last)
     assert loop.stats.invalid_cycles == 1 and np.array_equal(loop.controller.C, C)

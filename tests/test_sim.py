@@ -28,32 +28,10 @@ def arm_at(neutral, half_range=0.012, **kwargs) -> VirtualArm:
     return arm
 
 
-def joints_spanned(arm: VirtualArm, muscle: str) -> set[str]:
-    """Which of shoulder / elbow a muscle's length depends on: move each joint a little and look."""
-    m, d = arm.model, arm.data
-    i = m.tendon(muscle).id
-    spans = set()
-    for joint in ("shoulder", "elbow"):
-        j = m.joint(joint)
-        for k in range(3 if joint == "shoulder" else 1):
-            mujoco.mj_forward(m, d)
-            before = d.ten_length[i]
-            qvel = np.zeros(m.nv)
-            qvel[j.dofadr[0] + k] = 0.05
-            qpos = d.qpos.copy()
-            mujoco.mj_integratePos(m, d.qpos, qvel, 1.0)
-            mujoco.mj_forward(m, d)
-            if abs(d.ten_length[i] - before) > 1e-4:
-                spans.add(joint)
-            d.qpos[:] = qpos
-    return spans
-
-
 def test_anatomy_eight_shoulder_two_elbow_one_across_both():
     arm = VirtualArm()
     assert len(arm.muscles) == 11 and arm.timestep == 0.001
-    arm.data.qpos[arm.model.joint("elbow").qposadr[0]] = 0.5
-    spans = {name: joints_spanned(arm, name) for name in arm.muscles}
+    spans = dict(zip(arm.muscles, arm.joints_spanned()))
     assert [n for n, s in spans.items() if s == {"shoulder"}] == SHOULDER
     assert sorted(n for n, s in spans.items() if s == {"elbow"}) == ["biceps", "triceps"]
     assert [n for n, s in spans.items() if s == {"shoulder", "elbow"}] == ["biarticular"]
@@ -125,6 +103,7 @@ def test_ground_truth_and_a_load_at_the_tip(neutral):
     for arm in (plain, loaded):
         arm.advance(2.0)
     truth, truth_loaded = plain.ground_truth(), loaded.ground_truth()
+    assert truth.dislocations == 0 and not truth.dislocated
     assert truth.tip_position_m.shape == (3,) and truth.shoulder_displacement_m.shape == (3,)
     assert 0 <= truth.shoulder_elevation_deg < 60 and 0 <= truth.elbow_deg <= 140
     assert "tip/weight" in [loaded.model.body(i).name for i in range(loaded.model.nbody)]
@@ -137,7 +116,9 @@ def test_the_shoulder_dislocates_when_every_tendon_is_slack(neutral):
     arm.command(neutral + 0.06)
     arm.advance(1.5)
     assert np.all(arm.spring_elongation()[:8] == 0.0)  # every shoulder tendon slack
-    assert arm.ground_truth().shoulder_displacement_m[2] < -0.02  # the head dropped out of the socket
+    truth = arm.ground_truth()
+    assert truth.shoulder_displacement_m[2] < -0.02  # the head dropped out of the socket
+    assert truth.dislocated and truth.dislocations == 1
 
 
 def test_sim_backend_normalises_and_maps_set_points(direct_data):
