@@ -97,17 +97,22 @@ def _run(args: argparse.Namespace) -> int:
 
         log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
                  " (lockstep)" if args.lockstep else "")
+        def run_and_stop() -> None:
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
+                     on_cycle=observe)
+            if stop.set:
+                log.info("stopping (%s): ramping to the safe posture", stop.signal_name)
+            loop.shutdown(lockstep=args.lockstep, on_cycle=observe)  # a second signal does not cut it short
+
         if interactive:
             with Live(status_table(tracker.snapshot(), config.robot, config.backend.name),
                       console=console, refresh_per_second=4) as live:
-                loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
-                         on_cycle=observe)
+                run_and_stop()
         else:
             live = None
-            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
-                     on_cycle=observe)
+            run_and_stop()
     finally:
-        backend.close()
+        backend.close()  # boards: disarm, hold the posture
     if stop.set:
         log.info("stopped by %s", stop.signal_name)
     figures = summary(loop, tracker)
@@ -154,8 +159,12 @@ def _sim(args: argparse.Namespace) -> int:
         process.run(should_stop=lambda: stop.set, duration_s=args.duration)
     finally:
         process.close()
+    from drivers.protocol import STATE_NAMES
+
     _print_summary({"tip_motion_std_m": process.tip_motion_std_m(),
-                    "boards": {b.index: {"state": b.state, "latched": b.latched} for b in process.emulator.boards}})
+                    "dislocations": process.setup.arm.dislocations,
+                    "boards": {b.index: {"state": STATE_NAMES[b.state], "latched": b.latched}
+                               for b in process.emulator.boards}})
     return 0
 
 

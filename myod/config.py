@@ -93,7 +93,7 @@ class SafetyConfig(_Section):
     slack_tension_fraction: float = Field(default=0.25, gt=0, lt=1,
                                           description="a tendon is slack below this fraction of pretension")
     slack_debounce_s: float = Field(default=0.03, ge=0, description="slack this long starts the reflex")
-    slack_fault_s: float = Field(default=1.0, gt=0, description="slack this long trips SAFE_HOLD")
+    slack_fault_s: float = Field(default=3.0, gt=0, description="slack this long trips SAFE_HOLD")
     slack_muscles_fault: int = Field(default=3, ge=1, description="this many slack at once trips SAFE_HOLD")
     over_tension_s: float = Field(default=0.8, description="s above this blocks further shortening")
     reflex_rate_per_s: float = Field(default=4.0, gt=0, description="how fast the reflex takes up (l units/s)")

@@ -26,6 +26,9 @@ from myod.supervisor import CommandRejected, Supervisor
 from myod.watchdog import Watchdog
 
 
+CLEAR_GRACE_CYCLES = 50  # after clear_fault, backend faults have this long to resolve
+
+
 def make_controller(config: Config) -> DEP:
     n = sum(m.connected for m in config.muscles)
     d = config.dep
@@ -97,7 +100,7 @@ class ControlLoop:
         self._overruns: deque[float] = deque()
         self._backend_faults: list[str] = []
         self._requests: deque[tuple[str, Future]] = deque()
-        self._in_cycle = False
+        self._grace_until = 0
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
@@ -119,6 +122,7 @@ class ControlLoop:
         elif action == "clear_fault":
             self.backend.clear_faults()
             self._invalid_run = 0
+            self._grace_until = self.stats.steps + CLEAR_GRACE_CYCLES
         elif action == "reset":
             self.controller.reset()
             self.events.add(Event(now, "reset", "controller reset: C = 0"))
@@ -177,23 +181,23 @@ class ControlLoop:
         self._invalid_run += 1
         limit = self.config.safety.invalid_cycles_fault
         if self._invalid_run in (limit, 10 * limit):
-            bad = ~measurement.valid | ~np.isfinite(measurement.x)
-            names = [n for n, b, c in zip(self.config.muscle_names, bad, self.connected) if b and c]
-            reason = f"no valid sensor data from {', '.join(names) or 'the robot'} for {self._invalid_run} cycles"
+            bad = (~measurement.valid | ~np.isfinite(measurement.x))[self._connected_idx]
+            names = [self.config.muscle_names[i] for i, b in zip(self._connected_idx, bad) if b]
             if self._invalid_run == limit:
-                self.supervisor.trip(reason, now)
-            else:
-                self.supervisor.fail(reason, now)
+                self.supervisor.trip(f"no valid sensor data from {', '.join(names)} for {limit} cycles", now)
+            elif bad.all():  # nothing at all from the robot, for long
+                self.supervisor.fail(f"no valid sensor data from any muscle for {self._invalid_run} cycles", now)
 
     def _check_backend(self, now: float) -> None:
+        """Backend faults trip SAFE_HOLD; after clear_fault they get a short grace to resolve
+        (re-arming boards takes a few frames), then trip again if they persist."""
         faults = self.backend.faults()
-        if faults != self._backend_faults:
-            for fault in faults:
-                if fault not in self._backend_faults:
-                    self.events.add(Event(now, "backend", fault, level=logging.ERROR))
-            self._backend_faults = faults
-            if faults:
-                self.supervisor.trip("; ".join(faults), now)
+        for fault in faults:
+            if fault not in self._backend_faults:
+                self.events.add(Event(now, "backend", fault, level=logging.ERROR))
+        self._backend_faults = faults
+        if faults and self.stats.steps >= self._grace_until:
+            self.supervisor.trip("; ".join(faults), now)
 
     def _overrun(self) -> None:
         self.stats.overruns += 1

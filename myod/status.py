@@ -29,6 +29,10 @@ class Snapshot:
     spring_min: float
     spring_max: float
     slack_fraction: float
+    state: str
+    reason: str
+    reflexes: int
+    dislocations: int | None
 
 
 class StatusTracker:
@@ -44,6 +48,7 @@ class StatusTracker:
         self._y_abs = 0.0
         self._s = np.zeros(len(loop.connected))
         self._tips: list[list[float]] = []
+        self.dislocations: int | None = None
 
     def __call__(self, cycle: Cycle) -> None:
         self._window_steps += 1
@@ -54,6 +59,7 @@ class StatusTracker:
             truth = self.backend.ground_truth()
             if truth is not None:
                 self._tips.append(truth["tip_position_m"])
+                self.dislocations = truth["dislocations"]
         now = time.monotonic()
         if now - self._window_start >= 1.0:
             self._rate = self._window_steps / (now - self._window_start)
@@ -65,7 +71,9 @@ class StatusTracker:
         return Snapshot(
             robot_time_s=stats.robot_time_s, rate_hz=self._rate, steps=stats.steps, overruns=stats.overruns,
             invalid_cycles=stats.invalid_cycles, kappa=dep.kappa, tau=dep.tau, mean_abs_y=self._y_abs,
-            spring_min=float(s.min()), spring_max=float(s.max()), slack_fraction=stats.slack_fraction)
+            spring_min=float(s.min()), spring_max=float(s.max()), slack_fraction=stats.slack_fraction,
+            state=self.loop.supervisor.state.value, reason=self.loop.supervisor.reason,
+            reflexes=self.loop.watchdog.reflex_count, dislocations=self.dislocations)
 
     @property
     def tip_std_m(self) -> float | None:
@@ -79,26 +87,32 @@ def status_table(snap: Snapshot, robot: str, backend: str) -> Table:
     table = Table(title=f"myod: {robot} ({backend})", title_justify="left", show_header=False, box=None)
     table.add_column(style="bold cyan")
     table.add_column()
+    colour = {"RUNNING": "green", "PAUSED": "yellow"}.get(snap.state, "bold red")
+    table.add_row("state", f"[{colour}]{snap.state}[/{colour}]  {snap.reason}")
     table.add_row("time", f"{snap.robot_time_s:9.2f} s   {snap.steps} steps")
     table.add_row("rate", f"{snap.rate_hz:7.1f} Hz   overruns {snap.overruns}   invalid {snap.invalid_cycles}")
     table.add_row("kappa / tau", f"{snap.kappa:.3g} / {snap.tau:.3g}")
     table.add_row("mean |y|", f"{snap.mean_abs_y:.3f}")
     table.add_row("spring s", f"{snap.spring_min:+.3f} .. {snap.spring_max:+.3f}   slack {100 * snap.slack_fraction:.1f} %")
+    dislocations = "" if snap.dislocations is None else f"   dislocations {snap.dislocations}"
+    table.add_row("safety", f"reflexes {snap.reflexes}{dislocations}")
     table.add_row("", "[dim]Ctrl-C stops[/dim]")
     return table
 
 
 def status_line(snap: Snapshot) -> str:
-    return (f"t={snap.robot_time_s:.2f}s rate={snap.rate_hz:.1f}Hz overruns={snap.overruns} "
+    dislocations = "" if snap.dislocations is None else f" dislocations={snap.dislocations}"
+    return (f"state={snap.state} t={snap.robot_time_s:.2f}s rate={snap.rate_hz:.1f}Hz overruns={snap.overruns} "
             f"invalid={snap.invalid_cycles} kappa={snap.kappa:.3g} tau={snap.tau:.3g} "
             f"mean_abs_y={snap.mean_abs_y:.3f} spring={snap.spring_min:+.3f}..{snap.spring_max:+.3f} "
-            f"slack={100 * snap.slack_fraction:.1f}%")
+            f"slack={100 * snap.slack_fraction:.1f}% reflexes={snap.reflexes}{dislocations}")
 
 
 def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, float | int | None]:
     """End-of-run figures (printed by ``myod run``; also handy in tests)."""
-    stats = loop.stats
+    stats, truth = loop.stats, loop.backend.ground_truth()
     return {
+        "state": f"{loop.supervisor.state.value} ({loop.supervisor.reason})",
         "steps": stats.steps,
         "control_time_s": round(stats.steps * loop.period_s, 6),
         "wall_time_s": round(stats.wall_s, 3),
@@ -108,4 +122,8 @@ def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, float | int 
         "motion_amplitude_x": round(stats.motion_amplitude, 4),
         "tip_motion_std_m": None if tracker.tip_std_m is None else round(tracker.tip_std_m, 4),
         "slack_fraction": round(stats.slack_fraction, 4),
+        "watchdog_slack_time_s": round(loop.watchdog.slack_cycles * loop.period_s, 2),
+        "reflexes": loop.watchdog.reflex_count,
+        "dislocations": None if truth is None else truth["dislocations"],
+        "events": dict(loop.events.counts),
     }

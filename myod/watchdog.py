@@ -7,6 +7,8 @@ Every cycle, after the controller and before anything goes out, per muscle:
 - slack: a tendon whose tension is below ``slack_tension_fraction`` of pretension for longer than
   ``slack_debounce_s`` gets the tension reflex: its set point is shortened at ``reflex_rate_per_s``,
   overriding the controller, until the tension is back above twice that fraction;
+- low tension: a tendon below twice that fraction of pretension may not be paid out further (so no
+  command makes a tendon slack in the first place);
 - over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further;
 - trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once.
 
@@ -44,6 +46,7 @@ class Watchdog:
         self.slack_time = np.zeros(n)
         self.reflex = np.zeros(n, dtype=bool)
         self.over_tension = np.zeros(n, dtype=bool)
+        self.low_tension = np.zeros(n, dtype=bool)
         self.reflex_count = 0
         self.slack_cycles = 0  # cycles in which any connected tendon was slack (tension zero or below threshold)
 
@@ -82,8 +85,17 @@ class Watchdog:
         for i in np.flatnonzero(stop):
             self._event(m, "reflex_end", f"{self.names[i]} taut again (s = {s[i]:+.3f})", i)
         self.reflex = (self.reflex | start) & ~stop
+        # Relative to where the motor is (l), not where it was told to go: it lags its set point.
+        here = np.minimum(self._last, m.l)
+        low = watched & (s < self.release_level)
+        for i in np.flatnonzero(low & ~self.low_tension):
+            self._event(m, "release_blocked", f"{self.names[i]} losing tension (s = {s[i]:+.3f}): not paid out "
+                        "further", i)
+        self.low_tension = low
+        if low.any():  # never pay out a tendon that is already losing its tension
+            setpoint[low] = np.minimum(setpoint[low], here[low])
         if self.reflex.any():  # shorten, whatever the controller wanted
-            setpoint[self.reflex] = np.minimum(setpoint[self.reflex], self._last[self.reflex] - self._reflex_step)
+            setpoint[self.reflex] = np.minimum(setpoint[self.reflex], here[self.reflex] - self._reflex_step)
         over = watched & (s > self.safety.over_tension_s)
         for i in np.flatnonzero(over & ~self.over_tension):
             self._event(m, "over_tension", f"{self.names[i]} over-tension (s = {s[i]:+.3f}): no further shortening",

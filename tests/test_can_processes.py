@@ -76,7 +76,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr
         figures = summary_of(run.stdout)
-        assert figures["steps"] == "1200" and float(figures["motion_amplitude_x"]) > 0.1
+        assert figures["steps"] == "1320" and float(figures["motion_amplitude_x"]) > 0.1  # 12 s + shutdown ramp
         assert "'ARMED'" in figures["backend"] and "stale" not in figures["backend"]
         sim.send_signal(signal.SIGTERM)
         out, err = sim.communicate(timeout=30)
@@ -84,6 +84,41 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         sim.kill()
     assert sim.returncode == 0, err
     assert float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
+
+
+def test_killed_daemon_leaves_the_arm_held_by_its_boards(tmp_path):
+    """SIGKILL: no shutdown ramp, no goodbye frame. The boards' host timeout must catch it."""
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    daemon_config = tmp_path / "daemon.yaml"
+    daemon_config.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--listen", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    daemon = None
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        time.sleep(6.0)  # start-up and a few seconds of motion
+        assert daemon.poll() is None, daemon.stderr.read()
+        daemon.kill()
+        daemon.communicate(timeout=30)
+        time.sleep(3.0)  # the arm, unattended
+        sim.send_signal(signal.SIGTERM)
+        out, err = sim.communicate(timeout=30)
+    finally:
+        sim.kill()
+        if daemon is not None:
+            daemon.kill()
+    figures = summary_of(out)
+    assert figures["dislocations"] == "0", err
+    assert figures["boards"].count("'HOLD'") == 3 and figures["boards"].count("'latched': 1") == 3  # HOST_TIMEOUT
 
 
 def has_vcan() -> bool:

@@ -22,7 +22,9 @@ def test_lockstep_run_prints_a_summary():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     figures = summary_of(proc.stdout)
-    assert figures["steps"] == "2000" and float(figures["control_time_s"]) == 20.0
+    # 20 s of control, then the shutdown ramp to the safe posture (hold_ramp_s + 0.2 s)
+    assert figures["steps"] == "2120" and float(figures["control_time_s"]) == 21.2
+    assert figures["state"] == "SAFE_HOLD (shutdown)" and figures["dislocations"] == "0"
     assert float(figures["real_time_factor"]) > 1.0  # much faster than real time
     assert float(figures["tip_motion_std_m"]) > 0.02  # the arm moved
     assert 0.0 <= float(figures["slack_fraction"]) <= 1.0
@@ -46,7 +48,10 @@ def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
     assert proc.returncode == 0, err
     assert err.count("rate=") >= 1 and "kappa=0.4" in err  # one status line per second, not a live table
     assert f"stopped by {sig.name}" in err and "Traceback" not in err
-    assert int(summary_of(out)["steps"]) > 50
+    assert "ramping to the safe posture" in err
+    figures = summary_of(out)
+    assert int(figures["steps"]) > 50 and figures["state"] == "SAFE_HOLD (shutdown)"
+    assert figures["dislocations"] == "0"
 
 
 def test_backend_override_runs_the_direct_simulator_and_rejects_unknown_names():
