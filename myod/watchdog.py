@@ -40,6 +40,7 @@ class Watchdog:
         # s = -alpha is zero tension, s = 0 pretension: tension fraction f = (s + alpha) / alpha.
         self.slack_level = alpha * (safety.slack_tension_fraction - 1.0)
         self.release_level = alpha * (min(1.0, 2 * safety.slack_tension_fraction) - 1.0)
+        self._margin = 0.1 * alpha  # 10 % of pretension
         self._max_step = safety.setpoint_rate_per_s * self.dt
         self._reflex_step = safety.reflex_rate_per_s * self.dt
         self._last = np.zeros(n)
@@ -87,10 +88,11 @@ class Watchdog:
         self.reflex = (self.reflex | start) & ~stop
         # Relative to where the motor is (l), not where it was told to go: it lags its set point.
         here = np.minimum(self._last, m.l)
-        low = watched & (s < self.release_level)
+        # With a little hysteresis, so a tendon hovering at the level does not flood the event log.
+        low = watched & ((s < self.release_level) | (self.low_tension & (s < self.release_level + self._margin)))
         for i in np.flatnonzero(low & ~self.low_tension):
             self._event(m, "release_blocked", f"{self.names[i]} losing tension (s = {s[i]:+.3f}): not paid out "
-                        "further", i)
+                        "further", i, logging.DEBUG)
         self.low_tension = low
         if low.any():  # never pay out a tendon that is already losing its tension
             setpoint[low] = np.minimum(setpoint[low], here[low])

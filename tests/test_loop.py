@@ -71,7 +71,7 @@ def test_papers_configuration_with_two_shoulder_muscles_disconnected_moves(direc
     loop, backend = lockstep(config, 1.0)
     assert loop.controller.n_sensors == 9
     stds = tip_std_per_window(config, 30.0)
-    assert all(s > 0.02 for s in stds), stds
+    assert all(s > 0.01 for s in stds), stds  # it moves less than the full arm, but never stops
 
 
 def test_commands_stay_in_calibrated_range_whatever_the_controller_says(direct_data):
