@@ -30,6 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the config's seed")
     run.add_argument("--backend", metavar="NAME",
                      help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
+    run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
@@ -75,10 +76,19 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     backend = create_backend(config)
+    telemetry = None
     try:
         if args.lockstep and not backend.supports_lockstep:
             raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
         loop = ControlLoop(config, backend)
+        if config.zenoh.enabled and not args.no_zenoh:
+            from myod.zenoh_api import ZenohInterface
+
+            try:
+                telemetry = ZenohInterface(config, loop)
+            except Exception as exc:  # zenoh's own exception type: e.g. the port is taken
+                raise ConnectionError(f"zenoh: {exc} (zenoh.listen {config.zenoh.listen}; --no-zenoh to run "
+                                      "without)") from None
         tracker = StatusTracker(loop, backend)
         console = Console(stderr=True)
         interactive = console.is_terminal and not args.lockstep
@@ -87,6 +97,8 @@ def _run(args: argparse.Namespace) -> int:
         def observe(cycle):  # noqa: ANN001 - a Cycle
             nonlocal next_report
             tracker(cycle)
+            if telemetry is not None:
+                telemetry.on_cycle(cycle)
             now = time.monotonic()
             if now >= next_report:
                 next_report = now + (0.25 if interactive else 1.0)
@@ -112,7 +124,11 @@ def _run(args: argparse.Namespace) -> int:
             live = None
             run_and_stop()
     finally:
-        backend.close()  # boards: disarm, hold the posture
+        try:
+            if telemetry is not None:
+                telemetry.close()  # the liveliness token goes with it
+        finally:
+            backend.close()  # boards: disarm, hold the posture
     if stop.set:
         log.info("stopped by %s", stop.signal_name)
     figures = summary(loop, tracker)

@@ -103,6 +103,20 @@ class SafetyConfig(_Section):
     hold_ramp_s: float = Field(default=1.0, gt=0, description="ramp to the safe posture")
 
 
+class ZenohConfig(_Section):
+    """State, parameters and commands for remote clients (docs/zenoh-api.md)."""
+
+    enabled: bool = True
+    mode: Literal["peer", "client"] = Field(default="peer", description="client: connect to a zenohd router")
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list)
+    config_file: str | None = Field(default=None, description="a Zenoh JSON5 config (TLS, user/password), "
+                                    "applied first; the keys above override it")
+    state_decimation: int = Field(default=1, ge=1, description="publish state every N-th cycle")
+    controller_hz: float = Field(default=10.0, gt=0, le=100, description="rate of the C matrix messages")
+    read_only: bool = Field(default=False, description="params and cmd answer gets but refuse changes")
+
+
 class BackendConfig(_Section):
     name: str = "sim"
     options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
@@ -116,6 +130,7 @@ class Config(_Section):
     dep: DEPConfig = DEPConfig()
     sensors: Sensors = Sensors()
     safety: SafetyConfig = SafetyConfig()
+    zenoh: ZenohConfig = ZenohConfig()
     muscles: list[Muscle] = Field(min_length=1)
 
     @model_validator(mode="after")

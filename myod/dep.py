@@ -98,6 +98,12 @@ class DEP:
             raise ValueError(f"tau must be >= 1 (steps), got {value!r}")
         self._tau = value
 
+    def set_bias(self, bias: float) -> None:
+        if not math.isfinite(float(bias)):
+            raise ValueError("bias must be finite")
+        self.bias = np.full(self.n_motors, float(bias))
+        self._has_bias = bool(bias)
+
     def reset(self) -> None:
         """Forget everything: C (and Cd) back to zero, history cleared."""
         self.C = np.zeros((self.n_motors, self.n_sensors))

@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 
+from myod import params
 from myod.backend import Backend, Command, Measurement
 from myod.config import Config
 from myod.dep import DEP
@@ -106,9 +107,38 @@ class ControlLoop:
     def submit(self, action: str) -> Future:
         """From any thread: carried out at the start of the next cycle; the future holds the reply
         (a message) or raises CommandRejected."""
+        return self._enqueue(lambda: self._carry_out(action))
+
+    def submit_params(self, changes: dict[str, float]) -> Future:
+        """From any thread: validated now (ParamError, nothing queued), applied together at the start of
+        the next cycle; the future holds the new parameter set."""
+        checked = params.validate(changes)
+        return self._enqueue(lambda: self.apply_params(checked))
+
+    def _enqueue(self, work: Callable[[], object]) -> Future:
         future: Future = Future()
-        self._requests.append((action, future))
+        self._requests.append((work, future))
         return future
+
+    def params(self) -> dict[str, float]:
+        dep = self.controller
+        return {"kappa": dep.kappa, "tau": dep.tau, "bias": float(dep.bias[0]), "r": dep.r}
+
+    def apply_params(self, changes: dict[str, float]) -> dict[str, float]:
+        """Apply validated values atomically (all or none) between two cycles; returns the new set."""
+        checked = params.validate(changes)
+        dep = self.controller
+        if "kappa" in checked:
+            dep.kappa = checked["kappa"]
+        if "tau" in checked:
+            dep.tau = checked["tau"]
+        if "bias" in checked:
+            dep.set_bias(checked["bias"])
+        if "r" in checked:
+            dep.r = checked["r"]
+        text = ", ".join(f"{k} = {v:g}" for k, v in checked.items())
+        self.events.add(Event(self.stats.robot_time_s, "params", f"parameters changed: {text}"))
+        return self.params()
 
     def command(self, action: str) -> str:
         """From the loop's own thread (or while it is not running): carried out now."""
@@ -131,10 +161,10 @@ class ControlLoop:
 
     def _serve_requests(self) -> None:
         while self._requests:
-            action, future = self._requests.popleft()
+            work, future = self._requests.popleft()
             try:
-                future.set_result(self._carry_out(action))
-            except CommandRejected as exc:
+                future.set_result(work())
+            except (CommandRejected, params.ParamError) as exc:
                 future.set_exception(exc)
 
     # -- the cycle ---------------------------------------------------------------------------------
