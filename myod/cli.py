@@ -33,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
+    tui = sub.add_parser("tui", help="terminal UI: watch a robot, tune kappa and tau, E-stop")
+    tui.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                     help="the daemon's (or router's) Zenoh endpoint (default: %(default)s)")
+    tui.add_argument("--robot", help="robot name (default: the first one alive)")
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
     sim.add_argument("--config", default=str(DEFAULT_CONFIG), help="virtual-arm config (default: %(default)s)")
     sim.add_argument("--listen", default="127.0.0.1:29536", metavar="HOST:PORT",
@@ -155,6 +159,13 @@ def _print_summary(figures: dict) -> None:
         print(f"  {key:<{width}}  {value}")
 
 
+def _tui(args: argparse.Namespace) -> int:
+    from myod.tui.app import MyodTui
+
+    MyodTui(connect=args.connect, robot=args.robot).run()
+    return 0
+
+
 def _sim(args: argparse.Namespace) -> int:
     from sim_backend.process import SimProcess
 
@@ -189,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
     try:
-        return {"run": _run, "sim": _sim}[args.command](args)
+        return {"run": _run, "sim": _sim, "tui": _tui}[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)
         return 1

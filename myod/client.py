@@ -23,10 +23,13 @@ class MyodError(RuntimeError):
 
 
 def client_config(connect: str | list[str] = DEFAULT_ENDPOINT, config_file: str | None = None) -> zenoh.Config:
+    """A peer that listens nowhere and connects to the given endpoint(s), retrying in the background:
+    opening succeeds with no daemon up, and a daemon that restarts is found again."""
     config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     endpoints = [connect] if isinstance(connect, str) else list(connect)
-    config.insert_json5("mode", '"client"')
+    config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
     config.insert_json5("connect/endpoints", json.dumps(endpoints))
     return config
 

@@ -1,0 +1,1 @@
+"""``myod tui``: the terminal user interface (textual)."""

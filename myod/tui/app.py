@@ -1,0 +1,173 @@
+"""The textual app: watch a robot, tune kappa and tau, stop it.
+
+Zenoh callbacks only store the newest messages; a 20 Hz timer redraws from them (constant redraws
+would slow everything down). Requests to the daemon run in worker threads, so the UI never waits.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Footer, Input, RichLog, Static
+
+from myod.client import DEFAULT_ENDPOINT, MyodClient, MyodError
+from myod.tui.render import heat_map, muscles_table, state_line
+
+FINE = {"kappa": 0.01, "tau": 1.0}
+COARSE = {"kappa": 0.1, "tau": 10.0}
+
+
+class MyodTui(App):
+    CSS = """
+    #robots { height: 1; color: $text-muted; }
+    #state { height: 1; }
+    #message { height: 1; }
+    #main { height: 1fr; }
+    #muscles { width: 2fr; }
+    #heat { width: 1fr; }
+    #events { height: 8; border-top: solid $accent; }
+    #entry { display: none; }
+    #entry.visible { display: block; }
+    """
+    BINDINGS = [
+        Binding("plus,equals_sign", "nudge('kappa', 1, 0)", "kappa +"),
+        Binding("minus", "nudge('kappa', -1, 0)", "kappa -"),
+        Binding("right_square_bracket", "nudge('kappa', 1, 1)", "kappa ++", show=False),
+        Binding("left_square_bracket", "nudge('kappa', -1, 1)", "kappa --", show=False),
+        Binding("T", "nudge('tau', 1, 1)", "tau +"),
+        Binding("t", "nudge('tau', -1, 1)", "tau -"),
+        Binding("k", "type_value('kappa')", "kappa ="),
+        Binding("u", "type_value('tau')", "tau ="),
+        Binding("e", "command('estop')", "E-STOP", priority=True),
+        Binding("h", "command('hold')", "hold"),
+        Binding("r", "command('resume')", "resume"),
+        Binding("c", "command('clear_fault')", "clear fault"),
+        Binding("escape", "cancel_entry", show=False),
+        Binding("q", "quit", "quit"),
+    ]
+
+    def __init__(self, connect: str = DEFAULT_ENDPOINT, robot: str | None = None) -> None:
+        super().__init__()
+        self.connect = connect
+        self.robot = robot
+        self.client: MyodClient | None = None
+        self.alive: set[str] = set()
+        self.state: dict | None = None
+        self.controller: dict | None = None
+        self.events: deque[dict] = deque()
+        self.message = ""
+        self._entry_param: str | None = None
+        self._lock = threading.Lock()
+
+    def compose(self) -> ComposeResult:
+        yield Static(id="robots")
+        yield Static(id="state")
+        with Horizontal(id="main"):
+            yield Static(id="muscles")
+            yield Static(id="heat")
+        # Disabled (so never focused) until asked for: a focused Input would swallow the key bindings.
+        yield Input(id="entry", placeholder="value, Enter to apply, Esc to cancel", disabled=True)
+        yield Static(id="message")
+        yield RichLog(id="events", max_lines=200, markup=True)
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.client = MyodClient(self.connect)
+        self.client.watch_robots(self._on_alive)
+        self.set_focus(None)
+        self.set_interval(0.05, self.refresh_view)
+
+    def on_unmount(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+    # -- Zenoh threads: store only -------------------------------------------------------------------
+    def _on_alive(self, robot: str, alive: bool) -> None:
+        with self._lock:
+            (self.alive.add if alive else self.alive.discard)(robot)
+            if self.robot is None and alive:
+                self.robot = robot
+                self.call_from_thread(self._subscribe)
+
+    def _subscribe(self) -> None:
+        client, robot = self.client, self.robot
+        client.subscribe(robot, "state", lambda m: setattr(self, "state", m))
+        client.subscribe(robot, "controller", lambda m: setattr(self, "controller", m))
+        client.subscribe(robot, "events", self.events.append)
+
+    # -- the 20 Hz redraw ----------------------------------------------------------------------------
+    def refresh_view(self) -> None:
+        alive = sorted(self.alive)
+        robot = self.robot or "-"
+        self.query_one("#robots", Static).update(
+            f"robots alive: {', '.join(alive) or 'none'}   showing: {robot}   ({self.connect})")
+        self.query_one("#state", Static).update(state_line(self.state, robot in self.alive))
+        self.query_one("#muscles", Static).update(muscles_table(self.state))
+        self.query_one("#heat", Static).update(heat_map(self.controller))
+        self.query_one("#message", Static).update(self.message)
+        log = self.query_one("#events", RichLog)
+        while self.events:
+            event = self.events.popleft()
+            style = {"error": "red", "warning": "yellow"}.get(event["level"], "white")
+            log.write(f"[{style}]{event['time']:8.2f}  {event['kind']}: {event['message']}[/{style}]")
+
+    # -- actions -------------------------------------------------------------------------------------
+    def _request(self, describe: str, call) -> None:
+        def work() -> None:
+            try:
+                call()
+                self.message = f"[green]{describe}: ok[/green]"
+            except MyodError as exc:
+                self.message = f"[bold red]{describe} refused: {exc}[/bold red]"
+
+        if self.robot is None:
+            self.message = "[red]no robot to talk to yet[/red]"
+            return
+        self.run_worker(work, thread=True, exclusive=False)
+
+    def action_nudge(self, name: str, direction: int, coarse: int) -> None:
+        if self.state is None:
+            self.message = "[red]no state yet[/red]"
+            return
+        step = (COARSE if coarse else FINE)[name] * direction
+        value = round(self.state[name] + step, 6)
+        self._set(name, value)
+
+    def _set(self, name: str, value: float) -> None:
+        self.message = f"{name} -> {value:g} ..."
+        self._request(f"{name} = {value:g}", lambda: self.client.set_params(self.robot, **{name: value}))
+
+    def action_command(self, action: str) -> None:
+        self._request(action, lambda: self.client.command(self.robot, action))
+
+    def action_type_value(self, name: str) -> None:
+        entry = self.query_one("#entry", Input)
+        self._entry_param = name
+        entry.placeholder = f"new {name}, Enter to apply, Esc to cancel"
+        entry.value = ""
+        entry.disabled = False
+        entry.add_class("visible")
+        entry.focus()
+
+    def action_cancel_entry(self) -> None:
+        entry = self.query_one("#entry", Input)
+        entry.remove_class("visible")
+        entry.disabled = True
+        self._entry_param = None
+        self.set_focus(None)
+
+    def on_input_submitted(self, submitted: Input.Submitted) -> None:
+        name = self._entry_param
+        self.action_cancel_entry()
+        if name is None:
+            return
+        try:
+            value = float(submitted.value)
+        except ValueError:
+            self.message = f"[bold red]{name}: {submitted.value!r} is not a number[/bold red]"
+            return
+        self._set(name, value)

@@ -1,0 +1,209 @@
+"""The Zenoh interface against a real daemon in a subprocess on loopback, a plain zenoh-python client
+(no myod imports in what it checks), myod.client, and the TUI driven headless by textual's Pilot."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+import zenoh
+
+from conftest import REPO
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_daemon(tmp_path, port: int, **zenoh_options) -> subprocess.Popen:
+    config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    config["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"], **zenoh_options}
+    path = tmp_path / f"daemon-{port}.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return subprocess.Popen(MYOD + ["run", "--config", str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen) -> tuple[str, str]:
+    proc.terminate()
+    try:
+        return proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+
+
+def plain_session(port: int) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    return zenoh.open(config)
+
+
+def wait_for(predicate, timeout=20.0, step=0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step)
+    return False
+
+
+def get(session, key, payload=None):
+    replies = list(session.get(key, payload=payload, timeout=3.0))
+    assert len(replies) == 1
+    reply = replies[0]
+    return (True, json.loads(reply.ok.payload.to_string())) if reply.ok else \
+        (False, json.loads(reply.err.payload.to_string()))
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    port = free_port()
+    proc = start_daemon(tmp_path, port)
+    session = plain_session(port)
+    try:
+        assert wait_for(lambda: any(r.ok for r in session.liveliness().get("myod/arm/alive", timeout=0.5))), \
+            "daemon did not come up"
+        yield port, proc, session
+    finally:
+        session.close()
+        stop(proc)
+
+
+def test_state_at_the_configured_rate_and_params_echoed(daemon):
+    port, proc, session = daemon
+    states = []
+    sub = session.declare_subscriber("myod/arm/state", lambda s: states.append(json.loads(s.payload.to_string())))
+    time.sleep(2.0)
+    n = len(states)
+    assert 150 <= n <= 230, n  # 100 Hz
+    first = states[-1]
+    assert first["schema"] == "myod.state/1" and first["state"] == "RUNNING" and len(first["x"]) == 11
+    assert first["muscles"][0] == "shoulder_front"
+    ok, reply = get(session, "myod/arm/params")
+    assert ok and reply["params"]["kappa"]["value"] == 0.4 and reply["params"]["kappa"]["max"] == 10.0
+    ok, reply = get(session, "myod/arm/params", json.dumps({"kappa": 0.55, "tau": 30}))
+    assert ok and reply["params"]["kappa"]["value"] == 0.55 and reply["params"]["tau"]["value"] == 30
+    seq = states[-1]["seq"]
+    assert wait_for(lambda: states[-1]["seq"] > seq + 2)
+    assert states[-1]["kappa"] == 0.55 and states[-1]["tau"] == 30
+    sub.undeclare()
+
+
+@pytest.mark.parametrize("payload, message", [
+    ('{"kappa": NaN}', "kappa: must be finite"),
+    ('{"kappa": -1}', "kappa: -1 is outside"),
+    ('{"kappa": 50}', "kappa: 50 is outside"),
+    ('{"kappa": 0.5, "zeta": 1}', "zeta: unknown parameter"),
+    ('{"kappa": "big"}', "kappa: must be a number"),
+    ("not json", "payload is not JSON"),
+    ("[1, 2]", "expected a JSON object"),
+])
+def test_invalid_params_are_rejected_and_change_nothing(daemon, payload, message):
+    port, proc, session = daemon
+    ok, reply = get(session, "myod/arm/params", payload)
+    assert not ok and message in reply["error"]
+    ok, reply = get(session, "myod/arm/params")
+    assert reply["params"]["kappa"]["value"] == 0.4 and reply["params"]["tau"]["value"] == 40
+
+
+def test_commands_and_events(daemon):
+    port, proc, session = daemon
+    events = []
+    session.declare_subscriber("myod/arm/events", lambda s: events.append(json.loads(s.payload.to_string())))
+    ok, reply = get(session, "myod/arm/cmd", '{"action": "resume"}')
+    assert not ok and "only from PAUSED" in reply["error"]
+    ok, reply = get(session, "myod/arm/cmd", '{"action": "estop"}')
+    assert ok and reply["state"] == "ESTOP"
+    ok, reply = get(session, "myod/arm/cmd", '{"action": "resume"}')
+    assert not ok and "clear_fault first" in reply["error"]
+    ok, reply = get(session, "myod/arm/cmd", '{"action": "fly"}')
+    assert not ok and "unknown action" in reply["error"]
+    assert wait_for(lambda: any(e["kind"] == "state" and "ESTOP" in e["message"] for e in events))
+
+
+def test_liveliness_disappears_when_the_daemon_stops(tmp_path):
+    port = free_port()
+    proc = start_daemon(tmp_path, port)
+    session = plain_session(port)
+    try:
+        alive = lambda: any(r.ok for r in session.liveliness().get("myod/arm/alive", timeout=0.5))  # noqa: E731
+        assert wait_for(alive)
+        out, err = stop(proc)
+        assert proc.returncode == 0, err
+        assert wait_for(lambda: not alive(), timeout=5.0)
+    finally:
+        session.close()
+
+
+def test_read_only_daemon_refuses_changes_but_takes_estop(tmp_path):
+    port = free_port()
+    proc = start_daemon(tmp_path, port, read_only=True)
+    try:
+        from myod.client import MyodClient, MyodError
+
+        with MyodClient(f"tcp/127.0.0.1:{port}") as client:
+            assert wait_for(lambda: client.robots() == ["arm"])
+            assert client.params("arm")["kappa"]["value"] == 0.4
+            with pytest.raises(MyodError, match="read-only"):
+                client.set_params("arm", kappa=0.5)
+            with pytest.raises(MyodError, match="read-only"):
+                client.command("arm", "hold")
+            assert client.command("arm", "estop")["state"] == "ESTOP"
+    finally:
+        stop(proc)
+
+
+def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
+    from myod.tui.app import MyodTui
+
+    port = free_port()
+    proc = start_daemon(tmp_path, port)
+
+    async def scenario() -> None:
+        nonlocal proc
+        app = MyodTui(connect=f"tcp/127.0.0.1:{port}")
+        async with app.run_test(size=(140, 45)) as pilot:
+            async def until(predicate, timeout=20.0):
+                deadline = time.monotonic() + timeout
+                while time.monotonic() < deadline:
+                    if predicate():
+                        return True
+                    await pilot.pause(0.1)
+                return False
+
+            assert await until(lambda: app.state is not None), "no state reached the TUI"
+            assert "arm" in app.alive
+            await pilot.press("plus")
+            assert await until(lambda: abs(app.state["kappa"] - 0.41) < 1e-9)
+            await pilot.press("k")
+            await pilot.press(*"0.3", "enter")
+            assert await until(lambda: abs(app.state["kappa"] - 0.3) < 1e-9)
+            await pilot.press("k")
+            await pilot.press(*"-5", "enter")
+            assert await until(lambda: "refused" in app.message)
+            assert "outside" in app.message and abs(app.state["kappa"] - 0.3) < 1e-9
+            await pilot.press("e")
+            assert await until(lambda: app.state["state"] == "ESTOP")
+            screen = app.query_one("#state").render()
+            assert "ESTOP" in str(screen)
+            stop(proc)
+            assert await until(lambda: "arm" not in app.alive, timeout=10)
+            proc = start_daemon(tmp_path, port)
+            assert await until(lambda: "arm" in app.alive and app.state["state"] == "RUNNING", timeout=30)
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        stop(proc)
