@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from concurrent.futures import Future
 from pathlib import Path
 
@@ -54,10 +55,6 @@ def error_payload(message: str) -> str:
     return json.dumps({"schema": ERROR_SCHEMA, "error": message})
 
 
-def _rounded(values: np.ndarray, digits: int = 5) -> list[float]:
-    return np.round(values, digits).tolist()
-
-
 class ZenohInterface:
     def __init__(self, config: Config, loop: ControlLoop) -> None:
         self.config = config
@@ -96,13 +93,15 @@ class ZenohInterface:
         y = np.full(len(self._muscles), np.nan)
         if cycle.y is not None:
             y[self._connected] = cycle.y
+        # One rounding for all five vectors (numpy's per-call cost dominates at this size).
+        x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
         dep = loop.controller
         return json.dumps({
             "schema": STATE_SCHEMA, "robot": self.config.robot, "seq": self._seq, "time": round(m.time, 6),
+            "stamp": round(time.time(), 6),
             "state": loop.supervisor.state.value, "reason": loop.supervisor.reason,
             "muscles": self._muscles, "connected": self._connected.tolist(),
-            "x": _rounded(m.x), "y": [None if np.isnan(v) else round(float(v), 5) for v in y],
-            "l": _rounded(m.l), "s": _rounded(m.s), "setpoint": _rounded(cycle.command.setpoint),
+            "x": x, "y": [None if v != v else v for v in y], "l": l, "s": s, "setpoint": setpoint,
             "kappa": dep.kappa, "tau": dep.tau, "rate_hz": self.config.rate_hz,
             "overruns": loop.stats.overruns, "invalid_cycles": loop.stats.invalid_cycles,
             "flags": {"valid": m.valid.tolist(), "reflex": wd.reflex.tolist(),

@@ -82,7 +82,64 @@ def can_path(config, rate_hz: float, seconds: float) -> tuple[float, float, floa
     return float(np.percentile(reaction, 50)), float(np.percentile(reaction, 99)), frames
 
 
+SUBSCRIBER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints", "[]")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+lat = []
+sub = s.declare_subscriber("myod/arm/state", lambda m: lat.append(time.time() - json.loads(m.payload.to_string())["stamp"]))
+print("ready", flush=True)
+time.sleep(float(sys.argv[2]))
+s.close()
+print(json.dumps(lat[len(lat) // 5:]))
+"""
+
+
+def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, float]:
+    """(publish cost us p50, p99; latency ms p50, p99 to a subscriber process) with the sim backend."""
+    import json
+    import socket
+    import subprocess
+    import sys
+
+    from myod.zenoh_api import ZenohInterface
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    base = load_config()
+    zenoh_options = base.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{port}"]})
+    config = with_backend(base, "sim", rate_hz=rate_hz, zenoh=zenoh_options)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    iface = ZenohInterface(config, loop)
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, f"tcp/127.0.0.1:{port}", str(seconds + 1.5)],
+                           stdout=subprocess.PIPE, text=True)
+    sub.stdout.readline()
+    time.sleep(1.0)  # let it connect
+    costs = []
+
+    def publish(cycle) -> None:
+        start = time.perf_counter()
+        iface.on_cycle(cycle)
+        costs.append(time.perf_counter() - start)
+
+    loop.run(duration_s=seconds, on_cycle=publish)
+    latencies = np.array(json.loads(sub.communicate(timeout=60)[0].strip().splitlines()[-1])) * 1e3
+    iface.close()
+    backend.close()
+    costs = np.array(costs) * 1e6
+    return (float(np.percentile(costs, 50)), float(np.percentile(costs, 99)),
+            float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99)))
+
+
 def main() -> None:
+    import logging
+
+    logging.disable(logging.CRITICAL)  # the runs' own events are not the figures
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
     args = parser.parse_args()
@@ -108,6 +165,11 @@ def main() -> None:
         print(f"  {rate:3d} Hz: reaction p50 {p50:5.2f} ms  p99 {p99:5.2f} ms   {frames:6.0f} frames/s measured,"
               f" {load['frames_per_s']:6.0f} computed, worst-case load {100 * load['load']:5.1f} % of 1 Mbit/s"
               + ("   target <= 45 %" if rate == 200 else ""))
+    print("Zenoh, sim backend in real time, state to a subscriber in another process (loopback)")
+    for rate in (100, 200):
+        c50, c99, l50, l99 = zenoh_path(rate, 2.0 if args.quick else 8.0)
+        print(f"  {rate:3d} Hz: publish cost in the loop p50 {c50:5.0f} us  p99 {c99:5.0f} us   "
+              f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
 
 
 if __name__ == "__main__":
