@@ -27,8 +27,8 @@ class MyodTui(App):
     #state { height: 1; }
     #message { height: 1; }
     #main { height: 1fr; }
-    #muscles { width: 2fr; }
-    #heat { width: 1fr; }
+    #muscles { width: 96; }
+    #heat { width: 1fr; min-width: 40; }
     #events { height: 8; border-top: solid $accent; }
     #entry { display: none; }
     #entry.visible { display: block; }
@@ -112,6 +112,8 @@ class MyodTui(App):
         log = self.query_one("#events", RichLog)
         while self.events:
             event = self.events.popleft()
+            if event["level"] == "debug":  # e.g. release_blocked: counted, not worth a line here
+                continue
             style = {"error": "red", "warning": "yellow"}.get(event["level"], "white")
             log.write(f"[{style}]{event['time']:8.2f}  {event['kind']}: {event['message']}[/{style}]")
 

@@ -46,7 +46,8 @@ def muscles_table(state: dict | None) -> Table:
 
 
 def heat_map(controller: dict | None) -> Table:
-    table = Table(title="C (normalised)", title_justify="left", box=None, show_header=False, pad_edge=False)
+    table = Table(title="C (normalised)", title_justify="left", box=None, show_header=False, pad_edge=False,
+                  padding=(0, 0), collapse_padding=True)
     if not controller or not controller["C"]:
         table.add_column("")
         table.add_row("[dim]no controller data yet[/dim]")
@@ -62,7 +63,7 @@ def heat_map(controller: dict | None) -> Table:
             level = int(round(255 * min(1.0, abs(v) / scale)))
             colour = f"rgb({level},0,0)" if v > 0 else f"rgb(0,0,{level})"
             cells.append(Text("  ", style=f"on {colour}"))
-        table.add_row(name[:14], *cells)
+        table.add_row(f"{name[:12]:<13}", *cells)
     eig = controller.get("eigenvalues") or []
     pairs = sorted((abs(im) for _, im in eig), reverse=True)
     table.caption = f"largest |Im eig|: {', '.join(f'{p:.3f}' for p in pairs[:3]) or '-'}"
