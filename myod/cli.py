@@ -11,7 +11,10 @@ import time
 from rich.console import Console
 from rich.live import Live
 
+from myod import logs
 from myod.backend import backend_entry, create_backend
+from myod.realtime import take_realtime
+from myod.sdnotify import Notifier
 from myod.config import DEFAULT_CONFIG, ConfigError, load_config
 from myod.loop import ControlLoop
 from myod.status import StatusTracker, status_line, status_table, summary
@@ -21,7 +24,11 @@ log = logging.getLogger("myod")
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="myod", description="Self-organised DEP control for tendon-driven robots.")
+    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
+                        help="(before the command) default: %(default)s")
     sub = parser.add_subparsers(dest="command", required=True)
+    check = sub.add_parser("check-config", help="validate a config without touching the robot (exit 2 if bad)")
+    check.add_argument("config", metavar="PATH")
     run = sub.add_parser("run", help="run the control loop (default: the virtual arm, until Ctrl-C)")
     run.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML config (default: %(default)s)")
     run.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this much robot time")
@@ -94,6 +101,8 @@ def _run(args: argparse.Namespace) -> int:
                 raise ConnectionError(f"zenoh: {exc} (zenoh.listen {config.zenoh.listen}; --no-zenoh to run "
                                       "without)") from None
         tracker = StatusTracker(loop, backend)
+        notifier = Notifier()
+        take_realtime(config.process.realtime_priority)
         console = Console(stderr=True)
         interactive = console.is_terminal and not args.lockstep
         next_report = time.monotonic() + (0.25 if interactive else 1.0)
@@ -103,9 +112,11 @@ def _run(args: argparse.Namespace) -> int:
             tracker(cycle)
             if telemetry is not None:
                 telemetry.on_cycle(cycle)
+            notifier.tick()  # from the control loop itself: a stalled loop stops the pings
             now = time.monotonic()
             if now >= next_report:
                 next_report = now + (0.25 if interactive else 1.0)
+                notifier.status(f"{loop.supervisor.state.value}: {loop.supervisor.reason}")
                 if interactive:
                     live.update(status_table(tracker.snapshot(), config.robot, config.backend.name))
                 elif not args.lockstep:
@@ -114,8 +125,10 @@ def _run(args: argparse.Namespace) -> int:
         log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
                  " (lockstep)" if args.lockstep else "")
         def run_and_stop() -> None:
+            notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
             loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
                      on_cycle=observe)
+            notifier.stopping()
             if stop.set:
                 log.info("stopping (%s): ramping to the safe posture", stop.signal_name)
             loop.shutdown(lockstep=args.lockstep, on_cycle=observe)  # a second signal does not cut it short
@@ -140,6 +153,16 @@ def _run(args: argparse.Namespace) -> int:
     if health:
         figures["backend"] = health
     _print_summary(figures)
+    return 0
+
+
+def _check_config(args: argparse.Namespace) -> int:
+    """For ExecStartPre: everything load_config checks (keys, types, bounds, the backend's options and
+    muscles), nothing that touches the robot."""
+    config = load_config(args.config)
+    connected = sum(m.connected for m in config.muscles)
+    print(f"{args.config}: ok (robot {config.robot}, backend {config.backend.name}, {len(config.muscles)} muscles, "
+          f"{connected} connected, {config.rate_hz:g} Hz)")
     return 0
 
 
@@ -197,10 +220,9 @@ def _sim(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        stream=sys.stderr)
+    logs.setup(args.log_level)
     try:
-        return {"run": _run, "sim": _sim, "tui": _tui}[args.command](args)
+        return {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config}[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)
         return 1

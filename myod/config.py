@@ -117,6 +117,11 @@ class ZenohConfig(_Section):
     read_only: bool = Field(default=False, description="params and cmd answer gets but refuse changes")
 
 
+class ProcessConfig(_Section):
+    realtime_priority: int | None = Field(default=None, ge=1, le=99,
+                                          description="SCHED_FIFO priority for the control loop; none: normal")
+
+
 class BackendConfig(_Section):
     name: str = "sim"
     options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
@@ -131,6 +136,7 @@ class Config(_Section):
     sensors: Sensors = Sensors()
     safety: SafetyConfig = SafetyConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    process: ProcessConfig = ProcessConfig()
     muscles: list[Muscle] = Field(min_length=1)
 
     @model_validator(mode="after")
