@@ -11,6 +11,7 @@ from collections import deque
 
 from textual.app import App, ComposeResult
 from textual.binding import Binding
+from textual.css.query import NoMatches
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Footer, Input, RichLog, Static
 
@@ -101,6 +102,12 @@ class MyodTui(App):
 
     # -- the 20 Hz redraw ----------------------------------------------------------------------------
     def refresh_view(self) -> None:
+        try:
+            self._redraw()
+        except NoMatches:  # the screen is being torn down (quitting): nothing to draw on
+            pass
+
+    def _redraw(self) -> None:
         alive = sorted(self.alive)
         robot = self.robot or "-"
         self.query_one("#robots", Static).update(
