@@ -10,7 +10,6 @@ from __future__ import annotations
 import itertools
 
 import can
-import numpy as np
 
 from drivers.can_backend import CanBackend, DriverOptions
 from myod.backend import BackendEntry

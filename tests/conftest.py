@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -36,3 +38,27 @@ def make_config(data: dict, **changes) -> Config:
             node = node.setdefault(key, {})
         node[last] = value
     return parse_config(data)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout_s: float = 30.0) -> bool:
+    """Wait until something accepts connections on 127.0.0.1:port."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.1)
+    return False
+
+
+def summary_of(stdout: str) -> dict[str, str]:
+    """The key/value lines after "summary:" in myod's output."""
+    lines = stdout.split("summary:", 1)[1].strip().splitlines()
+    return dict(line.split(None, 1) for line in lines)

@@ -3,7 +3,6 @@ TCP (socketcand), and SocketCAN on vcan where the kernel has it."""
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -15,7 +14,7 @@ import can
 import pytest
 import yaml
 
-from conftest import REPO
+from conftest import REPO, free_port, summary_of, wait_for_port
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 DBC = str(REPO / "configs" / "myoarm.dbc")
@@ -46,17 +45,6 @@ def test_can_log_in_asc_and_blf(tmp_path):
         assert {0x100, 0x200, 0x280} <= ids
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def summary_of(stdout: str) -> dict[str, str]:
-    lines = stdout.split("summary:", 1)[1].strip().splitlines()
-    return dict(line.split(None, 1) for line in lines)
-
-
 def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     port = free_port()
     config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
@@ -66,12 +54,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     sim = subprocess.Popen(MYOD + ["sim", "--listen", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:  # wait until it listens
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            time.sleep(0.1)
+        assert wait_for_port(port)
         run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "12"],
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr
@@ -97,12 +80,7 @@ def test_killed_daemon_leaves_the_arm_held_by_its_boards(tmp_path):
                            stderr=subprocess.PIPE, text=True)
     daemon = None
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            time.sleep(0.1)
+        assert wait_for_port(port)
         daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config)], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         time.sleep(6.0)  # start-up and a few seconds of motion

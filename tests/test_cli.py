@@ -9,12 +9,9 @@ import time
 
 import pytest
 
+from conftest import summary_of
+
 MYOD = [sys.executable, "-m", "myod.cli"]
-
-
-def summary_of(stdout: str) -> dict[str, str]:
-    lines = stdout.split("summary:", 1)[1].strip().splitlines()
-    return dict(line.split(None, 1) for line in lines)
 
 
 def test_lockstep_run_prints_a_summary():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -102,7 +101,7 @@ def test_ground_truth_and_a_load_at_the_tip(neutral):
     loaded.place_motors(neutral)
     for arm in (plain, loaded):
         arm.advance(2.0)
-    truth, truth_loaded = plain.ground_truth(), loaded.ground_truth()
+    truth = plain.ground_truth()
     assert truth.dislocations == 0 and not truth.dislocated
     assert truth.tip_position_m.shape == (3,) and truth.shoulder_displacement_m.shape == (3,)
     assert 0 <= truth.shoulder_elevation_deg < 60 and 0 <= truth.elbow_deg <= 140

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -14,15 +13,9 @@ import pytest
 import yaml
 import zenoh
 
-from conftest import REPO
+from conftest import REPO, free_port
 
 MYOD = [sys.executable, "-m", "myod.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_daemon(tmp_path, port: int, **zenoh_options) -> subprocess.Popen:

@@ -12,7 +12,7 @@ from collections import deque
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.css.query import NoMatches
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal
 from textual.widgets import Footer, Input, RichLog, Static
 
 from myod.client import DEFAULT_ENDPOINT, MyodClient, MyodError
