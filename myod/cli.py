@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
 import time
+
+import yaml
 
 from rich.console import Console
 from rich.live import Live
@@ -38,12 +41,18 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", metavar="NAME",
                      help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
     run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
+    run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
     tui = sub.add_parser("tui", help="terminal UI: watch a robot, tune kappa and tau, E-stop")
     tui.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                      help="the daemon's (or router's) Zenoh endpoint (default: %(default)s)")
     tui.add_argument("--robot", help="robot name (default: the first one alive)")
+    record = sub.add_parser("record", help="record a running robot over Zenoh into an MCAP file")
+    record.add_argument("file", metavar="FILE.mcap")
+    record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
+    record.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
+    record.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
     sim.add_argument("--config", default=str(DEFAULT_CONFIG), help="virtual-arm config (default: %(default)s)")
     sim.add_argument("--listen", default="127.0.0.1:29536", metavar="HOST:PORT",
@@ -87,7 +96,7 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     backend = create_backend(config)
-    telemetry = None
+    telemetry = recorder = None
     try:
         if args.lockstep and not backend.supports_lockstep:
             raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
@@ -100,6 +109,7 @@ def _run(args: argparse.Namespace) -> int:
             except Exception as exc:  # zenoh's own exception type: e.g. the port is taken
                 raise ConnectionError(f"zenoh: {exc} (zenoh.listen {config.zenoh.listen}; --no-zenoh to run "
                                       "without)") from None
+        recorder = _recorder(args, config, loop)
         tracker = StatusTracker(loop, backend)
         notifier = Notifier()
         take_realtime(config.process.realtime_priority)
@@ -112,6 +122,8 @@ def _run(args: argparse.Namespace) -> int:
             tracker(cycle)
             if telemetry is not None:
                 telemetry.on_cycle(cycle)
+            if recorder is not None:
+                recorder(cycle)
             notifier.tick()  # from the control loop itself: a stalled loop stops the pings
             now = time.monotonic()
             if now >= next_report:
@@ -144,6 +156,8 @@ def _run(args: argparse.Namespace) -> int:
         try:
             if telemetry is not None:
                 telemetry.close()  # the liveliness token goes with it
+            if recorder is not None:
+                recorder.close()
         finally:
             backend.close()  # boards: disarm, hold the posture
     if stop.set:
@@ -154,6 +168,43 @@ def _run(args: argparse.Namespace) -> int:
         figures["backend"] = health
     _print_summary(figures)
     return 0
+
+
+class _LoopRecorder:
+    """Writes what the loop publishes (and the simulator's ground truth) into an MCAP file."""
+
+    def __init__(self, path: str, config, loop) -> None:
+        from myod import messages
+        from myod.record import Recorder
+
+        self.m = messages
+        self.builder = messages.MessageBuilder(loop)
+        # The effective config (file plus command-line overrides), as YAML.
+        effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+        self.recorder = Recorder(path, config.robot, effective)
+        self.loop = loop
+        self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
+        loop.events.listeners.append(self._event)
+
+    def _event(self, event) -> None:
+        self.recorder.write("events", self.m.EVENT, self.builder.event(event), event.time)
+
+    def __call__(self, cycle) -> None:
+        t = cycle.measurement.time
+        self.recorder.write("state", self.m.STATE, self.builder.state(cycle), t)
+        truth = self.builder.ground_truth()
+        if truth is not None:
+            self.recorder.write("ground_truth", self.m.GROUND_TRUTH, truth, t)
+        if cycle.index % self.every == 0:
+            self.recorder.write("controller", self.m.CONTROLLER, self.builder.controller(), t)
+
+    def close(self) -> None:
+        self.loop.events.listeners.remove(self._event)
+        self.recorder.close()
+
+
+def _recorder(args, config, loop):
+    return _LoopRecorder(args.record, config, loop) if args.record else None
 
 
 def _check_config(args: argparse.Namespace) -> int:
@@ -180,6 +231,41 @@ def _print_summary(figures: dict) -> None:
     print("summary:")
     for key, value in figures.items():
         print(f"  {key:<{width}}  {value}")
+
+
+def _record(args: argparse.Namespace) -> int:
+    """A Zenoh subscriber writing MCAP: a remote machine can record a robot."""
+    import queue
+
+    from myod.client import MyodClient, MyodError
+    from myod.record import Recorder
+
+    stop = _StopFlag()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    inbox: queue.SimpleQueue = queue.SimpleQueue()  # Zenoh threads only enqueue; this thread writes
+    with MyodClient(args.connect) as client:
+        try:
+            config_text = client.config_yaml(args.robot)
+        except MyodError as exc:
+            print(f"myod record: {exc}", file=sys.stderr)
+            return 1
+        recorder = Recorder(args.file, args.robot, config_text)
+        for topic in ("state", "controller", "events", "ground_truth"):
+            client.subscribe(args.robot, topic, lambda m, topic=topic: inbox.put((topic, m)))
+        log.info("recording %s into %s", args.robot, args.file)
+        start = time.monotonic()
+        try:
+            while not stop.set and (args.duration is None or time.monotonic() - start < args.duration):
+                try:
+                    topic, message = inbox.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                recorder.write(topic, message["schema"], json.dumps(message), message.get("time", 0.0))
+        finally:
+            recorder.close()
+    print(f"recorded {recorder.messages} messages into {args.file}")
+    return 0
 
 
 def _tui(args: argparse.Namespace) -> int:
@@ -222,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logs.setup(args.log_level)
     try:
-        return {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config}[args.command](args)
+        commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record}
+        return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)
         return 1

@@ -91,6 +91,13 @@ class MyodClient:
             raise MyodError(message)
         raise MyodError(f"no answer from {key} within {self.timeout_s} s (is the daemon running?)")
 
+    def config_yaml(self, robot: str) -> str:
+        """The daemon's effective config, as YAML."""
+        for reply in self.session.get(f"myod/{robot}/config", timeout=self.timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_string()
+        raise MyodError(f"no config from myod/{robot}/config within {self.timeout_s} s")
+
     def params(self, robot: str) -> dict:
         """All tunable parameters: {name: {value, min, max, unit, description}}."""
         return self._get(f"myod/{robot}/params", None)["params"]

@@ -13,23 +13,20 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from concurrent.futures import Future
 from pathlib import Path
 
-import numpy as np
+import yaml
 import zenoh
 
 from myod import params
 from myod.config import Config, ConfigError, ZenohConfig
 from myod.events import Event
 from myod.loop import ControlLoop, Cycle
+from myod.messages import MessageBuilder
 
 log = logging.getLogger(__name__)
 
-STATE_SCHEMA = "myod.state/1"
-CONTROLLER_SCHEMA = "myod.controller/1"
-EVENT_SCHEMA = "myod.event/1"
 PARAMS_SCHEMA = "myod.params/1"
 CMD_SCHEMA = "myod.cmd_reply/1"
 ERROR_SCHEMA = "myod.error/1"
@@ -66,6 +63,8 @@ class ZenohInterface:
             self._state = self.session.declare_publisher(f"{self.prefix}/state", congestion_control=drop)
             self._controller = self.session.declare_publisher(f"{self.prefix}/controller", congestion_control=drop)
             self._events = self.session.declare_publisher(f"{self.prefix}/events", congestion_control=drop)
+            self._truth = self.session.declare_publisher(f"{self.prefix}/ground_truth", congestion_control=drop)
+            self._config = self.session.declare_queryable(f"{self.prefix}/config", self._on_config)
             self._params = self.session.declare_queryable(f"{self.prefix}/params", self._on_params)
             self._cmd = self.session.declare_queryable(f"{self.prefix}/cmd", self._on_cmd)
             self._alive = self.session.liveliness().declare_token(f"{self.prefix}/alive")
@@ -74,9 +73,9 @@ class ZenohInterface:
             raise
         self._decimation = config.zenoh.state_decimation
         self._controller_every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
-        self._seq = 0
-        self._muscles = config.muscle_names
-        self._connected = loop.connected
+        self.messages = MessageBuilder(loop)
+        self._has_truth = loop.backend.ground_truth() is not None
+        self._config_yaml = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
         loop.events.listeners.append(self._on_event)
         log.info("zenoh: %s on %s", self.prefix, ", ".join(config.zenoh.listen + config.zenoh.connect))
 
@@ -84,49 +83,26 @@ class ZenohInterface:
     def on_cycle(self, cycle: Cycle) -> None:
         if cycle.index % self._decimation == 0:
             self._state.put(self.state_message(cycle))
+            truth = self.messages.ground_truth() if self._has_truth else None
+            if truth is not None:
+                self._truth.put(truth)
         if cycle.index % self._controller_every == 0:
             self._controller.put(self.controller_message())
 
     def state_message(self, cycle: Cycle) -> str:
-        loop, m, wd = self.loop, cycle.measurement, self.loop.watchdog
-        self._seq += 1
-        y = np.full(len(self._muscles), np.nan)
-        if cycle.y is not None:
-            y[self._connected] = cycle.y
-        # One rounding for all five vectors (numpy's per-call cost dominates at this size).
-        x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
-        dep = loop.controller
-        return json.dumps({
-            "schema": STATE_SCHEMA, "robot": self.config.robot, "seq": self._seq, "time": round(m.time, 6),
-            "stamp": round(time.time(), 6),
-            "state": loop.supervisor.state.value, "reason": loop.supervisor.reason,
-            "muscles": self._muscles, "connected": self._connected.tolist(),
-            "x": x, "y": [None if v != v else v for v in y], "l": l, "s": s, "setpoint": setpoint,
-            "kappa": dep.kappa, "tau": dep.tau, "rate_hz": self.config.rate_hz,
-            "overruns": loop.stats.overruns, "invalid_cycles": loop.stats.invalid_cycles,
-            "flags": {"valid": m.valid.tolist(), "reflex": wd.reflex.tolist(),
-                      "release_blocked": wd.low_tension.tolist(), "over_tension": wd.over_tension.tolist()},
-            "reflexes": wd.reflex_count,
-        })
+        return self.messages.state(cycle)
 
     def controller_message(self) -> str:
-        dep = self.loop.controller
-        C = dep.normalised()
-        eig = np.linalg.eigvals(dep.C) if np.all(np.isfinite(dep.C)) else np.array([])
-        names = [n for n, c in zip(self._muscles, self._connected) if c]
-        return json.dumps({
-            "schema": CONTROLLER_SCHEMA, "robot": self.config.robot, "time": round(self.loop.stats.robot_time_s, 6),
-            "muscles": names, "C": np.round(C, 5).tolist(),
-            "eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in eig],
-        })
+        return self.messages.controller()
 
     def _on_event(self, event: Event) -> None:
-        self._events.put(json.dumps({
-            "schema": EVENT_SCHEMA, "robot": self.config.robot, "time": round(event.time, 6), "kind": event.kind,
-            "message": event.message, "muscle": event.muscle, "board": event.board,
-            "level": logging.getLevelName(event.level).lower()}))
+        self._events.put(self.messages.event(event))
 
     # -- in (Zenoh threads: parse, validate, queue; the loop does the work) ---------------------------
+    def _on_config(self, query: zenoh.Query) -> None:
+        """The effective config as YAML (recorders attach it)."""
+        query.reply(query.key_expr, self._config_yaml)
+
     def _on_params(self, query: zenoh.Query) -> None:
         text = query.payload.to_string() if query.payload is not None else ""
         if not text.strip():

@@ -1,0 +1,105 @@
+"""Recordings: MCAP files with JSON messages and a JSON Schema per channel (they open in Foxglove).
+
+One channel per Zenoh key (``myod/<robot>/state``, ``/controller``, ``/events``) plus the simulator's
+``/ground_truth``; the config goes in as an attachment at the start. Chunks are small (32 KiB) and the
+file is flushed after every chunk, so a recording cut off by SIGKILL or power loss keeps everything up
+to its last chunk; ``read_messages`` reads such a file (it streams, it does not need the summary).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import IO, Iterator
+
+from mcap.records import Attachment, Message
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from myod.messages import SCHEMAS
+
+CHUNK_BYTES = 32 * 1024
+
+
+class _FlushingFile:
+    """A binary file that is flushed to the OS whenever the MCAP writer hands it a chunk."""
+
+    def __init__(self, path: Path) -> None:
+        self._file: IO[bytes] = path.open("wb")
+
+    def write(self, data: bytes) -> int:
+        n = self._file.write(data)
+        if len(data) >= 1024:  # chunks and attachments, not the small records in between
+            self._file.flush()
+        return n
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class Recorder:
+    def __init__(self, path: str | Path, robot: str, config_text: str | None = None) -> None:
+        self.path = Path(path)
+        self.prefix = f"myod/{robot}"
+        self._file = _FlushingFile(self.path)
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
+        self._writer.start(profile="", library="myod")
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+        if config_text is not None:
+            now = time.time_ns()
+            self._writer.add_attachment(now, now, "config.yaml", "application/yaml", config_text.encode())
+            self._file.flush()
+
+    def _channel(self, topic: str, schema: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema_id = self._writer.register_schema(name=schema, encoding="jsonschema",
+                                                     data=json.dumps(SCHEMAS[schema]).encode())
+            channel = self._writer.register_channel(topic=f"{self.prefix}/{topic}", message_encoding="json",
+                                                    schema_id=schema_id)
+            self._channels[topic] = channel
+        return channel
+
+    def write(self, topic: str, schema: str, payload: str, log_time_s: float) -> None:
+        """``topic``: state, controller, events or ground_truth; ``log_time_s``: control time."""
+        ns = int(log_time_s * 1e9)
+        self._writer.add_message(self._channel(topic, schema), log_time=ns, data=payload.encode(), publish_time=ns)
+        self.messages += 1
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._file.close()
+
+
+def read_messages(path: str | Path) -> Iterator[tuple[str, float, dict]]:
+    """(topic, log time in s, decoded message) for every message, tolerating a file cut off mid-chunk."""
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if hasattr(record, "topic") and hasattr(record, "schema_id"):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    yield channels[record.channel_id], record.log_time / 1e9, json.loads(record.data)
+        except Exception:  # the truncated tail: everything before it has been read
+            return
+
+
+def read_attachments(path: str | Path) -> dict[str, bytes]:
+    found = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Attachment):
+                    found[record.name] = record.data
+        except Exception:
+            pass
+    return found

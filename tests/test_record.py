@@ -1,0 +1,74 @@
+"""Recordings: MCAP with a JSON Schema per channel and the config attached; a killed writer keeps all
+but its last chunk; a remote recorder over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+from mcap.reader import make_reader
+
+from conftest import REPO, free_port, wait_for_port
+from myod.record import read_attachments, read_messages
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+
+
+def test_run_records_every_channel_with_schemas_and_the_config(tmp_path):
+    path = tmp_path / "run.mcap"
+    proc = subprocess.run(MYOD + ["run", "--duration", "2", "--lockstep", "--no-zenoh", "--seed", "4",
+                                  "--record", str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    with path.open("rb") as f:  # a complete file: the standard reader with its summary
+        summary = make_reader(f).get_summary()
+    topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    assert set(topics) == {"myod/arm/state", "myod/arm/controller", "myod/arm/events", "myod/arm/ground_truth"}
+    assert all(s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object" for s in topics.values())
+    messages = list(read_messages(path))
+    states = [m for topic, _, m in messages if topic == "myod/arm/state"]
+    truths = [m for topic, _, m in messages if topic == "myod/arm/ground_truth"]
+    assert len(states) == len(truths) == 320  # 2 s + the shutdown ramp, at 100 Hz
+    assert [s["seq"] for s in states] == list(range(1, 321))
+    assert len(truths[0]["tip_position_m"]) == 3
+    config = yaml.safe_load(read_attachments(path)["config.yaml"])
+    assert config["seed"] == 4 and config["robot"] == "arm"  # the effective config, overrides included
+
+
+def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(5.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    states = [m for topic, _, m in read_messages(path) if topic == "myod/arm/state"]
+    assert len(states) >= 250  # ~4 s of the ~4.5 s that ran; a 32 KiB chunk holds well under 1 s
+    assert [s["seq"] for s in states] == list(range(1, len(states) + 1))  # nothing lost in between
+    assert "config.yaml" in read_attachments(path)
+
+
+def test_remote_recorder_over_zenoh(tmp_path):
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    config["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
+    config_path = tmp_path / "daemon.yaml"
+    config_path.write_text(yaml.safe_dump(config))
+    daemon = subprocess.Popen(MYOD + ["run", "--config", str(config_path)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        path = tmp_path / "remote.mcap"
+        rec = subprocess.run(MYOD + ["record", str(path), "--connect", f"tcp/127.0.0.1:{port}", "--duration", "3"],
+                             capture_output=True, text=True, timeout=60)
+        assert rec.returncode == 0, rec.stderr
+    finally:
+        daemon.terminate()
+        daemon.communicate(timeout=30)
+    topics = [topic for topic, _, _ in read_messages(path)]
+    assert topics.count("myod/arm/state") >= 200 and "myod/arm/ground_truth" in topics
+    assert "myod/arm/controller" in topics
+    assert yaml.safe_load(read_attachments(path)["config.yaml"])["backend"]["name"] == "sim-can"
