@@ -48,6 +48,10 @@ def _parser() -> argparse.ArgumentParser:
     tui.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                      help="the daemon's (or router's) Zenoh endpoint (default: %(default)s)")
     tui.add_argument("--robot", help="robot name (default: the first one alive)")
+    analyze = sub.add_parser("analyze", help="figures (PNG) and a JSON summary of a recording")
+    analyze.add_argument("file", metavar="FILE.mcap")
+    analyze.add_argument("--out", required=True, metavar="DIR")
+    analyze.add_argument("--muscles", help="comma-separated muscle names for the per-muscle figures")
     record = sub.add_parser("record", help="record a running robot over Zenoh into an MCAP file")
     record.add_argument("file", metavar="FILE.mcap")
     record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
@@ -233,6 +237,26 @@ def _print_summary(figures: dict) -> None:
         print(f"  {key:<{width}}  {value}")
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    from myod.analyze import analyze, load
+
+    indices = None
+    if args.muscles:
+        names = load(args.file).muscles
+        wanted = [n.strip() for n in args.muscles.split(",")]
+        unknown = [n for n in wanted if n not in names]
+        if unknown:
+            raise ConfigError(f"--muscles: unknown {', '.join(unknown)}; the recording has {', '.join(names)}")
+        indices = [names.index(n) for n in wanted]
+    try:
+        summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty())
+    except (OSError, ValueError) as exc:
+        print(f"myod analyze: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in summary.items() if k != "dominant_frequency_per_window_hz"}, indent=2))
+    return 0
+
+
 def _record(args: argparse.Namespace) -> int:
     """A Zenoh subscriber writing MCAP: a remote machine can record a robot."""
     import queue
@@ -308,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logs.setup(args.log_level)
     try:
-        commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record}
+        commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
+                    "analyze": _analyze}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

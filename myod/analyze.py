@@ -1,0 +1,235 @@
+"""``myod analyze FILE.mcap --out DIR``: the paper's analyses of a recording, as PNG figures and a JSON
+summary.
+
+(a) sensor x and motor y of chosen muscles over time; (b) the lag between spring tension s and motor
+output y per muscle over time (sliding cross-correlation); (c) |Im| of the eigenvalues of C (Lbar)
+averaged over 1 s, cumulatively (1, 1+2, 1+2+3, ...); (d) the C matrix at chosen times; (e) the dominant
+frequency over time; (f) the hand's orbit seen from above (ground truth, when recorded).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from myod.record import read_attachments, read_messages
+
+WINDOW_S = 5.0  # sliding windows for frequency and lag
+
+
+@dataclass
+class Recording:
+    t: np.ndarray
+    x: np.ndarray  # (steps, muscles)
+    y: np.ndarray
+    s: np.ndarray
+    muscles: list[str]
+    states: list[str]
+    controller_t: np.ndarray
+    C: list[np.ndarray]
+    eigenvalues: list[np.ndarray]  # complex
+    tip_t: np.ndarray
+    tip: np.ndarray
+    dislocations: int | None
+    config: dict = field(default_factory=dict)
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+
+
+def load(path: str | Path, progress=None) -> Recording:
+    states, controller, truth = [], [], []
+    for topic, _, message in read_messages(path):
+        kind = topic.rsplit("/", 1)[-1]
+        (states if kind == "state" else controller if kind == "controller" else
+         truth if kind == "ground_truth" else []).append(message)
+        if progress is not None:
+            progress()
+    if not states:
+        raise ValueError(f"{path}: no state messages")
+    nan = float("nan")
+    as_array = lambda key: np.array([[nan if v is None else v for v in m[key]] for m in states])  # noqa: E731
+    config = yaml.safe_load(read_attachments(path).get("config.yaml", b"{}")) or {}
+    return Recording(
+        t=np.array([m["time"] for m in states]), x=as_array("x"), y=as_array("y"), s=as_array("s"),
+        muscles=states[0]["muscles"], states=[m["state"] for m in states],
+        controller_t=np.array([m["time"] for m in controller]),
+        C=[np.array(m["C"]) for m in controller],
+        eigenvalues=[np.array([complex(re, im) for re, im in m["eigenvalues"]]) for m in controller],
+        tip_t=np.array([m["time"] for m in truth]),
+        tip=np.array([m["tip_position_m"] for m in truth]) if truth else np.zeros((0, 3)),
+        dislocations=truth[-1].get("dislocations") if truth else None, config=config)
+
+
+def dominant_frequency(signal: np.ndarray, rate_hz: float) -> float:
+    """Frequency (Hz) of the largest peak of the spectrum of a detrended signal (0 for no motion)."""
+    signal = signal - np.nanmean(signal)
+    signal = np.nan_to_num(signal)
+    if len(signal) < 4 or not np.any(signal):
+        return 0.0
+    spectrum = np.abs(np.fft.rfft(signal * np.hanning(len(signal))))
+    freqs = np.fft.rfftfreq(len(signal), 1.0 / rate_hz)
+    return float(freqs[1 + np.argmax(spectrum[1:])])
+
+
+def principal_signal(x: np.ndarray) -> np.ndarray:
+    """The sensors' first principal component: one signal that carries the common motion."""
+    x = np.nan_to_num(x - np.nanmean(x, axis=0))
+    if not np.any(x):
+        return x[:, 0]
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    return x @ vt[0]
+
+
+def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    n = max(8, int(WINDOW_S * rec.rate_hz))
+    starts = range(0, max(1, len(rec.t) - n + 1), max(1, n // 2))
+    centres = np.array([rec.t[min(i + n // 2, len(rec.t) - 1)] for i in starts])
+    freqs = np.array([dominant_frequency(principal_signal(rec.x[i:i + n]), rec.rate_hz) for i in starts])
+    return centres, freqs
+
+
+def lag_over_time(rec: Recording, muscle: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lag (s) of the motor output y behind the spring tension s, per window (positive: y follows s)."""
+    n = max(8, int(WINDOW_S * rec.rate_hz))
+    max_lag = n // 4
+    centres, lags = [], []
+    for i in range(0, max(1, len(rec.t) - n + 1), max(1, n // 2)):
+        a = np.nan_to_num(rec.s[i:i + n, muscle] - np.nanmean(rec.s[i:i + n, muscle]))
+        b = np.nan_to_num(rec.y[i:i + n, muscle] - np.nanmean(rec.y[i:i + n, muscle]))
+        m = len(a)
+        lag_range = min(max_lag, m // 4)
+        if not np.any(a) or not np.any(b) or lag_range < 1:
+            continue
+        corr = [np.dot(a[: m - k], b[k:]) if k >= 0 else np.dot(a[-k:], b[: m + k])
+                for k in range(-lag_range, lag_range + 1)]
+        lags.append((int(np.argmax(corr)) - lag_range) / rec.rate_hz)
+        centres.append(rec.t[i + m // 2])
+    return np.array(centres), np.array(lags)
+
+
+def imaginary_parts_per_second(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted |Im| of C's eigenvalues (descending, each pair once), averaged over 1 s bins."""
+    if not rec.eigenvalues:
+        return np.zeros(0), np.zeros((0, 0))
+    n = max(len(e) for e in rec.eigenvalues)
+    ims = np.array([np.pad(np.sort(np.abs(e.imag))[::-1], (0, n - len(e))) for e in rec.eigenvalues])
+    bins = np.floor(rec.controller_t).astype(int)
+    seconds = np.unique(bins)
+    return seconds.astype(float), np.array([ims[bins == b].mean(axis=0) for b in seconds])[:, ::2]
+
+
+def complex_pairs(eigenvalues: np.ndarray, share: float = 0.2) -> int:
+    """How many complex-conjugate pairs carry a real share of rotation: |Im| > share * the largest |Im|."""
+    ims = np.sort(np.abs(eigenvalues.imag))[::-1][::2]
+    if len(ims) == 0 or ims[0] < 1e-6:
+        return 0
+    return int(np.sum(ims > share * ims[0]))
+
+
+def summarise(rec: Recording) -> dict:
+    alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
+    moving = np.nanstd(rec.x, axis=1) if len(rec.x) else np.zeros(0)
+    _, freqs = frequency_over_time(rec)
+    last_eig = rec.eigenvalues[-1] if rec.eigenvalues else np.zeros(0, complex)
+    return {
+        "duration_s": round(float(rec.t[-1] - rec.t[0]), 3),
+        "states": len(rec.t),
+        "rate_hz": round(rec.rate_hz, 2),
+        "dominant_frequency_hz": round(dominant_frequency(principal_signal(rec.x), rec.rate_hz), 3),
+        "dominant_frequency_per_window_hz": [round(float(f), 3) for f in freqs],
+        "complex_pairs_at_end": complex_pairs(last_eig),
+        "largest_imag_eigenvalue_at_end": round(float(np.max(np.abs(last_eig.imag))) if len(last_eig) else 0.0, 5),
+        "slack_fraction": round(float(np.mean(np.any(rec.s <= -alpha + 1e-9, axis=1))), 4),
+        "safety_states": sorted(set(rec.states)),
+        "dislocations": rec.dislocations,
+        "sensor_spread_mean": round(float(np.nanmean(moving)), 4) if len(moving) else 0.0,
+    }
+
+
+def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    muscles = muscles or list(range(min(3, len(rec.muscles))))
+    written = []
+
+    def save(fig, name):
+        path = out / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+
+    fig, axes = plt.subplots(len(muscles), 1, figsize=(10, 2.2 * len(muscles)), sharex=True, squeeze=False)
+    for ax, i in zip(axes[:, 0], muscles):
+        ax.plot(rec.t, rec.x[:, i], label="x (sensor)")
+        ax.plot(rec.t, rec.y[:, i], label="y (motor)", alpha=0.8)
+        ax.set_ylabel(rec.muscles[i])
+    axes[0, 0].legend(loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    save(fig, "a_sensor_motor.png")
+
+    fig, ax = plt.subplots(figsize=(10, 3))
+    for i in muscles:
+        centres, lags = lag_over_time(rec, i)
+        ax.plot(centres, lags, marker=".", label=rec.muscles[i])
+    ax.set(xlabel="time (s)", ylabel="lag of y behind s (s)", title="spring force -> motor signal lag")
+    ax.legend(loc="upper right")
+    save(fig, "b_force_motor_lag.png")
+
+    seconds, ims = imaginary_parts_per_second(rec)
+    fig, ax = plt.subplots(figsize=(10, 3))
+    if len(seconds):
+        cumulative = np.cumsum(ims, axis=1)
+        for k in range(min(5, cumulative.shape[1])):
+            ax.plot(seconds, cumulative[:, k], label="+".join(str(j + 1) for j in range(k + 1)))
+        ax.legend(loc="upper left", title="eigenvalue pairs")
+    ax.set(xlabel="time (s)", ylabel="sum of |Im| (1 s means)", title="imaginary parts of the eigenvalues of C")
+    save(fig, "c_eigenvalues.png")
+
+    if rec.C:
+        picks = sorted({int(round(q * (len(rec.C) - 1))) for q in (0.25, 0.5, 0.75, 1.0)})
+        fig, axes = plt.subplots(1, len(picks), figsize=(3.2 * len(picks), 3.2), squeeze=False)
+        for ax, k in zip(axes[0], picks):
+            limit = max(1e-9, float(np.abs(rec.C[k]).max()))
+            ax.imshow(rec.C[k], cmap="RdBu_r", vmin=-limit, vmax=limit)
+            ax.set_title(f"C at {rec.controller_t[k]:.1f} s")
+            ax.set_xticks([])
+            ax.set_yticks([])
+        save(fig, "d_C_matrices.png")
+
+    centres, freqs = frequency_over_time(rec)
+    fig, ax = plt.subplots(figsize=(10, 3))
+    ax.plot(centres, freqs, marker="o")
+    ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
+    save(fig, "e_dominant_frequency.png")
+
+    if len(rec.tip):
+        fig, ax = plt.subplots(figsize=(5, 5))
+        ax.plot(rec.tip[:, 0], rec.tip[:, 1], lw=0.6)
+        ax.set(xlabel="x (m)", ylabel="y (m)", title="hand seen from above")
+        ax.set_aspect("equal", adjustable="datalim")
+        save(fig, "f_orbit_from_above.png")
+    return written
+
+
+def analyze(path: str | Path, out: str | Path, muscles: list[int] | None = None, show_progress: bool = True) -> dict:
+    from rich.progress import Progress
+
+    out = Path(out)
+    with Progress(transient=True, disable=not show_progress) as progress:
+        task = progress.add_task(f"reading {Path(path).name}", total=None)
+        rec = load(path, progress=lambda: progress.advance(task))
+    summary = summarise(rec)
+    summary["figures"] = [p.name for p in figures(rec, out, muscles)]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
