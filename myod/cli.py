@@ -9,8 +9,6 @@ import signal
 import sys
 import time
 
-import yaml
-
 from rich.console import Console
 from rich.live import Live
 
@@ -174,41 +172,10 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-class _LoopRecorder:
-    """Writes what the loop publishes (and the simulator's ground truth) into an MCAP file."""
-
-    def __init__(self, path: str, config, loop) -> None:
-        from myod import messages
-        from myod.record import Recorder
-
-        self.m = messages
-        self.builder = messages.MessageBuilder(loop)
-        # The effective config (file plus command-line overrides), as YAML.
-        effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
-        self.recorder = Recorder(path, config.robot, effective)
-        self.loop = loop
-        self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
-        loop.events.listeners.append(self._event)
-
-    def _event(self, event) -> None:
-        self.recorder.write("events", self.m.EVENT, self.builder.event(event), event.time)
-
-    def __call__(self, cycle) -> None:
-        t = cycle.measurement.time
-        self.recorder.write("state", self.m.STATE, self.builder.state(cycle), t)
-        truth = self.builder.ground_truth()
-        if truth is not None:
-            self.recorder.write("ground_truth", self.m.GROUND_TRUTH, truth, t)
-        if cycle.index % self.every == 0:
-            self.recorder.write("controller", self.m.CONTROLLER, self.builder.controller(), t)
-
-    def close(self) -> None:
-        self.loop.events.listeners.remove(self._event)
-        self.recorder.close()
-
-
 def _recorder(args, config, loop):
-    return _LoopRecorder(args.record, config, loop) if args.record else None
+    from myod.record import LoopRecorder
+
+    return LoopRecorder(args.record, config, loop) if args.record else None
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import IO, Iterator
 
+import yaml
 from mcap.records import Attachment, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -103,3 +104,35 @@ def read_attachments(path: str | Path) -> dict[str, bytes]:
         except Exception:
             pass
     return found
+
+
+class LoopRecorder:
+    """Writes what a running loop publishes (and the simulator's ground truth) into an MCAP file."""
+
+    def __init__(self, path: str | Path, config, loop) -> None:
+        from myod import messages
+
+        self._m = messages
+        self.builder = messages.MessageBuilder(loop)
+        # The effective config (file plus command-line overrides), as YAML.
+        effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+        self.recorder = Recorder(path, config.robot, effective)
+        self.loop = loop
+        self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
+        loop.events.listeners.append(self._event)
+
+    def _event(self, event) -> None:
+        self.recorder.write("events", self._m.EVENT, self.builder.event(event), event.time)
+
+    def __call__(self, cycle) -> None:
+        t = cycle.measurement.time
+        self.recorder.write("state", self._m.STATE, self.builder.state(cycle), t)
+        truth = self.builder.ground_truth()
+        if truth is not None:
+            self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
+        if cycle.index % self.every == 0:
+            self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(), t)
+
+    def close(self) -> None:
+        self.loop.events.listeners.remove(self._event)
+        self.recorder.close()
