@@ -4,7 +4,8 @@ summary.
 (a) sensor x and motor y of chosen muscles over time; (b) the lag between spring tension s and motor
 output y per muscle over time (sliding cross-correlation); (c) |Im| of the eigenvalues of C (Lbar)
 averaged over 1 s, cumulatively (1, 1+2, 1+2+3, ...); (d) the C matrix at chosen times; (e) the dominant
-frequency over time; (f) the hand's orbit seen from above (ground truth, when recorded).
+frequency over time; (f) the orbit seen from above (ground truth, when recorded): the pendulum's
+weight when there is one, else the hand.
 """
 
 from __future__ import annotations
@@ -36,6 +37,25 @@ class Recording:
     tip: np.ndarray
     dislocations: int | None
     config: dict = field(default_factory=dict)
+    truth: list[dict] = field(default_factory=list, repr=False)  # the ground-truth messages as recorded
+
+    def truth_series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        """(times, values) of one ground-truth field, e.g. weight_position_m; empty when not recorded."""
+        rows = [(m["time"], m[key]) for m in self.truth if key in m]
+        if not rows:
+            return np.zeros(0), np.zeros((0,))
+        return np.array([t for t, _ in rows]), np.array([v for _, v in rows], dtype=float)
+
+    def between(self, t0: float, t1: float) -> "Recording":
+        """The part of the recording with t0 <= t < t1 (states, controller and ground truth)."""
+        keep = (self.t >= t0) & (self.t < t1)
+        ck = (self.controller_t >= t0) & (self.controller_t < t1)
+        tk = (self.tip_t >= t0) & (self.tip_t < t1)
+        return Recording(self.t[keep], self.x[keep], self.y[keep], self.s[keep], self.muscles,
+                         [s for s, k in zip(self.states, keep) if k], self.controller_t[ck],
+                         [c for c, k in zip(self.C, ck) if k], [e for e, k in zip(self.eigenvalues, ck) if k],
+                         self.tip_t[tk], self.tip[tk], self.dislocations, self.config,
+                         [m for m in self.truth if t0 <= m["time"] < t1])
 
     @property
     def rate_hz(self) -> float:
@@ -63,7 +83,7 @@ def load(path: str | Path, progress=None) -> Recording:
         eigenvalues=[np.array([complex(re, im) for re, im in m["eigenvalues"]]) for m in controller],
         tip_t=np.array([m["time"] for m in truth]),
         tip=np.array([m["tip_position_m"] for m in truth]) if truth else np.zeros((0, 3)),
-        dislocations=truth[-1].get("dislocations") if truth else None, config=config)
+        dislocations=truth[-1].get("dislocations") if truth else None, config=config, truth=truth)
 
 
 def dominant_frequency(signal: np.ndarray, rate_hz: float) -> float:
@@ -132,6 +152,31 @@ def complex_pairs(eigenvalues: np.ndarray, share: float = 0.2) -> int:
     return int(np.sum(ims > share * ims[0]))
 
 
+def circularity(xy: np.ndarray) -> float:
+    """Minor/major axis ratio of a planar orbit (1: a circle, 0: a line), from its covariance."""
+    if len(xy) < 3:
+        return 0.0
+    eig = np.linalg.eigvalsh(np.cov((xy - xy.mean(axis=0)).T))
+    return float(np.sqrt(max(eig[0], 0.0) / eig[1])) if eig[1] > 0 else 0.0
+
+
+def time_until_motion(rec: Recording, threshold: float = 0.05) -> float | None:
+    """Time of the first 1 s window in which the sensors' mean spread exceeds ``threshold`` (None: never)."""
+    n = max(2, int(rec.rate_hz))
+    for i in range(0, len(rec.t) - n + 1, n // 2):
+        if float(np.nanmean(np.nanstd(rec.x[i:i + n], axis=0))) > threshold:
+            return float(rec.t[i] - rec.t[0])
+    return None
+
+
+def orbit(rec: Recording) -> tuple[str, np.ndarray]:
+    """What to look at from above: the pendulum's weight when there is one, else the hand (xy, metres)."""
+    _, weight = rec.truth_series("weight_position_m")
+    if len(weight):
+        return "weight", weight[:, :2]
+    return "hand", rec.tip[:, :2] if len(rec.tip) else np.zeros((0, 2))
+
+
 def summarise(rec: Recording) -> dict:
     alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
     moving = np.nanstd(rec.x, axis=1) if len(rec.x) else np.zeros(0)
@@ -149,6 +194,8 @@ def summarise(rec: Recording) -> dict:
         "safety_states": sorted(set(rec.states)),
         "dislocations": rec.dislocations,
         "sensor_spread_mean": round(float(np.nanmean(moving)), 4) if len(moving) else 0.0,
+        "time_until_motion_s": time_until_motion(rec),
+        "orbit_circularity_last_10s": round(circularity(orbit(rec.between(rec.t[-1] - 10, np.inf))[1]), 3),
     }
 
 
@@ -213,10 +260,11 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
     ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
     save(fig, "e_dominant_frequency.png")
 
-    if len(rec.tip):
+    what, xy = orbit(rec)
+    if len(xy):
         fig, ax = plt.subplots(figsize=(5, 5))
-        ax.plot(rec.tip[:, 0], rec.tip[:, 1], lw=0.6)
-        ax.set(xlabel="x (m)", ylabel="y (m)", title="hand seen from above")
+        ax.plot(xy[:, 0], xy[:, 1], lw=0.6)
+        ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{what} seen from above")
         ax.set_aspect("equal", adjustable="datalim")
         save(fig, "f_orbit_from_above.png")
     return written

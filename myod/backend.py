@@ -62,6 +62,14 @@ class Backend(ABC):
         """What only a simulator knows (pose, shoulder displacement); None on hardware."""
         return None
 
+    def snapshot(self) -> dict | None:
+        """The robot's own state, JSON-ready, for ``myod run --resume`` (simulators); None on hardware."""
+        return None
+
+    def restore(self, snapshot: dict) -> None:
+        """Put the robot back into a ``snapshot()`` state; only simulators that snapshot can."""
+        raise NotImplementedError(f"{type(self).__name__} cannot restore a physical state")
+
     def faults(self) -> list[str]:
         """Conditions that must stop the controller, as sentences naming board or muscle (cheap: called
         every cycle). Empty when all is well."""

@@ -9,6 +9,7 @@ import signal
 import sys
 import time
 
+import yaml
 from rich.console import Console
 from rich.live import Live
 
@@ -16,7 +17,7 @@ from myod import logs
 from myod.backend import backend_entry, create_backend
 from myod.realtime import take_realtime
 from myod.sdnotify import Notifier
-from myod.config import DEFAULT_CONFIG, ConfigError, load_config
+from myod.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 from myod.loop import ControlLoop
 from myod.status import StatusTracker, status_line, status_table, summary
 
@@ -31,13 +32,21 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="validate a config without touching the robot (exit 2 if bad)")
     check.add_argument("config", metavar="PATH")
     run = sub.add_parser("run", help="run the control loop (default: the virtual arm, until Ctrl-C)")
-    run.add_argument("--config", default=str(DEFAULT_CONFIG), help="YAML config (default: %(default)s)")
+    run.add_argument("--config", help=f"YAML config (default: {DEFAULT_CONFIG}; with --resume: the recording's)")
     run.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this much robot time")
     run.add_argument("--lockstep", action="store_true",
                      help="simulation only: advance exactly one period per cycle, as fast as possible")
     run.add_argument("--seed", type=int, help="override the config's seed")
     run.add_argument("--backend", metavar="NAME",
                      help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
+    run.add_argument("--scenario", metavar="NAME",
+                     help="sim backends: a scenario from configs/scenarios/ (load, post, hand, schedule)")
+    run.add_argument("--resume", metavar="FILE.mcap",
+                     help="continue from a recording's controller snapshot (and, in simulation, its physics)")
+    run.add_argument("--at", type=float, metavar="SECONDS", help="with --resume: the snapshot at or before this time "
+                     "(default: the last one)")
+    run.add_argument("--controller-only", action="store_true",
+                     help="with --resume: restore the controller's history only, not the simulated arm")
     run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
     run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
     run.add_argument("--can-log", metavar="FILE",
@@ -63,6 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--channel", help="with --interface: its channel, e.g. vcan0")
     sim.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
     sim.add_argument("--seed", type=int, help="override the config's seed")
+    sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/")
     return parser
 
 
@@ -79,11 +89,34 @@ class _StopFlag:
 
 
 def _run(args: argparse.Namespace) -> int:
-    config = load_config(args.config)
+    snapshot = None
+    if args.resume:
+        from myod.record import read_attachments, read_snapshot
+
+        try:
+            snapshot = read_snapshot(args.resume, args.at)
+            recorded = read_attachments(args.resume).get("config.yaml")
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--resume: {exc}") from None
+        if args.config is None:
+            if recorded is None:
+                raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
+            config = parse_config(yaml.safe_load(recorded), f"{args.resume} (config.yaml)")
+        else:
+            config = load_config(args.config)
+    elif args.at is not None or args.controller_only:
+        raise ConfigError("--at and --controller-only: only with --resume")
+    else:
+        config = load_config(args.config)
     if args.seed is not None:
         config = config.model_copy(update={"seed": args.seed})
     if args.backend is not None:
         config = _with_backend_name(config, args.backend)
+    scenario = None
+    if args.scenario:
+        from sim_backend.scenarios import apply_scenario, load_scenario
+
+        config, scenario = apply_scenario(config, args.scenario), load_scenario(args.scenario)
     if args.can_log:
         if "can_log" not in backend_entry(config.backend.name).options.model_fields:
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
@@ -92,7 +125,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ConfigError(f"--duration: must be > 0 (got {args.duration})")
     if args.lockstep and args.duration is None:
-        raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
+        if scenario is None:
+            raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
+        args.duration = scenario.duration_s
 
     stop = _StopFlag()
     signal.signal(signal.SIGINT, stop)
@@ -103,6 +138,8 @@ def _run(args: argparse.Namespace) -> int:
         if args.lockstep and not backend.supports_lockstep:
             raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
         loop = ControlLoop(config, backend)
+        if snapshot is not None:
+            _resume(loop, snapshot, robot=not args.controller_only)
         if config.zenoh.enabled and not args.no_zenoh:
             from myod.zenoh_api import ZenohInterface
 
@@ -172,6 +209,19 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _resume(loop: ControlLoop, snapshot: dict, *, robot: bool) -> None:
+    if robot and snapshot.get("robot") is not None and loop.backend.snapshot() is None:
+        log.info("--resume: backend %r cannot take the recorded robot state: restoring the controller only",
+                 loop.config.backend.name)
+        robot = False
+    try:
+        loop.restore(snapshot, robot=robot)
+    except (ValueError, KeyError) as exc:
+        raise ConfigError(f"--resume: the snapshot does not fit this config: {exc}") from None
+    log.info("resumed from the snapshot at t = %.2f s (%s)", snapshot["time"],
+             "controller and robot" if robot and snapshot.get("robot") else "controller only")
+
+
 def _recorder(args, config, loop):
     from myod.record import LoopRecorder
 
@@ -190,7 +240,6 @@ def _check_config(args: argparse.Namespace) -> int:
 
 def _with_backend_name(config, name: str):
     """The config with another backend, validated again (its options must suit the new backend)."""
-    from myod.config import parse_config
 
     data = config.model_dump()
     data["backend"]["name"] = name
@@ -242,7 +291,7 @@ def _record(args: argparse.Namespace) -> int:
             print(f"myod record: {exc}", file=sys.stderr)
             return 1
         recorder = Recorder(args.file, args.robot, config_text)
-        for topic in ("state", "controller", "events", "ground_truth"):
+        for topic in ("state", "controller", "events", "ground_truth", "snapshot"):
             client.subscribe(args.robot, topic, lambda m, topic=topic: inbox.put((topic, m)))
         log.info("recording %s into %s", args.robot, args.file)
         start = time.monotonic()
@@ -272,6 +321,10 @@ def _sim(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.seed is not None:
         config = config.model_copy(update={"seed": args.seed})
+    if args.scenario:
+        from sim_backend.scenarios import apply_scenario
+
+        config = apply_scenario(config, args.scenario)
     if (args.interface is None) != (args.channel is None):
         raise ConfigError("--interface and --channel: give both or neither")
     host, _, port = args.listen.rpartition(":")

@@ -115,6 +115,26 @@ class DEP:
         self._xdots: deque[np.ndarray] = deque(maxlen=half + self.theta + 1)
         self._xs: deque[np.ndarray] = deque(maxlen=half + 1)
 
+    def state(self) -> dict:
+        """C, Cd and the sensor history, JSON-ready and exact: ``restore`` continues bit for bit."""
+        return {"t": self.t, "C": self.C.tolist(), "Cd": self.Cd.tolist(),
+                "x_prev": None if self._x_prev is None else self._x_prev.tolist(),
+                "xdots": [v.tolist() for v in self._xdots], "xs": [v.tolist() for v in self._xs]}
+
+    def restore(self, state: dict) -> None:
+        """Continue from a ``state()`` (of a controller with the same sizes, theta and period)."""
+        C, Cd = np.array(state["C"], dtype=float), np.array(state["Cd"], dtype=float)
+        if C.shape != self.C.shape or Cd.shape != self.C.shape:
+            raise ValueError(f"controller state for C of shape {C.shape}, this controller has {self.C.shape}")
+        if len(state["xdots"]) > self._xdots.maxlen or len(state["xs"]) > self._xs.maxlen:
+            raise ValueError("controller state has a longer history than this controller keeps "
+                             "(another theta or periodicity)")
+        self.reset()
+        self.C, self.Cd, self.t = C, Cd, int(state["t"])
+        self._x_prev = None if state["x_prev"] is None else np.array(state["x_prev"], dtype=float)
+        self._xdots.extend(np.array(v, dtype=float) for v in state["xdots"])
+        self._xs.extend(np.array(v, dtype=float) for v in state["xs"])
+
     def normalised(self, C: np.ndarray | None = None) -> np.ndarray:
         """Row-normalised matrix kappa * C_i / (|C_i| + lam), the one actually used."""
         C = self.C if C is None else C

@@ -102,6 +102,7 @@ class ControlLoop:
         self._backend_faults: list[str] = []
         self._requests: deque[tuple[str, Future]] = deque()
         self._grace_until = 0
+        self.first_index = 0  # a resumed run counts its cycles on from the snapshot's
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
@@ -195,7 +196,27 @@ class ControlLoop:
         any_slack = bool((measurement.s[self._connected_idx] <= self._slack_level).any())
         self.stats.add(measurement.x, any_slack)
         self.stats.robot_time_s = measurement.time
-        return Cycle(self.stats.steps - 1, measurement, y, command)
+        return Cycle(self.first_index + self.stats.steps - 1, measurement, y, command)
+
+    # -- snapshots: myod run --resume ----------------------------------------------------------------
+    def snapshot(self, cycle: Cycle) -> dict:
+        """After ``cycle``: the controller's history, the watchdog's state and (simulators) the robot's,
+        from which ``restore`` continues the run."""
+        return {"time": cycle.measurement.time, "cycle": cycle.index, "params": self.params(),
+                "controller": self.controller.state(), "watchdog": self.watchdog.state(),
+                "robot": self.backend.snapshot()}
+
+    def restore(self, snapshot: dict, *, robot: bool = True) -> None:
+        """Continue from a snapshot, before the first cycle. ``robot=False`` (or a backend that cannot):
+        the controller only, as on the real robot, whose physical state no snapshot can set."""
+        self.apply_params(snapshot["params"])
+        self.controller.restore(snapshot["controller"])
+        self.watchdog.restore(snapshot["watchdog"])
+        if robot and snapshot.get("robot") is not None:
+            self.backend.restore(snapshot["robot"])
+        self.first_index = int(snapshot["cycle"]) + 1
+        self.events.add(Event(snapshot["time"], "resume", f"resumed from the snapshot at t = {snapshot['time']:.2f} s "
+                              f"({'controller and robot' if robot and snapshot.get('robot') else 'controller only'})"))
 
     def _target(self, y: np.ndarray | None) -> np.ndarray:
         """What the set points should aim at this cycle, by state."""

@@ -16,6 +16,8 @@ from myod.events import Event
 from myod.loop import ControlLoop, Cycle
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
+SNAPSHOT = "myod.snapshot/1"
+SNAPSHOT_PERIOD_S = 1.0  # how often recordings and subscribers get what myod run --resume needs
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
 SCHEMAS: dict[str, dict] = {
@@ -36,6 +38,10 @@ SCHEMAS: dict[str, dict] = {
                    "properties": {"schema": {"const": GROUND_TRUTH}, "time": {"type": "number"},
                                   "tip_position_m": _NUMBERS, "shoulder_displacement_m": _NUMBERS,
                                   "dislocations": {"type": "integer"}}},
+    SNAPSHOT: {"type": "object", "required": ["schema", "time", "cycle", "params", "controller", "watchdog"],
+               "properties": {"schema": {"const": SNAPSHOT}, "time": {"type": "number"}, "cycle": {"type": "integer"},
+                              "params": {"type": "object"}, "controller": {"type": "object"},
+                              "watchdog": {"type": "object"}, "robot": {"type": ["object", "null"]}}},
 }
 
 
@@ -48,6 +54,7 @@ class MessageBuilder:
         self.muscles = loop.config.muscle_names
         self.connected = loop.connected
         self._seq = 0
+        self._snapshot_every = max(1, round(loop.config.rate_hz * SNAPSHOT_PERIOD_S))
 
     def state(self, cycle: Cycle) -> str:
         loop, m, wd = self.loop, cycle.measurement, self.loop.watchdog
@@ -86,6 +93,13 @@ class MessageBuilder:
             "schema": EVENT, "robot": self.robot, "time": round(event.time, 6), "kind": event.kind,
             "message": event.message, "muscle": event.muscle, "board": event.board,
             "level": logging.getLevelName(event.level).lower()})
+
+    def snapshot_due(self, cycle: Cycle) -> bool:
+        return cycle.index % self._snapshot_every == 0 and self.loop.supervisor.controlling
+
+    def snapshot(self, cycle: Cycle) -> str:
+        """Full precision (no rounding): a resumed run continues from exactly these numbers."""
+        return json.dumps({"schema": SNAPSHOT, "robot": self.robot, **self.loop.snapshot(cycle)})
 
     def ground_truth(self) -> str | None:
         truth = self.loop.backend.ground_truth()

@@ -94,6 +94,18 @@ def read_messages(path: str | Path) -> Iterator[tuple[str, float, dict]]:
             return
 
 
+def read_snapshot(path: str | Path, at: float | None = None) -> dict:
+    """The last controller snapshot at or before ``at`` seconds (None: the last one in the file)."""
+    found = None
+    for topic, _, message in read_messages(path):
+        if topic.endswith("/snapshot") and (at is None or message["time"] <= at + 1e-9):
+            found = message
+    if found is None:
+        raise ValueError(f"{path}: no controller snapshot" + ("" if at is None else f" at or before t = {at:g} s")
+                         + " (snapshots are written once a second by myod run --record while the controller runs)")
+    return found
+
+
 def read_attachments(path: str | Path) -> dict[str, bytes]:
     found = {}
     with open(path, "rb") as f:
@@ -132,6 +144,8 @@ class LoopRecorder:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
         if cycle.index % self.every == 0:
             self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(), t)
+        if self.builder.snapshot_due(cycle):
+            self.recorder.write("snapshot", self._m.SNAPSHOT, self.builder.snapshot(cycle), t)
 
     def close(self) -> None:
         self.loop.events.listeners.remove(self._event)

@@ -56,6 +56,20 @@ class Watchdog:
         """The set points most recently sent."""
         return self._last.copy()
 
+    _STATE = ("_last", "slack_time", "reflex", "over_tension", "low_tension")
+
+    def state(self) -> dict:
+        """What the next cycles depend on (set points sent, slack timers, reflexes), JSON-ready."""
+        return {name: getattr(self, name).tolist() for name in self._STATE} | {"reflex_count": self.reflex_count}
+
+    def restore(self, state: dict) -> None:
+        for name in self._STATE:
+            value = np.array(state[name], dtype=getattr(self, name).dtype)
+            if value.shape != getattr(self, name).shape:
+                raise ValueError(f"watchdog state {name!r} is for {value.size} muscles, not {len(self.names)}")
+            setattr(self, name, value)
+        self.reflex_count = int(state["reflex_count"])
+
     def filter(self, target: np.ndarray, measurement: Measurement) -> tuple[Command, list[str]]:
         """Desired set points (all muscles) -> the command to send, and trip reasons (possibly none)."""
         last = self._last

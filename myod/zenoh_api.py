@@ -64,6 +64,7 @@ class ZenohInterface:
             self._controller = self.session.declare_publisher(f"{self.prefix}/controller", congestion_control=drop)
             self._events = self.session.declare_publisher(f"{self.prefix}/events", congestion_control=drop)
             self._truth = self.session.declare_publisher(f"{self.prefix}/ground_truth", congestion_control=drop)
+            self._snapshot = self.session.declare_publisher(f"{self.prefix}/snapshot", congestion_control=drop)
             self._config = self.session.declare_queryable(f"{self.prefix}/config", self._on_config)
             self._params = self.session.declare_queryable(f"{self.prefix}/params", self._on_params)
             self._cmd = self.session.declare_queryable(f"{self.prefix}/cmd", self._on_cmd)
@@ -88,6 +89,8 @@ class ZenohInterface:
                 self._truth.put(truth)
         if cycle.index % self._controller_every == 0:
             self._controller.put(self.controller_message())
+        if self.messages.snapshot_due(cycle):
+            self._snapshot.put(self.messages.snapshot(cycle))
 
     def state_message(self, cycle: Cycle) -> str:
         return self.messages.state(cycle)

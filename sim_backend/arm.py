@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from myod.numeric import clip
+from sim_backend.scenarios import ScenarioPhysics, ScenarioRuntime, add_to_spec
 
 log = logging.getLogger(__name__)
 
@@ -86,14 +87,18 @@ class VirtualArm:
         motor: MotorModel | None = None,
         model_path: Path | str = MODEL_PATH,
         tip_attachment: str | None = None,
+        scenario: ScenarioPhysics | None = None,
     ) -> None:
         """``tip_attachment``: MJCF text whose worldbody bodies are hung on the arm's ``tip`` site, their
-        names prefixed ``tip/`` (a pendulum, a bottle: the scenarios' loads)."""
+        names prefixed ``tip/``. ``scenario``: a load, post, hand and schedule (``sim_backend.scenarios``)."""
         spec = mujoco.MjSpec.from_file(str(model_path))
         if tip_attachment is not None:
             spec.attach(mujoco.MjSpec.from_string(tip_attachment), prefix="tip/", site="tip")
+        if scenario is not None:
+            add_to_spec(spec, scenario)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        self.scenario = None if scenario is None else ScenarioRuntime(self.model, self.data, scenario)
         self.motor = motor or MotorModel()
         self.muscles: tuple[str, ...] = tuple(
             mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(self.model.nu)
@@ -121,6 +126,9 @@ class VirtualArm:
         self._high = self.model.actuator_ctrlrange[:, 1].copy()
         self._target = np.zeros(self.model.nu)
         self._head_adr = np.array([self._joint[n].qposadr[0] for n in ("shoulder_dx", "shoulder_dy", "shoulder_dz")])
+        self._arm_dofs = slice(self._joint["shoulder"].dofadr[0], self._joint["elbow"].dofadr[0] + 1)
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._state = np.empty(mujoco.mj_stateSize(self.model, self._state_spec))
         self.dislocations = 0
         self.dislocated = False
         self.reset(seed)
@@ -129,9 +137,12 @@ class VirtualArm:
     def reset(self, seed: int | None = None) -> None:
         """Arm hanging, tendons at their neutral path lengths minus nothing (caller sets targets)."""
         if seed is not None:
+            self.seed = seed
             self._rng = np.random.default_rng(seed)
-            self._noise_block, self._noise_next = np.empty((0, self.model.nu)), 0
+            self._noise_block, self._noise_reads = np.empty((0, self.model.nu)), 0
         mujoco.mj_resetData(self.model, self.data)
+        if self.scenario is not None:
+            self.scenario.reset()
         mujoco.mj_forward(self.model, self.data)
         self._target = self.data.ten_length[: self.model.nu].copy()
         self.data.ctrl[:] = self._target
@@ -173,6 +184,8 @@ class VirtualArm:
         max_move = self.motor.speed_limit_m_s * nstep * self.timestep
         ctrl = self.data.ctrl
         ctrl += clip(self._target - ctrl, -max_move, max_move)
+        if self.scenario is not None:
+            self.scenario.before_advance(self.data.time)
         mujoco.mj_step(self.model, self.data, nstep)
         self._check_dislocation()
 
@@ -212,13 +225,18 @@ class VirtualArm:
         values *= self._quantum
         return RawReading(float(self.data.time), values.copy())
 
+    NOISE_BLOCK = 1000
+
     def _noise(self) -> np.ndarray:
-        """Spring sensor noise, drawn in seeded blocks (one draw per call is the costly part)."""
-        if self._noise_next >= len(self._noise_block):
-            self._noise_block = self._rng.normal(0.0, self.motor.spring_noise_m, (1000, self.model.nu))
-            self._noise_next = 0
-        self._noise_next += 1
-        return self._noise_block[self._noise_next - 1]
+        """Spring sensor noise, drawn in seeded blocks (one draw per call is the costly part). Block b
+        comes from the seed and b alone, so a restored snapshot continues the very same noise."""
+        row = self._noise_reads % self.NOISE_BLOCK
+        if row == 0 or len(self._noise_block) == 0:
+            block = self._noise_reads // self.NOISE_BLOCK
+            rng = np.random.default_rng([self.seed, block])
+            self._noise_block = rng.normal(0.0, self.motor.spring_noise_m, (self.NOISE_BLOCK, self.model.nu))
+        self._noise_reads += 1
+        return self._noise_block[row]
 
     def ground_truth(self) -> GroundTruth:
         d, j = self.data, self._joint
@@ -237,10 +255,39 @@ class VirtualArm:
             elbow_deg=float(np.degrees(d.qpos[j["elbow"].qposadr[0]])),
             shoulder_displacement_m=disp,
             tip_position_m=d.sensordata[self._tip_sensor : self._tip_sensor + 3].copy(),
-            joint_speed_rad_s=float(np.linalg.norm(d.qvel[3:])),
+            joint_speed_rad_s=float(np.linalg.norm(d.qvel[self._arm_dofs])),
             dislocated=self.dislocated,
             dislocations=self.dislocations,
         )
+
+    def scenario_truth(self) -> dict:
+        return {} if self.scenario is None else self.scenario.truth()
+
+    # -- snapshots (myod run --resume) -------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """Everything the arm's future depends on: MuJoCo's integration state, motor targets, the noise
+        position, dislocation counting and the scenario's schedule. JSON-ready, exact (floats round-trip)."""
+        mujoco.mj_getState(self.model, self.data, self._state, self._state_spec)
+        return {"mj_state": self._state.tolist(), "target": self._target.tolist(), "noise_reads": self._noise_reads,
+                "dislocations": self.dislocations, "dislocated": self.dislocated,
+                "scenario": None if self.scenario is None else self.scenario.state()}
+
+    def restore(self, snapshot: dict) -> None:
+        state = np.array(snapshot["mj_state"], dtype=float)
+        if state.shape != self._state.shape:
+            raise ValueError(f"snapshot of another model: {state.size} state values, this arm has {self._state.size}")
+        if (snapshot["scenario"] is None) != (self.scenario is None):
+            raise ValueError("snapshot and arm differ in whether a scenario is loaded")
+        if self.scenario is not None:
+            self.scenario.restore(snapshot["scenario"])
+        mujoco.mj_setState(self.model, self.data, state, self._state_spec)
+        if self.scenario is not None:
+            self.scenario.before_advance(self.data.time)  # model-side values (string length, post damping)
+        mujoco.mj_forward(self.model, self.data)
+        self._target = np.array(snapshot["target"], dtype=float)
+        self._noise_reads = int(snapshot["noise_reads"])
+        self._noise_block = np.empty((0, self.model.nu))  # _noise draws the current block again
+        self.dislocations, self.dislocated = int(snapshot["dislocations"]), bool(snapshot["dislocated"])
 
     def joints_spanned(self) -> list[set[str]]:
         """Per muscle, which of shoulder and elbow its length depends on (moment arm != 0 at rest)."""
@@ -273,6 +320,7 @@ class VirtualArm:
         This is how the virtual arm's default calibration is derived from the model.
         """
         self.reset()
+        scenario, self.scenario = self.scenario, None  # the schedule starts with the run, not while settling
         rest = self.tendon_lengths() - pretension_m
         saved = self.model.actuator_ctrlrange.copy()
         self.set_motor_range(np.zeros_like(rest), np.full_like(rest, 10.0))
@@ -284,5 +332,8 @@ class VirtualArm:
         self.dislocations, self.dislocated = 0, False  # settling is not part of a run
         self.data.qvel[:] = 0.0
         self.data.time = 0.0
+        self.scenario = scenario
+        if scenario is not None:
+            scenario.reset()
         mujoco.mj_forward(self.model, self.data)
         return rest

@@ -16,6 +16,7 @@ from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
+from sim_backend.scenarios import ScenarioPhysics
 
 
 def model_muscles() -> list[str]:
@@ -38,6 +39,7 @@ class SimOptions(BaseModel):
     mechanical_half_range_m: float = Field(default=0.04, gt=0, description="motors' travel either side of the "
                                            "neutral rest length (boards may use it all to hold tension)")
     initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
+    scenario: ScenarioPhysics | None = Field(default=None, description="set by myod run --scenario NAME")
 
 
 def check(config: Config) -> None:
@@ -68,7 +70,8 @@ class VirtualArmSetup:
             spring_noise_m=options.spring_noise_m,
         )
         self.arm = VirtualArm(
-            seed=config.seed, motor=motor, disconnected=[m.name for m in config.muscles if not m.connected]
+            seed=config.seed, motor=motor, disconnected=[m.name for m in config.muscles if not m.connected],
+            scenario=options.scenario,
         )
         # Config order may differ from model order: order[k] is the model index of config muscle k.
         self.order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
@@ -105,6 +108,7 @@ class VirtualArmSetup:
             "tip_position_m": truth.tip_position_m.tolist(),
             "dislocated": truth.dislocated,
             "dislocations": truth.dislocations,
+            **self.arm.scenario_truth(),
         }
 
 
@@ -140,6 +144,12 @@ class SimBackend(Backend):
 
     def ground_truth(self) -> dict:
         return self.setup.ground_truth()
+
+    def snapshot(self) -> dict:
+        return self.arm.snapshot()
+
+    def restore(self, snapshot: dict) -> None:
+        self.arm.restore(snapshot)
 
 
 ENTRY = BackendEntry(options=SimOptions, factory=SimBackend, check=check)

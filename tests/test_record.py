@@ -26,7 +26,8 @@ def test_run_records_every_channel_with_schemas_and_the_config(tmp_path):
     with path.open("rb") as f:  # a complete file: the standard reader with its summary
         summary = make_reader(f).get_summary()
     topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
-    assert set(topics) == {"myod/arm/state", "myod/arm/controller", "myod/arm/events", "myod/arm/ground_truth"}
+    assert set(topics) == {"myod/arm/state", "myod/arm/controller", "myod/arm/events", "myod/arm/ground_truth",
+                           "myod/arm/snapshot"}
     assert all(s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object" for s in topics.values())
     messages = list(read_messages(path))
     states = [m for topic, _, m in messages if topic == "myod/arm/state"]

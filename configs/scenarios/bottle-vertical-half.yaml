@@ -1,0 +1,4 @@
+description: >-
+  The upright bottle half full.
+extends: bottle-vertical
+load: {fill: 0.5}

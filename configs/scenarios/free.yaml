@@ -1,0 +1,3 @@
+description: >-
+  Nothing attached. The paper reports pseudo-random sequences of different poses.
+duration_s: 120
