@@ -23,6 +23,7 @@ dep:
   periodicity:
     enabled: false
     period_steps: 100
+  soft_start_s: 3.0  # output gain ramps in over 3 s after start or reset (0: the paper's controller)
 
 sensors:
   alpha: 0.3     # pretension: s = 0 at 30 % of spring full scale (15 mm, 30 N)

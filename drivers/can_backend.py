@@ -76,7 +76,7 @@ def calibration_from_config(config: Config) -> Calibration:
     return Calibration.build([m.calibration.length_min_m for m in config.muscles],
                              [m.calibration.length_max_m for m in config.muscles],
                              [m.calibration.spring_max_m for m in config.muscles],
-                             config.sensors.alpha, config.sensors.beta)
+                             config.sensors.alpha, config.sensors.beta, reach=config.safety.reflex_reach)
 
 
 class BoardLink:

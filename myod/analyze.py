@@ -160,11 +160,14 @@ def circularity(xy: np.ndarray) -> float:
     return float(np.sqrt(max(eig[0], 0.0) / eig[1])) if eig[1] > 0 else 0.0
 
 
-def time_until_motion(rec: Recording, threshold: float = 0.05) -> float | None:
-    """Time of the first 1 s window in which the sensors' mean spread exceeds ``threshold`` (None: never)."""
+def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
+    """Time from the start to the first 1 s window in which the motor outputs y swing with a mean standard
+    deviation above ``threshold`` (from C = 0, y starts at 0: this is when the controller found a motion);
+    None: never."""
     n = max(2, int(rec.rate_hz))
     for i in range(0, len(rec.t) - n + 1, n // 2):
-        if float(np.nanmean(np.nanstd(rec.x[i:i + n], axis=0))) > threshold:
+        window = rec.y[i:i + n]
+        if np.isfinite(window).any() and float(np.nanmean(np.nanstd(window, axis=0))) > threshold:
             return float(rec.t[i] - rec.t[0])
     return None
 
@@ -199,12 +202,59 @@ def summarise(rec: Recording) -> dict:
     }
 
 
-def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list[Path]:
+def _plot_sensor_motor(ax, rec: Recording, i: int, legend: bool = True) -> None:
+    ax.plot(rec.t, rec.x[:, i], label="x (sensor)")
+    ax.plot(rec.t, rec.y[:, i], label="y (motor)", alpha=0.8)
+    ax.set_ylabel(rec.muscles[i])
+    if legend:
+        ax.legend(loc="upper right")
+
+
+def _plot_lags(ax, rec: Recording, muscles: list[int]) -> None:
+    for i in muscles:
+        centres, lags = lag_over_time(rec, i)
+        ax.plot(centres, lags, marker=".", label=rec.muscles[i])
+    ax.set(xlabel="time (s)", ylabel="lag of y behind s (s)", title="spring force -> motor signal lag")
+    ax.legend(loc="upper right")
+
+
+def _plot_eigenvalues(ax, rec: Recording) -> None:
+    seconds, ims = imaginary_parts_per_second(rec)
+    if len(seconds):
+        cumulative = np.cumsum(ims, axis=1)
+        for k in range(min(5, cumulative.shape[1])):
+            ax.plot(seconds, cumulative[:, k], label="+".join(str(j + 1) for j in range(k + 1)))
+        ax.legend(loc="upper left", title="eigenvalue pairs")
+    ax.set(xlabel="time (s)", ylabel="sum of |Im| (1 s means)", title="imaginary parts of the eigenvalues of C")
+
+
+def _plot_frequency(ax, rec: Recording) -> None:
+    centres, freqs = frequency_over_time(rec)
+    ax.plot(centres, freqs, marker="o")
+    ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
+
+
+def _plot_orbit(ax, rec: Recording) -> bool:
+    what, xy = orbit(rec)
+    if not len(xy):
+        return False
+    ax.plot(xy[:, 0], xy[:, 1], lw=0.6)
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{what} seen from above")
+    ax.set_aspect("equal", adjustable="datalim")
+    return True
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list[Path]:
+    plt = _pyplot()
     out.mkdir(parents=True, exist_ok=True)
     muscles = muscles or list(range(min(3, len(rec.muscles))))
     written = []
@@ -217,30 +267,17 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
         written.append(path)
 
     fig, axes = plt.subplots(len(muscles), 1, figsize=(10, 2.2 * len(muscles)), sharex=True, squeeze=False)
-    for ax, i in zip(axes[:, 0], muscles):
-        ax.plot(rec.t, rec.x[:, i], label="x (sensor)")
-        ax.plot(rec.t, rec.y[:, i], label="y (motor)", alpha=0.8)
-        ax.set_ylabel(rec.muscles[i])
-    axes[0, 0].legend(loc="upper right")
+    for k, (ax, i) in enumerate(zip(axes[:, 0], muscles)):
+        _plot_sensor_motor(ax, rec, i, legend=k == 0)
     axes[-1, 0].set_xlabel("time (s)")
     save(fig, "a_sensor_motor.png")
 
     fig, ax = plt.subplots(figsize=(10, 3))
-    for i in muscles:
-        centres, lags = lag_over_time(rec, i)
-        ax.plot(centres, lags, marker=".", label=rec.muscles[i])
-    ax.set(xlabel="time (s)", ylabel="lag of y behind s (s)", title="spring force -> motor signal lag")
-    ax.legend(loc="upper right")
+    _plot_lags(ax, rec, muscles)
     save(fig, "b_force_motor_lag.png")
 
-    seconds, ims = imaginary_parts_per_second(rec)
     fig, ax = plt.subplots(figsize=(10, 3))
-    if len(seconds):
-        cumulative = np.cumsum(ims, axis=1)
-        for k in range(min(5, cumulative.shape[1])):
-            ax.plot(seconds, cumulative[:, k], label="+".join(str(j + 1) for j in range(k + 1)))
-        ax.legend(loc="upper left", title="eigenvalue pairs")
-    ax.set(xlabel="time (s)", ylabel="sum of |Im| (1 s means)", title="imaginary parts of the eigenvalues of C")
+    _plot_eigenvalues(ax, rec)
     save(fig, "c_eigenvalues.png")
 
     if rec.C:
@@ -254,20 +291,34 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
             ax.set_yticks([])
         save(fig, "d_C_matrices.png")
 
-    centres, freqs = frequency_over_time(rec)
     fig, ax = plt.subplots(figsize=(10, 3))
-    ax.plot(centres, freqs, marker="o")
-    ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
+    _plot_frequency(ax, rec)
     save(fig, "e_dominant_frequency.png")
 
-    what, xy = orbit(rec)
-    if len(xy):
-        fig, ax = plt.subplots(figsize=(5, 5))
-        ax.plot(xy[:, 0], xy[:, 1], lw=0.6)
-        ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{what} seen from above")
-        ax.set_aspect("equal", adjustable="datalim")
+    fig, ax = plt.subplots(figsize=(5, 5))
+    if _plot_orbit(ax, rec):
         save(fig, "f_orbit_from_above.png")
+    else:
+        plt.close(fig)
     return written
+
+
+def overview(rec: Recording, path: Path, title: str, muscle: int = 0) -> Path:
+    """One compact figure of a run (docs/experiments.md): a muscle's x and y, the dominant frequency,
+    the eigenvalues' imaginary parts, and the orbit from above."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(11, 6))
+    grid = fig.add_gridspec(3, 3)
+    _plot_sensor_motor(fig.add_subplot(grid[0, :2]), rec, muscle)
+    _plot_frequency(fig.add_subplot(grid[1, :2]), rec)
+    _plot_eigenvalues(fig.add_subplot(grid[2, :2]), rec)
+    _plot_orbit(fig.add_subplot(grid[:, 2]), rec)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=72)
+    plt.close(fig)
+    return path
 
 
 def analyze(path: str | Path, out: str | Path, muscles: list[int] | None = None, show_progress: bool = True) -> dict:

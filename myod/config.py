@@ -64,6 +64,8 @@ class DEPConfig(_Section):
     lam: float = Field(default=1e-6, gt=0, description="regularisation of the row normalisation")
     bias: float = 0.0
     periodicity: Periodicity = Periodicity()
+    soft_start_s: float = Field(default=3.0, ge=0, description="output gain ramps 0 -> 1 over this long after "
+                                "a start or reset (0: off, the paper's controller)")
 
     @field_validator("kappa", "tau", "r", "lam", "bias")
     @classmethod
@@ -94,9 +96,12 @@ class SafetyConfig(_Section):
                                           description="a tendon is slack below this fraction of pretension")
     slack_debounce_s: float = Field(default=0.03, ge=0, description="slack this long starts the reflex")
     slack_fault_s: float = Field(default=3.0, gt=0, description="slack this long trips SAFE_HOLD")
-    slack_muscles_fault: int = Field(default=3, ge=1, description="this many slack at once trips SAFE_HOLD")
+    slack_muscles_fault: int = Field(default=3, ge=1, description="this many slack at once trips SAFE_HOLD ...")
+    slack_muscles_fault_s: float = Field(default=0.2, ge=0, description="... when each has been slack this long")
     over_tension_s: float = Field(default=0.8, description="s above this blocks further shortening")
     reflex_rate_per_s: float = Field(default=4.0, gt=0, description="how fast the reflex takes up (l units/s)")
+    reflex_reach: float = Field(default=1.0, ge=0, le=10, description="how far beyond l = -1 the reflex may shorten "
+                                "(l units; keep it inside the motors' travel)")
     setpoint_rate_per_s: float = Field(default=20.0, gt=0, description="set-point rate limit (l units/s)")
     invalid_cycles_fault: int = Field(default=10, ge=1, description="consecutive cycles with invalid sensors")
     overruns_fault: int = Field(default=20, ge=1, description="overruns within one second")

@@ -11,6 +11,11 @@ never knows where x came from. Equations: REFERENCE.md section 1; one step is
 With the periodicity term enabled (period T steps) a second matrix Cd is built the same way from the
 history shifted by T/2 and with model -M, and y_t = tanh(Cn x_t + Cdn x_{t-T/2} + bias): in a periodic
 regime x_t = -x_{t-T/2}, so both terms push the same way.
+
+``soft_start`` (steps, default 0: off) lets the output gain grow linearly from 0 to 1 over the first steps
+after a start or reset: C's first directions are learnt from the start-up transient (all sensors moving
+together as the arm settles), and at full gain that common mode makes every muscle pull at once. This is
+an addition for the robot's sake, not part of the paper's equations.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ class DEP:
         bias: np.ndarray | float | None = None,
         M: np.ndarray | None = None,
         period: int | None = None,
+        soft_start: int = 0,
     ) -> None:
         if int(n_sensors) < 1 or int(n_motors) < 1:
             raise ValueError(f"need at least one sensor and one motor, got {n_sensors} and {n_motors}")
@@ -68,6 +74,9 @@ class DEP:
         if period is not None and (int(period) != period or period < 2 or period % 2):
             raise ValueError(f"period must be an even number of steps >= 2, got {period!r}")
         self.period = None if period is None else int(period)
+        if int(soft_start) != soft_start or soft_start < 0:
+            raise ValueError(f"soft_start must be a whole number of steps >= 0, got {soft_start!r}")
+        self.soft_start = int(soft_start)
         self.reset()
 
     def _matrix(self, name: str, value: np.ndarray) -> np.ndarray:
@@ -153,7 +162,7 @@ class DEP:
         row_norms += self.lam
         out = C @ x
         out /= row_norms
-        out *= self._kappa
+        out *= self._kappa if self.t >= self.soft_start else self._kappa * (self.t + 1) / self.soft_start
         return out
 
     def step(self, x: np.ndarray) -> np.ndarray:

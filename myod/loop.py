@@ -34,7 +34,8 @@ def make_controller(config: Config) -> DEP:
     n = sum(m.connected for m in config.muscles)
     d = config.dep
     return DEP(n, n, kappa=d.kappa, tau=d.tau, theta=d.theta, r=d.r, lam=d.lam, bias=d.bias,
-               period=d.periodicity.period_steps if d.periodicity.enabled else None)
+               period=d.periodicity.period_steps if d.periodicity.enabled else None,
+               soft_start=round(d.soft_start_s * config.rate_hz))
 
 
 @dataclass

@@ -10,7 +10,8 @@ Every cycle, after the controller and before anything goes out, per muscle:
 - low tension: a tendon below twice that fraction of pretension may not be paid out further (so no
   command makes a tendon slack in the first place);
 - over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further;
-- trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once.
+- trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once
+  for ``slack_muscles_fault_s``.
 
 Pure numpy on the measurement; nothing here blocks or allocates much.
 """
@@ -43,6 +44,7 @@ class Watchdog:
         self._margin = 0.1 * alpha  # 10 % of pretension
         self._max_step = safety.setpoint_rate_per_s * self.dt
         self._reflex_step = safety.reflex_rate_per_s * self.dt
+        self._floor = -1.0 - safety.reflex_reach  # only the reflex may shorten beyond l = -1
         self._last = np.zeros(n)
         self.slack_time = np.zeros(n)
         self.reflex = np.zeros(n, dtype=bool)
@@ -78,11 +80,12 @@ class Watchdog:
         trips: list[str] = []
         if self.enabled:
             setpoint = last + clip(desired - last, -self._max_step, self._max_step)
+            clip(setpoint, -1.0, 1.0, out=setpoint)  # the controller's range ...
             trips = self._tension(setpoint, measurement)
         else:
-            setpoint = desired
+            setpoint = clip(desired, -1.0, 1.0)
         setpoint[~self.connected] = 0.0
-        clip(setpoint, -1.0, 1.0, out=setpoint)
+        clip(setpoint, self._floor, 1.0, out=setpoint)  # ... and the reflex's, a little beyond it
         self._last = setpoint
         return Command(setpoint.copy()), trips
 
@@ -124,9 +127,11 @@ class Watchdog:
         if len(persistent):
             trips.append(f"{', '.join(self.names[i] for i in persistent)} slack for "
                          f"{self.safety.slack_fault_s:g} s despite the reflex")
-        if slack.sum() >= self.safety.slack_muscles_fault:
-            trips.append(f"{int(slack.sum())} tendons slack at once: "
-                         f"{', '.join(self.names[i] for i in np.flatnonzero(slack))}")
+        # Debounced: a vigorous swing dips several springs for a moment, which the reflexes answer.
+        lasting = slack & (self.slack_time >= self.safety.slack_muscles_fault_s)
+        if lasting.sum() >= self.safety.slack_muscles_fault:
+            trips.append(f"{int(lasting.sum())} tendons slack at once: "
+                         f"{', '.join(self.names[i] for i in np.flatnonzero(lasting))}")
         return trips
 
     def _event(self, m: Measurement, kind: str, message: str, i: int, level: int = logging.INFO) -> None:

@@ -187,6 +187,9 @@ class VirtualArm:
         if self.scenario is not None:
             self.scenario.before_advance(self.data.time)
         mujoco.mj_step(self.model, self.data, nstep)
+        # mj_step leaves positions, tendon lengths and sensors as they were before its last integration;
+        # the sensors must read the state now (and a restored snapshot must read the very same values).
+        mujoco.mj_forward(self.model, self.data)
         self._check_dislocation()
 
     def _check_dislocation(self) -> None:

@@ -86,7 +86,8 @@ class VirtualArmSetup:
                 low[k], high[k] = muscle.calibration.length_min_m, muscle.calibration.length_max_m
                 spring_max[k] = muscle.calibration.spring_max_m
         alpha = config.sensors.alpha
-        self.calibration = Calibration.build(low, high, spring_max, alpha, config.sensors.beta)
+        self.calibration = Calibration.build(low, high, spring_max, alpha, config.sensors.beta,
+                                             reach=config.safety.reflex_reach)
         pretension = np.empty(n)
         pretension[self.order] = alpha * spring_max
         self.home_m = self.arm.settle_neutral(pretension_m=pretension)

@@ -3,7 +3,8 @@
 A scenario file (``configs/scenarios/NAME.yaml``) names a load at the tip (a weight on a string, a bottle
 with sloshing water), optionally a swaying post under the arm and a hand that can grab the tip, and a
 schedule (grab, impose a motion, release, shorten the string, hold the post). The controller is always the
-same one, starting from C = 0; a scenario may only switch on the periodicity term and set its period.
+same one, starting from C = 0; a scenario may only switch on the periodicity term, set its period and,
+with it, kappa (the delay term adds a second feedback path of the same strength: half the kappa).
 
 Everything here is physics and happens inside ``VirtualArm.advance``, as a function of simulated time, so
 a lockstep run with a seed reproduces bit for bit. Modelling facts: REFERENCE.md 4.
@@ -23,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 GRAVITY = 9.81
 SLOSH_XI = 1.841  # first root of J1': the first sloshing mode of an upright cylinder
+NO_CONTACT = {"contype": 0, "conaffinity": 0}  # loads pass through the arm (and the water through its bottle)
 
 
 class _Model(BaseModel):
@@ -44,8 +46,8 @@ class Bottle(_Model):
     type: Literal["bottle"]
     orientation: Literal["horizontal", "vertical"]
     fill: float = Field(default=0.25, gt=0, lt=1, description="fraction of the bottle filled with water")
-    radius_m: float = Field(default=0.035, gt=0)
-    length_m: float = Field(default=0.20, gt=0)
+    radius_m: float = Field(default=0.03, gt=0)
+    length_m: float = Field(default=0.16, gt=0)
     empty_mass_kg: float = Field(default=0.04, gt=0)
     damping_ratio: float = Field(default=0.05, ge=0, le=1, description="of the slosh mode")
 
@@ -171,7 +173,7 @@ def add_to_spec(spec: mujoco.MjSpec, physics: ScenarioPhysics) -> None:
         weight = spec.worldbody.add_body(name="scenario/weight", pos=[0, 0, tip_z - load.length_m])
         weight.add_freejoint(name="scenario/weight")
         weight.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], mass=load.mass_kg,
-                        rgba=[0.2, 0.4, 0.9, 1])
+                        rgba=[0.2, 0.4, 0.9, 1], **NO_CONTACT)
         weight.add_site(name="scenario/weight_knot", pos=[0, 0, 0.03])
         string = spec.add_tendon(name="scenario/string", limited=True, range=[0, load.length_m],
                                  width=0.002, rgba=[0.9, 0.9, 0.9, 1], solref_limit=[0.005, 1])
@@ -185,9 +187,10 @@ def add_to_spec(spec: mujoco.MjSpec, physics: ScenarioPhysics) -> None:
         bottle = spec.body("hand").add_body(name="scenario/bottle", pos=centre, quat=quat)
         slosh_kg, modes = load.slosh()
         bottle.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[load.radius_m, load.length_m / 2, 0],
-                        rgba=[0.6, 0.8, 0.9, 0.4], mass=load.empty_mass_kg + load.water_kg() - slosh_kg)
+                        **NO_CONTACT, rgba=[0.6, 0.8, 0.9, 0.4], mass=load.empty_mass_kg + load.water_kg() - slosh_kg)
         water = bottle.add_body(name="scenario/slosh")
-        water.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.012, 0, 0], mass=slosh_kg, rgba=[0.1, 0.3, 0.9, 1])
+        water.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.012, 0, 0], mass=slosh_kg, rgba=[0.1, 0.3, 0.9, 1],
+                       **NO_CONTACT)
         travel = 0.8 * (load.length_m / 2 if horizontal else load.radius_m)
         for axis_name, w in modes:
             # In the bottle's frame its own axis is z: a lying bottle's "along" direction.
@@ -309,6 +312,7 @@ class ScenarioFile(_Model):
     extends: str | None = None
     duration_s: float = Field(default=60.0, gt=0, description="how long the experiments run it")
     periodicity: dict[str, Any] | None = Field(default=None, description="dep.periodicity for this scenario")
+    kappa: float | None = Field(default=None, gt=0, description="dep.kappa for this scenario")
     load: dict[str, Any] | None = None
     post: dict[str, Any] | None = None
     hand: dict[str, Any] | None = None
@@ -370,4 +374,6 @@ def apply_scenario(config, name: str):
     data["backend"]["options"]["scenario"] = scenario.physics(name).model_dump()
     if scenario.periodicity is not None:
         data["dep"]["periodicity"] = _merge(data["dep"]["periodicity"], scenario.periodicity)
+    if scenario.kappa is not None:
+        data["dep"]["kappa"] = scenario.kappa
     return parse_config(data, f"scenario {name}")

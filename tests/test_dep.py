@@ -176,3 +176,34 @@ def test_reset_forgets_everything():
     dep.reset()
     assert not dep.C.any() and dep.t == 0
     assert np.array_equal(dep.step(np.array([5.0, 5.0])), np.zeros(2))
+
+
+def test_soft_start_ramps_the_output_gain_in():
+    """With soft_start = N, step t (t < N) outputs tanh((t + 1)/N * Cn x): the same C, a smaller gain."""
+    rng = np.random.default_rng(5)
+    plain, soft = DEP(3, 3, kappa=1.0, tau=5), DEP(3, 3, kappa=1.0, tau=5, soft_start=4)
+    for t in range(8):
+        x = rng.normal(size=3)
+        y_plain, y_soft = plain.step(x), soft.step(x)
+        assert np.array_equal(plain.C, soft.C)  # learning is untouched
+        gain = min(1.0, (t + 1) / 4)
+        assert np.allclose(np.arctanh(y_soft), gain * np.arctanh(y_plain))
+    soft.reset()
+    assert soft.step(np.ones(3)) == pytest.approx(np.zeros(3))  # a reset starts the ramp again (C = 0 too)
+
+
+@pytest.mark.parametrize("period", [None, 6])
+def test_state_and_restore_continue_bit_for_bit(period):
+    import json
+
+    rng = np.random.default_rng(2)
+    xs = rng.normal(size=(40, 4))
+    original = DEP(4, 4, kappa=1.3, tau=7, theta=2, period=period, soft_start=30)
+    for x in xs[:20]:
+        original.step(x)
+    copy = DEP(4, 4, kappa=1.3, tau=7, theta=2, period=period, soft_start=30)
+    copy.restore(json.loads(json.dumps(original.state())))  # as it travels in a recording
+    for x in xs[20:]:
+        assert np.array_equal(original.step(x), copy.step(x))
+    with pytest.raises(ValueError, match="shape"):
+        DEP(3, 3, kappa=1, tau=5).restore(original.state())

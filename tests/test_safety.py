@@ -59,9 +59,11 @@ def test_hostile_release_is_caught_by_the_watchdog(direct_data):
 def test_persistent_slack_trips_safe_hold(direct_data):
     loop, backend = rig(direct_data, **LOOSE)
     loop.run(duration_s=0.5, lockstep=True)
-    # Release three tendons behind the watchdog's back: it must notice them slack at once.
-    backend.arm.command(backend.arm.data.ctrl + np.array([0.04, 0.04, 0.04] + [0.0] * 8))
-    backend.arm.advance(0.4)
+    # Three motors around the shoulder (front, lateral, back) run out to their end of travel whatever
+    # they are told (behind the watchdog's back): their tendons stay slack despite the reflex, and it
+    # must notice them slack at once.
+    command, broken = backend.arm.command, np.isin(np.arange(11), [0, 2, 4])
+    backend.arm.command = lambda target: command(np.where(broken, np.inf, target))
     loop.run(duration_s=1.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "slack at once" in loop.supervisor.reason
     assert loop.events.counts["reflex"] >= 3 and dislocations(backend) == 0
@@ -201,3 +203,21 @@ def test_ten_minutes_of_the_free_arm_without_a_dislocation(direct_data):
     assert loop.supervisor.state == State.RUNNING, loop.supervisor.reason
     assert dislocations(backend) == 0
     assert loop.stats.slack_fraction < 0.05
+
+
+def test_only_the_reflex_may_shorten_beyond_the_controllers_range(direct_data):
+    """The controller's set points stay in [-1, 1]; a slack tendon at l = -1 is still taken up, down to
+    -1 - safety.reflex_reach (the motor's travel beyond the calibrated range is there for that)."""
+    from myod.backend import Measurement
+    from myod.watchdog import Watchdog
+
+    config = make_config(direct_data, **{"safety.reflex_reach": 0.5})
+    watchdog = Watchdog(config)
+    n = len(config.muscles)
+    slack = np.full(n, 0.0)
+    slack[0] = -config.sensors.alpha  # muscle 0 has no tension at all
+    at_limit = Measurement(0.0, np.full(n, -1.0), slack, np.full(n, -1.0), np.ones(n, dtype=bool))
+    for _ in range(100):
+        command, _ = watchdog.filter(np.full(n, -5.0), at_limit)  # the controller asks for far too much
+    assert command.setpoint[1:].min() == -1.0
+    assert command.setpoint[0] == pytest.approx(-1.5)

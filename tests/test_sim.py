@@ -126,10 +126,13 @@ def test_sim_backend_normalises_and_maps_set_points(direct_data):
     m = backend.read()
     assert np.allclose(m.x, 0.0, atol=0.02) and np.allclose(m.l, 0.0, atol=1e-3)  # neutral posture
     assert np.all(m.s >= -config.sensors.alpha) and np.all(m.s <= 1 - config.sensors.alpha)
-    backend.write(Command(np.full(11, -5.0)))  # far outside [-1, 1]
-    for _ in range(50):
+    # Far outside [-1, 1]: the backend goes no further than the reflex's reach below -1 (the watchdog keeps
+    # the controller itself inside [-1, 1]) nor beyond the motors' mechanical travel.
+    backend.write(Command(np.full(11, -5.0)))
+    for _ in range(100):
         backend.advance(0.01)
     m = backend.read()
-    assert np.allclose(m.l, -1.0, atol=1e-3) and np.all(m.l >= -1.0)  # fully in, never further
-    motor_from_zero = backend.arm.data.act - backend.setup.home_m
-    assert np.all(motor_from_zero >= backend.calibration.length_min_m[backend._to_config] - 1e-9)
+    floor = -1.0 - config.safety.reflex_reach
+    travel = config.backend_options().mechanical_half_range_m
+    reachable = np.maximum(floor, -travel / backend.calibration.half_range_m)
+    assert np.allclose(m.l, reachable, atol=2e-3) and np.all(m.l >= floor)

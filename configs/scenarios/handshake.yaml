@@ -8,4 +8,4 @@ schedule:
   - {action: grab, at: 10}
   - {action: impose, at: 10, until: 40, amplitude_m: 0.04, frequency_hz: 0.5, axis: [1, 0, 0]}
   - {action: release, at: 40}
-measure: {imposed_hz: 0.6, imposed_from: 10, released_at: 40}
+measure: {imposed_hz: 0.5, released_at: 40}

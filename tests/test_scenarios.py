@@ -1,0 +1,193 @@
+"""Scenarios: every file loads and runs on the virtual arm, schedules act on the physics, bad files are
+named, and a recorded run can be resumed exactly."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO, make_config
+from myod.analyze import dominant_frequency
+from myod.backend import create_backend
+from myod.config import ConfigError, load_config
+from myod.loop import ControlLoop
+from myod.record import read_messages
+from sim_backend.scenarios import Bottle, apply_scenario, load_scenario, scenario_names
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+PAPER = {"free", "handshake", "pendulum", "bottle-horizontal", "bottle-vertical", "post", "stop-release"}
+
+
+def scenario_loop(data, name, **changes):
+    config = apply_scenario(make_config(data, **changes), name)
+    backend = create_backend(config)
+    return ControlLoop(config, backend), backend
+
+
+def test_the_papers_scenarios_are_all_there():
+    assert PAPER <= set(scenario_names())
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_every_scenario_runs_on_the_virtual_arm(direct_data, name):
+    loop, backend = scenario_loop(direct_data, name)
+    assert np.allclose(loop.controller.C, 0)  # always the same controller, from C = 0
+    loop.run(duration_s=2.0, lockstep=True)
+    truth = backend.ground_truth()
+    assert truth["scenario"] == name and truth["dislocations"] == 0
+    physics = load_scenario(name).physics(name)
+    if physics.load is not None and physics.load.type == "pendulum":
+        assert len(truth["weight_position_m"]) == 3
+    if physics.load is not None and physics.load.type == "bottle":
+        assert len(truth["slosh_m"]) == 2
+    if physics.post is not None:
+        assert len(truth["post_tilt_rad"]) == 2
+
+
+def test_a_scenario_through_the_can_path_too(default_data):
+    loop, backend = scenario_loop(default_data, "pendulum")
+    try:
+        loop.run(duration_s=1.0, lockstep=True)
+        assert "weight_position_m" in backend.ground_truth()
+    finally:
+        backend.close()
+
+
+def test_scenarios_only_for_simulators_and_unknown_names_listed():
+    with pytest.raises(ConfigError, match="backend 'can' is not a simulator"):
+        apply_scenario(load_config(REPO / "configs" / "sim-tcp.yaml"), "pendulum")
+    with pytest.raises(ConfigError, match="unknown scenario 'swing'.*pendulum"):
+        load_scenario("swing")
+
+
+def test_a_bad_scenario_file_names_the_file_and_the_key(tmp_path, monkeypatch):
+    import sim_backend.scenarios as scenarios
+
+    monkeypatch.setattr(scenarios, "SCENARIO_DIR", tmp_path)
+    (tmp_path / "heavy.yaml").write_text("description: x\nload: {type: pendulum, mass_kg: -1}\n")
+    with pytest.raises(ConfigError, match=r"heavy.yaml(.|\n)*load.*mass_kg"):
+        load_scenario("heavy")
+    (tmp_path / "late.yaml").write_text("description: x\nschedule: [{action: string_length, at: 3, length_m: 0.1}]\n")
+    with pytest.raises(ConfigError, match="string_length needs a pendulum"):
+        load_scenario("late")
+
+
+def test_extends_merges_the_parent():
+    half = load_scenario("bottle-horizontal-half")
+    assert half.load == {"type": "bottle", "orientation": "horizontal", "fill": 0.5}
+    assert half.duration_s == load_scenario("bottle-horizontal").duration_s
+
+
+def test_slosh_model_follows_the_formulas():
+    upright = Bottle(type="bottle", orientation="vertical", fill=0.25, radius_m=0.03, length_m=0.16)
+    h = 0.04
+    w = math.sqrt(9.81 * 1.841 / 0.03 * math.tanh(1.841 * h / 0.03))
+    assert upright.slosh_frequency_hz() == pytest.approx(w / (2 * math.pi))
+    lying = Bottle(type="bottle", orientation="horizontal", fill=0.5, radius_m=0.03, length_m=0.16)
+    depth = 0.5 * 0.06
+    w_along = math.sqrt(math.pi * 9.81 / 0.16 * math.tanh(math.pi * depth / 0.16))
+    assert lying.slosh_frequency_hz() == pytest.approx(w_along / (2 * math.pi))
+    # More water: a heavier slosh mass and a faster mode (the paper's long-lived shaking).
+    quarter = Bottle(type="bottle", orientation="horizontal", fill=0.25)
+    assert lying.slosh()[0] > quarter.slosh()[0] and lying.slosh_frequency_hz() > quarter.slosh_frequency_hz()
+
+
+@pytest.mark.parametrize("name", ["bottle-horizontal", "bottle-vertical-half"])
+def test_the_bottle_water_rings_at_its_slosh_frequency(name):
+    """The slosh mass as built into the model oscillates at the formula's frequency (a bottle held by a
+    fixed hand, so that no arm mode mixes in)."""
+    import mujoco
+
+    from sim_backend.scenarios import add_to_spec
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_body(name="hand", pos=[0, 0, 1])
+    physics = load_scenario(name).physics(name)
+    add_to_spec(spec, physics)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    adr = model.joint("scenario/slosh_x").qposadr[0]
+    data.qpos[adr] = 0.01
+    samples = []
+    for _ in range(10000):
+        mujoco.mj_step(model, data)
+        samples.append(data.qpos[adr])
+    measured = dominant_frequency(np.array(samples), 1.0 / model.opt.timestep)
+    assert measured == pytest.approx(physics.load.slosh_frequency_hz(), abs=0.1)
+
+
+def test_the_string_is_shortened_on_schedule(direct_data):
+    loop, backend = scenario_loop(direct_data, "pendulum", **{"dep.kappa": 1e-3})
+    runtime = backend.arm.scenario
+    assert runtime.string_length(0.0) == pytest.approx(0.35)
+    assert runtime.string_length(91.0) == pytest.approx(0.35 + (0.18 - 0.35) * 0.5)
+    assert runtime.string_length(95.0) == pytest.approx(0.18)
+    backend.arm.data.time = 93.0  # jump the clock past the ramp; the string pulls the weight up
+    loop.run(duration_s=3.0, lockstep=True)
+    truth = backend.ground_truth()
+    distance = np.linalg.norm(np.subtract(truth["weight_position_m"], truth["tip_position_m"]))
+    assert truth["string_length_m"] == pytest.approx(0.18) and distance < 0.18 + 0.03 + 0.005
+
+
+def test_the_hand_grabs_imposes_its_rhythm_and_lets_go(direct_data):
+    loop, backend = scenario_loop(direct_data, "handshake")
+    held, tip_x = [], []
+
+    def watch(cycle):
+        truth = backend.ground_truth()
+        held.append(truth["hand_holding"])
+        tip_x.append(truth["tip_position_m"][0])
+
+    loop.run(duration_s=45.0, lockstep=True, on_cycle=watch)
+    held, tip_x = np.array(held), np.array(tip_x)
+    assert not held[:990].any() and held[1010:3990].all() and not held[4010:].any()
+    assert dominant_frequency(tip_x[1500:4000], 100.0) == pytest.approx(0.5, abs=0.05)  # the imposed 0.5 Hz
+    assert backend.ground_truth()["dislocations"] == 0
+
+
+def test_lockstep_scenarios_reproduce_bit_for_bit(direct_data):
+    runs = []
+    for _ in range(2):
+        loop, backend = scenario_loop(direct_data, "post-bottle")
+        xs = []
+        loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: xs.append(c.measurement.x.copy()))
+        runs.append(np.array(xs))
+    assert np.array_equal(runs[0], runs[1])
+
+
+def _states(path):
+    return {round(m["time"], 6): m for topic, _, m in read_messages(path) if topic.endswith("/state")}
+
+
+def test_a_resumed_run_matches_the_recorded_one(tmp_path):
+    recorded, resumed = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run = MYOD + ["run", "--backend", "sim", "--lockstep", "--no-zenoh"]
+    first = subprocess.run(run + ["--scenario", "pendulum", "--duration", "6", "--seed", "3", "--record",
+                                  str(recorded)], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert first.returncode == 0, first.stderr
+    # No --config: the recording's own config (scenario, seed, kappa) is used.
+    second = subprocess.run(MYOD + ["run", "--resume", str(recorded), "--at", "3.5", "--lockstep", "--duration", "2",
+                                    "--no-zenoh", "--record", str(resumed)],
+                            capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert second.returncode == 0, second.stderr
+    assert "resumed from the snapshot at t = 3.00 s (controller and robot)" in second.stderr
+    a, b = _states(recorded), _states(resumed)
+    overlap = [t for t in sorted(b) if 3.0 < t <= 5.0]  # before the resumed run's own shutdown ramp
+    assert len(overlap) == 200
+    assert all(a[t]["x"] == b[t]["x"] and a[t]["y"] == b[t]["y"] for t in overlap)
+
+
+def test_resume_errors_are_clear(tmp_path):
+    recorded = tmp_path / "short.mcap"
+    subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--no-zenoh", "--duration", "0.5",
+                           "--record", str(recorded)], capture_output=True, timeout=300, cwd=REPO, check=True)
+    late = subprocess.run(MYOD + ["run", "--resume", str(recorded), "--at", "-1", "--lockstep", "--duration", "1",
+                                  "--no-zenoh"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert late.returncode == 2 and "no controller snapshot at or before t = -1 s" in late.stderr
+    alone = subprocess.run(MYOD + ["run", "--at", "3", "--duration", "1", "--no-zenoh"], capture_output=True,
+                           text=True, timeout=300, cwd=REPO)
+    assert alone.returncode == 2 and "only with --resume" in alone.stderr
