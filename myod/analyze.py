@@ -202,9 +202,9 @@ def summarise(rec: Recording) -> dict:
     }
 
 
-def _plot_sensor_motor(ax, rec: Recording, i: int, legend: bool = True) -> None:
-    ax.plot(rec.t, rec.x[:, i], label="x (sensor)")
-    ax.plot(rec.t, rec.y[:, i], label="y (motor)", alpha=0.8)
+def _plot_sensor_motor(ax, rec: Recording, i: int, legend: bool = True, every: int = 1) -> None:
+    ax.plot(rec.t[::every], rec.x[::every, i], label="x (sensor)")
+    ax.plot(rec.t[::every], rec.y[::every, i], label="y (motor)", alpha=0.8)
     ax.set_ylabel(rec.muscles[i])
     if legend:
         ax.legend(loc="upper right")
@@ -234,11 +234,11 @@ def _plot_frequency(ax, rec: Recording) -> None:
     ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
 
 
-def _plot_orbit(ax, rec: Recording) -> bool:
+def _plot_orbit(ax, rec: Recording, every: int = 1) -> bool:
     what, xy = orbit(rec)
     if not len(xy):
         return False
-    ax.plot(xy[:, 0], xy[:, 1], lw=0.6)
+    ax.plot(xy[::every, 0], xy[::every, 1], lw=0.6)
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{what} seen from above")
     ax.set_aspect("equal", adjustable="datalim")
     return True
@@ -305,19 +305,26 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
 
 def overview(rec: Recording, path: Path, title: str, muscle: int = 0) -> Path:
     """One compact figure of a run (docs/experiments.md): a muscle's x and y, the dominant frequency,
-    the eigenvalues' imaginary parts, and the orbit from above."""
+    the eigenvalues' imaginary parts, and the orbit from above (lines thinned to 20 Hz: small files)."""
     plt = _pyplot()
     fig = plt.figure(figsize=(11, 6))
     grid = fig.add_gridspec(3, 3)
-    _plot_sensor_motor(fig.add_subplot(grid[0, :2]), rec, muscle)
+    every = max(1, round(rec.rate_hz / 20))
+    _plot_sensor_motor(fig.add_subplot(grid[0, :2]), rec, muscle, every=every)
     _plot_frequency(fig.add_subplot(grid[1, :2]), rec)
     _plot_eigenvalues(fig.add_subplot(grid[2, :2]), rec)
-    _plot_orbit(fig.add_subplot(grid[:, 2]), rec)
+    _plot_orbit(fig.add_subplot(grid[:, 2]), rec, every=every)
     fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=72)
+    import io
+
+    from PIL import Image  # matplotlib's own dependency
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=72)
     plt.close(fig)
+    Image.open(buffer).convert("RGB").quantize(colors=32).save(path, optimize=True)  # a third of the size
     return path
 
 

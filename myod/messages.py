@@ -80,11 +80,12 @@ class MessageBuilder:
 
     def controller(self) -> str:
         dep = self.loop.controller
-        eig = np.linalg.eigvals(dep.C) if np.all(np.isfinite(dep.C)) else np.array([])
+        used = dep.normalised()  # the matrix that acts; its eigenvalues are on the scale of kappa
+        eig = np.linalg.eigvals(used) if np.all(np.isfinite(used)) else np.array([])
         return json.dumps({
             "schema": CONTROLLER, "robot": self.robot, "time": round(self.loop.stats.robot_time_s, 6),
             "muscles": [n for n, c in zip(self.muscles, self.connected) if c],
-            "C": np.round(dep.normalised(), 5).tolist(),
+            "C": np.round(used, 5).tolist(),
             "eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in eig],
         })
 

@@ -145,7 +145,7 @@ def test_the_hand_grabs_imposes_its_rhythm_and_lets_go(direct_data):
     loop.run(duration_s=45.0, lockstep=True, on_cycle=watch)
     held, tip_x = np.array(held), np.array(tip_x)
     assert not held[:990].any() and held[1010:3990].all() and not held[4010:].any()
-    assert dominant_frequency(tip_x[1500:4000], 100.0) == pytest.approx(0.5, abs=0.05)  # the imposed 0.5 Hz
+    assert dominant_frequency(tip_x[1500:4000], 100.0) == pytest.approx(0.3, abs=0.05)  # the imposed 0.3 Hz
     assert backend.ground_truth()["dislocations"] == 0
 
 
@@ -191,3 +191,18 @@ def test_resume_errors_are_clear(tmp_path):
     alone = subprocess.run(MYOD + ["run", "--at", "3", "--duration", "1", "--no-zenoh"], capture_output=True,
                            text=True, timeout=300, cwd=REPO)
     assert alone.returncode == 2 and "only with --resume" in alone.stderr
+
+
+def test_the_behaviour_report_runs_records_and_tabulates(tmp_path):
+    """tools/experiments.py end to end on one short scenario: a recording, a table row, a figure."""
+    table, figures = tmp_path / "table.md", tmp_path / "figures"
+    proc = subprocess.run([sys.executable, "tools/experiments.py", "--scenarios", "stop-release", "--seeds", "1",
+                           "--out", str(tmp_path / "runs"), "--table", str(table), "--figures", str(figures)],
+                          capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    row = next(line for line in table.read_text().splitlines() if line.startswith("| stop-release"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert float(cells[1]) < 10  # the controller found a motion within seconds of C = 0
+    assert cells[5] == "0" and "pattern change" in cells[6]  # no dislocation; the scenario's own measure
+    assert (tmp_path / "runs" / "stop-release-s0.mcap").stat().st_size > 100_000
+    assert (figures / "stop-release.png").stat().st_size > 10_000

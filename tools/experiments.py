@@ -77,6 +77,20 @@ def _resonant(rec: analyze.Recording, target_hz: float, tolerance: float = 0.25)
     return float(near.mean()), longest * step
 
 
+def _longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
+    """Longest stretch (s) of 5 s windows with a shaking mode: dominant frequency above ``min_hz`` and the
+    sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
+    n = max(8, int(analyze.WINDOW_S * rec.rate_hz))
+    step, longest, run = n // 2, 0, 0
+    for i in range(0, max(1, len(rec.t) - n + 1), step):
+        part = rec.x[i:i + n]
+        f = analyze.dominant_frequency(analyze.principal_signal(part), rec.rate_hz)
+        shaking = f >= min_hz and float(np.nanmean(np.nanstd(part, axis=0))) > min_spread
+        run = run + 1 if shaking else 0
+        longest = max(longest, run)
+    return longest * step / rec.rate_hz
+
+
 def _direction_change(a: analyze.Recording, b: analyze.Recording) -> float:
     """1 - |cos| between the principal directions of the sensor motion in two parts (0: same pattern)."""
     def direction(rec):
@@ -120,12 +134,14 @@ def measure(rec: analyze.Recording, scenario) -> dict:
         share, longest = _resonant(running, slosh_hz)
         _, slosh = rec.truth_series("slosh_m")
         row |= {"slosh_hz": slosh_hz, "resonant_share": share, "resonant_longest_s": longest,
+                "shaking_longest_s": _longest_shaking(running),
                 "slosh_std_mm": 1000 * float(np.std(slosh[:, 0])) if len(slosh) else 0.0}
     if "imposed_hz" in scenario.measure:
         t1 = marks["released_at"]
-        row |= {"imposed_hz": scenario.measure["imposed_hz"], "hz_imposed": _freq(running.between(t1 - WINDOW_S, t1)),
-                "hz_after_release": _freq(running.between(t1 + 2, t1 + 2 + WINDOW_S)),
-                "hz_end": _freq(running.between(stop - WINDOW_S, stop))}
+        imposed, after = running.between(t1 - WINDOW_S, t1), running.between(t1 + 2, t1 + 2 + WINDOW_S)
+        row |= {"imposed_hz": scenario.measure["imposed_hz"], "hz_imposed": _freq(imposed),
+                "hz_after_release": _freq(after), "hz_end": _freq(running.between(stop - WINDOW_S, stop)),
+                "pattern_kept": 1.0 - _direction_change(imposed, after)}
     return row
 
 
@@ -144,9 +160,10 @@ SPECIFIC = [  # (key, label, digits): the scenario-specific measures, where pres
     ("pendulum_hz", "pendulum", 2), ("circularity_before", "circularity before change", 2),
     ("circularity_end", "circularity at end", 2), ("orbit_radius_m", "orbit radius m", 3),
     ("slosh_hz", "slosh Hz", 2), ("resonant_share", "share near slosh Hz", 2),
-    ("resonant_longest_s", "longest near slosh s", 1), ("slosh_std_mm", "slosh std mm", 1),
+    ("resonant_longest_s", "longest near slosh s", 1), ("shaking_longest_s", "longest shaking s", 1),
+    ("slosh_std_mm", "slosh std mm", 1),
     ("imposed_hz", "imposed Hz", 2), ("hz_imposed", "Hz while imposed", 2),
-    ("hz_after_release", "Hz after release", 2), ("hz_end", "Hz at end", 2),
+    ("hz_after_release", "Hz after release", 2), ("pattern_kept", "pattern kept", 2), ("hz_end", "Hz at end", 2),
     ("hz_before", "Hz before", 2), ("hz_after", "Hz after", 2), ("spread_before", "spread before", 2),
     ("spread_after", "spread after", 2), ("pattern_change", "pattern change", 2),
 ]
