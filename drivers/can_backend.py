@@ -41,7 +41,8 @@ class DriverOptions(BaseModel):
                                  description="boards hold at pretension when host frames stop this long")
     stale_after_cycles: int = Field(default=3, ge=1, description="a muscle's status older than this is invalid")
     bringup_timeout_s: float = Field(default=3.0, gt=0, description="how long start-up waits for every board")
-    max_length_excursion: float = Field(default=1.5, gt=1, description="|l| beyond this (normalised) is implausible")
+    max_length_excursion: float = Field(default=1.5, gt=1, description="l beyond this (normalised; below -1 counted "
+                                        "from -1 - safety.reflex_reach) is implausible")
     can_log: str | None = Field(default=None, description="write all traffic here (python-can writer by "
                                 "extension: .log for cantools, .asc, .blf, .csv)")
 
@@ -223,8 +224,10 @@ class CanBackend(Backend):
             self.counters["stale_cycles"] += 1
             self._warn("stale", "stale status from muscle id(s) %s", self.ids[stale].tolist())
         l, s, x = self.calibration.normalise(self._raw)
-        valid = fresh & (np.abs((self._raw[0] - self.calibration.centre_m) / self.calibration.half_range_m)
-                         <= self.options.max_length_excursion)
+        # Plausible: within the set-point envelope [-1 - reach, 1] widened by the excursion margin.
+        margin = self.options.max_length_excursion - 1.0
+        where = (self._raw[0] - self.calibration.centre_m) / self.calibration.half_range_m
+        valid = fresh & (where <= 1.0 + margin) & (where >= -1.0 - self.calibration.reach - margin)
         for link in self.boards.values():
             if link.state != proto.ARMED:  # held by its board, not following us: not ours to control
                 valid &= ~self._on_board[link.index]

@@ -95,6 +95,9 @@ def test_the_arm_moves_through_the_can_path(rig):
     loop.run(duration_s=20.0, lockstep=True,
              on_cycle=lambda c: tips.append(backend.ground_truth()["tip_position_m"]) if c.index % 10 == 0 else None)
     assert np.linalg.norm(np.std(np.array(tips)[100:], axis=0)) > 0.02
+    # ... under the controller all along: every reading plausible, even where the reflex takes a motor
+    # beyond l = -1 (safety.reflex_reach), and no trip.
+    assert loop.stats.invalid_cycles == 0 and loop.supervisor.state.value == "RUNNING"
 
 
 def test_dropped_frames_are_counted_as_sequence_gaps(rig):
