@@ -106,9 +106,20 @@ def principal_signal(x: np.ndarray) -> np.ndarray:
     return x @ vt[0]
 
 
-def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+def windows(rec: Recording) -> tuple[int, range]:
+    """The sliding windows of the per-window analyses: their length in samples and their starts (half
+    overlapping)."""
     n = max(8, int(WINDOW_S * rec.rate_hz))
-    starts = range(0, max(1, len(rec.t) - n + 1), max(1, n // 2))
+    return n, range(0, max(1, len(rec.t) - n + 1), max(1, n // 2))
+
+
+def spread(values: np.ndarray) -> float:
+    """How much signals swing: the standard deviation of each column over time, averaged over columns."""
+    return float(np.nanmean(np.nanstd(values, axis=0))) if len(values) > 1 else 0.0
+
+
+def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    n, starts = windows(rec)
     centres = np.array([rec.t[min(i + n // 2, len(rec.t) - 1)] for i in starts])
     freqs = np.array([dominant_frequency(principal_signal(rec.x[i:i + n]), rec.rate_hz) for i in starts])
     return centres, freqs
@@ -116,10 +127,10 @@ def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
 
 def lag_over_time(rec: Recording, muscle: int) -> tuple[np.ndarray, np.ndarray]:
     """Lag (s) of the motor output y behind the spring tension s, per window (positive: y follows s)."""
-    n = max(8, int(WINDOW_S * rec.rate_hz))
+    n, starts = windows(rec)
     max_lag = n // 4
     centres, lags = [], []
-    for i in range(0, max(1, len(rec.t) - n + 1), max(1, n // 2)):
+    for i in starts:
         a = np.nan_to_num(rec.s[i:i + n, muscle] - np.nanmean(rec.s[i:i + n, muscle]))
         b = np.nan_to_num(rec.y[i:i + n, muscle] - np.nanmean(rec.y[i:i + n, muscle]))
         m = len(a)
@@ -167,7 +178,7 @@ def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
     n = max(2, int(rec.rate_hz))
     for i in range(0, len(rec.t) - n + 1, n // 2):
         window = rec.y[i:i + n]
-        if np.isfinite(window).any() and float(np.nanmean(np.nanstd(window, axis=0))) > threshold:
+        if np.isfinite(window).any() and spread(window) > threshold:
             return float(rec.t[i] - rec.t[0])
     return None
 

@@ -46,6 +46,7 @@ class Backend(ABC):
 
     #: True when ``advance`` moves the robot's own time (simulators): lockstep is possible.
     supports_lockstep: bool = False
+    supports_snapshot: bool = False  # simulators whose whole state snapshot()/restore() can carry
 
     @abstractmethod
     def read(self) -> Measurement:
@@ -63,11 +64,11 @@ class Backend(ABC):
         return None
 
     def snapshot(self) -> dict | None:
-        """The robot's own state, JSON-ready, for ``myod run --resume`` (simulators); None on hardware."""
+        """The robot's own state, JSON-ready, for ``myod run --resume``; None unless ``supports_snapshot``."""
         return None
 
     def restore(self, snapshot: dict) -> None:
-        """Put the robot back into a ``snapshot()`` state; only simulators that snapshot can."""
+        """Put the robot back into a ``snapshot()`` state (only where ``supports_snapshot``)."""
         raise NotImplementedError(f"{type(self).__name__} cannot restore a physical state")
 
     def faults(self) -> list[str]:

@@ -210,16 +210,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _resume(loop: ControlLoop, snapshot: dict, *, robot: bool) -> None:
-    if robot and snapshot.get("robot") is not None and loop.backend.snapshot() is None:
-        log.info("--resume: backend %r cannot take the recorded robot state: restoring the controller only",
-                 loop.config.backend.name)
-        robot = False
+    """loop.restore, its errors as config errors (its event says what was restored)."""
     try:
         loop.restore(snapshot, robot=robot)
     except (ValueError, KeyError) as exc:
         raise ConfigError(f"--resume: the snapshot does not fit this config: {exc}") from None
-    log.info("resumed from the snapshot at t = %.2f s (%s)", snapshot["time"],
-             "controller and robot" if robot and snapshot.get("robot") else "controller only")
 
 
 def _recorder(args, config, loop):

@@ -210,14 +210,15 @@ class ControlLoop:
     def restore(self, snapshot: dict, *, robot: bool = True) -> None:
         """Continue from a snapshot, before the first cycle. ``robot=False`` (or a backend that cannot):
         the controller only, as on the real robot, whose physical state no snapshot can set."""
+        robot = robot and snapshot.get("robot") is not None and self.backend.supports_snapshot
         self.apply_params(snapshot["params"])
         self.controller.restore(snapshot["controller"])
         self.watchdog.restore(snapshot["watchdog"])
-        if robot and snapshot.get("robot") is not None:
+        if robot:
             self.backend.restore(snapshot["robot"])
         self.first_index = int(snapshot["cycle"]) + 1
         self.events.add(Event(snapshot["time"], "resume", f"resumed from the snapshot at t = {snapshot['time']:.2f} s "
-                              f"({'controller and robot' if robot and snapshot.get('robot') else 'controller only'})"))
+                              f"({'controller and robot' if robot else 'controller only'})"))
 
     def _target(self, y: np.ndarray | None) -> np.ndarray:
         """What the set points should aim at this cycle, by state."""

@@ -117,6 +117,7 @@ class SimBackend(Backend):
     """The virtual arm called directly: no bus in between, the fastest lockstep."""
 
     supports_lockstep = True
+    supports_snapshot = True
 
     def __init__(self, config: Config) -> None:
         self.setup = VirtualArmSetup(config, config.backend_options())  # type: ignore[arg-type]

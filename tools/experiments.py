@@ -54,7 +54,7 @@ def _freq(rec: analyze.Recording) -> float:
 
 
 def _spread(rec: analyze.Recording) -> float:
-    return float(np.nanmean(np.nanstd(rec.x, axis=0))) if len(rec.t) > 1 else 0.0
+    return analyze.spread(rec.x)
 
 
 def _pairs(rec: analyze.Recording) -> float:
@@ -65,30 +65,28 @@ def _pairs(rec: analyze.Recording) -> float:
 def _resonant(rec: analyze.Recording, target_hz: float, tolerance: float = 0.25) -> tuple[float, float]:
     """Share of 5 s windows whose dominant frequency is within ``tolerance`` of ``target_hz``, and the
     longest such stretch (s): how long a shaking mode in resonance with the water lives."""
-    centres, freqs = analyze.frequency_over_time(rec)
+    _, freqs = analyze.frequency_over_time(rec)
     near = np.abs(freqs - target_hz) <= tolerance * target_hz
-    if not len(near):
-        return 0.0, 0.0
-    longest = run = 0
-    for hit in near:
-        run = run + 1 if hit else 0
-        longest = max(longest, run)
-    step = float(np.median(np.diff(centres))) if len(centres) > 1 else analyze.WINDOW_S
-    return float(near.mean()), longest * step
+    return (float(near.mean()) if len(near) else 0.0), _longest_stretch_s(rec, near)
 
 
 def _longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
     """Longest stretch (s) of 5 s windows with a shaking mode: dominant frequency above ``min_hz`` and the
     sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
-    n = max(8, int(analyze.WINDOW_S * rec.rate_hz))
-    step, longest, run = n // 2, 0, 0
-    for i in range(0, max(1, len(rec.t) - n + 1), step):
-        part = rec.x[i:i + n]
-        f = analyze.dominant_frequency(analyze.principal_signal(part), rec.rate_hz)
-        shaking = f >= min_hz and float(np.nanmean(np.nanstd(part, axis=0))) > min_spread
-        run = run + 1 if shaking else 0
+    _, freqs = analyze.frequency_over_time(rec)
+    n, starts = analyze.windows(rec)
+    swinging = np.array([analyze.spread(rec.x[i:i + n]) > min_spread for i in starts])
+    return _longest_stretch_s(rec, (freqs >= min_hz) & swinging)
+
+
+def _longest_stretch_s(rec: analyze.Recording, flags: np.ndarray) -> float:
+    """The longest run of consecutive flagged windows, in seconds (windows advance by half their length)."""
+    longest = run = 0
+    for flag in flags:
+        run = run + 1 if flag else 0
         longest = max(longest, run)
-    return longest * step / rec.rate_hz
+    n, _ = analyze.windows(rec)
+    return longest * max(1, n // 2) / rec.rate_hz
 
 
 def _direction_change(a: analyze.Recording, b: analyze.Recording) -> float:
