@@ -18,13 +18,13 @@ from typing import Callable
 
 import can
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers import protocol as proto
 from drivers.protocol import FrameError, Protocol
 from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
-from myod.config import Config, ConfigError
+from myod.config import Config, ConfigError, ConfigModel
 
 log = logging.getLogger(__name__)
 
@@ -32,25 +32,24 @@ CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit (linux/can/error.h)
 MAX_FRAMES_PER_READ = 2000  # bounds read() even on a flooded bus
 
 
-class DriverOptions(BaseModel):
+class DriverOptions(ConfigModel):
     """How the driver treats the boards; shared by the hardware and the embedded-simulator backends."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    host_timeout_ms: int = Field(default=100, ge=10, le=10000,
+    host_timeout_ms: int = Field(default=100, ge=10, le=1000,
                                  description="boards hold at pretension when host frames stop this long")
-    stale_after_cycles: int = Field(default=3, ge=1, description="a muscle's status older than this is invalid")
-    bringup_timeout_s: float = Field(default=3.0, gt=0, description="how long start-up waits for every board")
-    max_length_excursion: float = Field(default=1.5, gt=1, description="l beyond this (normalised; below -1 counted "
+    stale_after_cycles: int = Field(default=3, ge=1, le=100, description="a muscle's status older than this is "
+                                    "invalid (at most host_timeout_ms at the configured rate)")
+    bringup_timeout_s: float = Field(default=3.0, gt=0, le=600, description="how long start-up waits for every board")
+    max_length_excursion: float = Field(default=1.5, gt=1, le=3, description="l beyond this (normalised; below -1 counted "
                                         "from -1 - safety.reflex_reach) is implausible")
     can_log: str | None = Field(default=None, description="write all traffic here (python-can writer by "
                                 "extension: .log for cantools, .asc, .blf, .csv)")
 
 
 class CanOptions(DriverOptions):
-    interface: str = Field(default="socketcan", description="python-can interface name")
-    channel: str = Field(default="can0")
-    bitrate: int = Field(default=1_000_000, gt=0)
+    interface: str = Field(default="socketcan", min_length=1, description="python-can interface name")
+    channel: str = Field(default="can0", min_length=1)
+    bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000, description="classic CAN, bit/s")
     bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments (e.g. host, port)")
 
 
@@ -379,7 +378,7 @@ class CanBackend(Backend):
 
 def _check(config: Config) -> None:
     calibration_from_config(config)
-    _check_ids(config)
+    check_driver(config)
     low, high = Protocol().signal_range("Setpoints", 0, "Setpoint0")
     bad = [f"muscles[{k}].calibration: length range must lie within the protocol's set-point range "
            f"[{low / 1000:g}, {high / 1000:g}] m from the encoder zero"
@@ -389,7 +388,14 @@ def _check(config: Config) -> None:
         raise ConfigError("\n".join(bad))
 
 
-def _check_ids(config: Config) -> None:
+def check_driver(config: Config) -> None:
+    """What the driver needs of any config: muscle ids on the bus, and staleness that means something."""
+    options = config.backend_options()
+    stale_ms = options.stale_after_cycles * config.period_s * 1000
+    if stale_ms > options.host_timeout_ms:
+        raise ConfigError(f"backend.options.stale_after_cycles: {options.stale_after_cycles} cycles is {stale_ms:g} ms "
+                          f"at rate_hz {config.rate_hz:g}, longer than host_timeout_ms {options.host_timeout_ms}: "
+                          "the boards would hold before the host noticed the silence")
     n = Protocol().n_muscles
     bad = [f"muscles[{k}].id: {m.id} is not on the bus (the DBC defines muscle ids 0..{n - 1})"
            for k, m in enumerate(config.muscles) if m.id >= n]
@@ -407,4 +413,4 @@ def _create(config: Config) -> CanBackend:
     return backend
 
 
-ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check)
+ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True)

@@ -108,6 +108,7 @@ class BackendEntry:
     options: type[BaseModel]
     factory: Callable[["Config"], Backend]
     check: Callable[["Config"], None] = _no_check
+    drives_hardware: bool = False  # a real robot may be at the other end (config warnings say so louder)
 
 
 # name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).

@@ -17,7 +17,7 @@ from myod import logs
 from myod.backend import backend_entry, create_backend
 from myod.realtime import take_realtime
 from myod.sdnotify import Notifier
-from myod.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
+from myod.config import DEFAULT_CONFIG, ConfigError, config_warnings, load_config, parse_config
 from myod.loop import ControlLoop
 from myod.status import StatusTracker, status_line, status_table, summary
 
@@ -227,6 +227,8 @@ def _check_config(args: argparse.Namespace) -> int:
     """For ExecStartPre: everything load_config checks (keys, types, bounds, the backend's options and
     muscles), nothing that touches the robot."""
     config = load_config(args.config)
+    for warning in config_warnings(config):
+        print(f"WARNING: {warning}", file=sys.stderr)
     connected = sum(m.connected for m in config.muscles)
     print(f"{args.config}: ok (robot {config.robot}, backend {config.backend.name}, {len(config.muscles)} muscles, "
           f"{connected} connected, {config.rate_hz:g} Hz)")

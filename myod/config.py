@@ -2,32 +2,51 @@
 
 Every problem is reported with the dotted key it concerns (``dep.kappa: ...``) so a user can fix the
 file without reading a traceback; the CLI turns ``ConfigError`` into exit code 2.
+
+Strict on purpose, because a config that half-works on a robot is worse than one that is refused:
+every number has physical bounds, no bool or string passes for a number (nor a string for a bool),
+NaN and infinity are refused, duplicate YAML keys and alias bombs are refused (``myod.yaml_safe``).
 """
 
 from __future__ import annotations
 
-import math
+import re
+import reprlib
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from myod import params
+from myod.yaml_safe import YamlError, load_yaml
+
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim.yaml"
+MAX_QUOTED = 60  # characters of a bad value quoted in an error message
 
 
 class ConfigError(Exception):
     """A config file that cannot be used; the message names each offending key."""
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ConfigModel(BaseModel):
+    """The base of every model read from a config or scenario file (sections, backend options)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+_Section = ConfigModel
+
+
+def tunable(name: str, default: float, description: str) -> Any:
+    """A field bounded like the live parameter of that name (``myod.params``): one set of bounds."""
+    bound = params.BOUNDS[name]
+    return Field(default=default, ge=bound.low, le=bound.high, description=description)
 
 
 class MuscleCalibration(_Section):
-    length_min_m: float = Field(description="tendon rest length (motor position) at l = -1, metres")
-    length_max_m: float = Field(description="tendon rest length at l = +1, metres")
-    spring_max_m: float = Field(gt=0, description="spring elongation at full scale, metres")
+    length_min_m: float = Field(ge=-1.0, le=1.0, description="tendon rest length (motor position) at l = -1, metres")
+    length_max_m: float = Field(ge=-1.0, le=1.0, description="tendon rest length at l = +1, metres")
+    spring_max_m: float = Field(gt=0, le=1.0, description="spring elongation at full scale, metres")
 
     @model_validator(mode="after")
     def _ordered(self) -> "MuscleCalibration":
@@ -37,7 +56,7 @@ class MuscleCalibration(_Section):
 
 
 class Muscle(_Section):
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=64)
     id: int = Field(ge=0, le=255, description="muscle index on the bus / in the model")
     connected: bool = True
     calibration: MuscleCalibration | None = Field(
@@ -46,7 +65,7 @@ class Muscle(_Section):
 
 class Periodicity(_Section):
     enabled: bool = False
-    period_steps: int = Field(default=100, ge=2, description="T in control steps; the delay is T/2")
+    period_steps: int = Field(default=100, ge=2, le=100_000, description="T in control steps; the delay is T/2")
 
     @field_validator("period_steps")
     @classmethod
@@ -57,22 +76,15 @@ class Periodicity(_Section):
 
 
 class DEPConfig(_Section):
-    kappa: float = Field(default=0.4, gt=0, description="loop gain of the row-normalised C")
-    tau: float = Field(default=40.0, ge=1, description="history time scale of C, control steps")
-    theta: int = Field(default=1, ge=1, description="time lag of the learning rule, control steps")
-    r: float = Field(default=1e-3, gt=0, description="regularisation of 1/|xdot|^2")
-    lam: float = Field(default=1e-6, gt=0, description="regularisation of the row normalisation")
-    bias: float = 0.0
+    kappa: float = tunable("kappa", 0.4, "loop gain of the row-normalised C")
+    tau: float = tunable("tau", 40.0, "history time scale of C, control steps")
+    theta: int = Field(default=1, ge=1, le=100, description="time lag of the learning rule, control steps")
+    r: float = tunable("r", 1e-3, "regularisation of 1/|xdot|^2")
+    lam: float = Field(default=1e-6, gt=0, le=1, description="regularisation of the row normalisation")
+    bias: float = tunable("bias", 0.0, "bias h of the motor output")
     periodicity: Periodicity = Periodicity()
-    soft_start_s: float = Field(default=3.0, ge=0, description="output gain ramps 0 -> 1 over this long after "
-                                "a start or reset (0: off, the paper's controller)")
-
-    @field_validator("kappa", "tau", "r", "lam", "bias")
-    @classmethod
-    def _finite(cls, value: float) -> float:
-        if not math.isfinite(value):
-            raise ValueError("must be a finite number")
-        return value
+    soft_start_s: float = Field(default=3.0, ge=0, le=60, description="output gain ramps 0 -> 1 over this long "
+                                "after a start or reset (0: off, the paper's controller)")
 
 
 class Sensors(_Section):
@@ -83,8 +95,8 @@ class Sensors(_Section):
     @field_validator("beta")
     @classmethod
     def _positive(cls, value: float | str) -> float | str:
-        if value != "auto" and not (math.isfinite(value) and value > 0):
-            raise ValueError("must be 'auto' or a finite number > 0")
+        if value != "auto" and not 0 < value <= 100:
+            raise ValueError("must be 'auto' or a number in (0, 100]")
         return value
 
 
@@ -94,18 +106,23 @@ class SafetyConfig(_Section):
     enabled: bool = Field(default=True, description="false: no reflexes, no trips (tests only!)")
     slack_tension_fraction: float = Field(default=0.25, gt=0, lt=1,
                                           description="a tendon is slack below this fraction of pretension")
-    slack_debounce_s: float = Field(default=0.03, ge=0, description="slack this long starts the reflex")
-    slack_fault_s: float = Field(default=3.0, gt=0, description="slack this long trips SAFE_HOLD")
-    slack_muscles_fault: int = Field(default=3, ge=1, description="this many slack at once trips SAFE_HOLD ...")
-    slack_muscles_fault_s: float = Field(default=0.2, ge=0, description="... when each has been slack this long")
-    over_tension_s: float = Field(default=0.8, description="s above this blocks further shortening")
-    reflex_rate_per_s: float = Field(default=4.0, gt=0, description="how fast the reflex takes up (l units/s)")
+    slack_debounce_s: float = Field(default=0.03, ge=0, le=1, description="slack this long starts the reflex")
+    slack_fault_s: float = Field(default=3.0, gt=0, le=30, description="slack this long trips SAFE_HOLD")
+    slack_muscles_fault: int = Field(default=3, ge=1, le=255, description="this many slack at once trips "
+                                     "SAFE_HOLD ...")
+    slack_muscles_fault_s: float = Field(default=0.2, ge=0, le=5, description="... when each has been slack this "
+                                         "long")
+    over_tension_s: float = Field(default=0.6, gt=0, lt=1, description="a level of s, not seconds: above it the "
+                                  "tendon is not shortened further; below the spring's full scale 1 - alpha")
+    reflex_rate_per_s: float = Field(default=4.0, gt=0, le=100, description="how fast the reflex takes up "
+                                     "(l units/s)")
     reflex_reach: float = Field(default=1.0, ge=0, le=10, description="how far beyond l = -1 the reflex may shorten "
                                 "(l units; keep it inside the motors' travel)")
-    setpoint_rate_per_s: float = Field(default=20.0, gt=0, description="set-point rate limit (l units/s)")
-    invalid_cycles_fault: int = Field(default=10, ge=1, description="consecutive cycles with invalid sensors")
-    overruns_fault: int = Field(default=20, ge=1, description="overruns within one second")
-    hold_ramp_s: float = Field(default=1.0, gt=0, description="ramp to the safe posture")
+    setpoint_rate_per_s: float = Field(default=20.0, gt=0, le=1000, description="set-point rate limit (l units/s)")
+    invalid_cycles_fault: int = Field(default=10, ge=1, description="consecutive cycles with invalid sensors "
+                                      "(at most one second's worth)")
+    overruns_fault: int = Field(default=20, ge=1, description="overruns within one second (at most rate_hz)")
+    hold_ramp_s: float = Field(default=1.0, gt=0, le=5, description="ramp to the safe posture")
 
 
 class ZenohConfig(_Section):
@@ -113,13 +130,45 @@ class ZenohConfig(_Section):
 
     enabled: bool = True
     mode: Literal["peer", "client"] = Field(default="peer", description="client: connect to a zenohd router")
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], max_length=16)
+    connect: list[str] = Field(default_factory=list, max_length=16)
     config_file: str | None = Field(default=None, description="a Zenoh JSON5 config (TLS, user/password), "
                                     "applied first; the keys above override it")
-    state_decimation: int = Field(default=1, ge=1, description="publish state every N-th cycle")
+    state_decimation: int = Field(default=1, ge=1, le=1000, description="publish state every N-th cycle")
     controller_hz: float = Field(default=10.0, gt=0, le=100, description="rate of the C matrix messages")
     read_only: bool = Field(default=False, description="params and cmd answer gets but refuse changes")
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, endpoints: list[str]) -> list[str]:
+        for endpoint in endpoints:
+            problem = endpoint_problem(endpoint)
+            if problem:
+                raise ValueError(f"{_quote(endpoint)}: {problem}")
+        return endpoints
+
+    @field_validator("config_file")
+    @classmethod
+    def _exists(cls, path: str | None) -> str | None:
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"no such file {_quote(path)}")
+        return path
+
+
+_ENDPOINT = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<address>[^?#]+)(?:[?#].*)?")
+_HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})")
+
+
+def endpoint_problem(endpoint: str) -> str | None:
+    """Why a Zenoh endpoint cannot work (None if it looks right): PROTOCOL/HOST:PORT for the IP links."""
+    match = _ENDPOINT.fullmatch(endpoint)
+    if match is None:
+        return "expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+    if match["proto"] in ("tcp", "udp", "tls", "quic", "ws"):
+        address = _HOST_PORT.fullmatch(match["address"])
+        if address is None or not 0 <= int(address["port"]) <= 65535:
+            return "expected HOST:PORT with a port in 0..65535"
+    return None
 
 
 class ProcessConfig(_Section):
@@ -133,9 +182,9 @@ class BackendConfig(_Section):
 
 
 class Config(_Section):
-    robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$")
-    rate_hz: float = Field(default=100.0, gt=0, le=1000)
-    seed: int = 0
+    robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$", max_length=64)
+    rate_hz: float = Field(default=100.0, ge=10, le=1000, description="control rate; the watchdog needs >= 10 Hz")
+    seed: int = Field(default=0, ge=0, le=2**32 - 1)
     backend: BackendConfig = BackendConfig()
     dep: DEPConfig = DEPConfig()
     sensors: Sensors = Sensors()
@@ -157,6 +206,29 @@ class Config(_Section):
             raise ValueError("muscles: at least one muscle must be connected")
         return self
 
+    @model_validator(mode="after")
+    def _meaningful_at_this_rate(self) -> "Config":
+        """Limits that only make sense together: a trip that can never fire is safety switched off."""
+        safety, problems = self.safety, []
+        if safety.over_tension_s >= 1 - self.sensors.alpha:
+            problems.append(f"safety.over_tension_s: {safety.over_tension_s:g} can never be reached: s ends at "
+                            f"1 - sensors.alpha = {1 - self.sensors.alpha:g} (the spring's full scale)")
+        connected = sum(m.connected for m in self.muscles)
+        if safety.slack_muscles_fault > connected:
+            problems.append(f"safety.slack_muscles_fault: {safety.slack_muscles_fault} is more than the "
+                            f"{connected} connected muscles: the trip could never fire")
+        if safety.invalid_cycles_fault > self.rate_hz:
+            problems.append(f"safety.invalid_cycles_fault: {safety.invalid_cycles_fault} cycles is more than one "
+                            f"second at rate_hz {self.rate_hz:g}")
+        if safety.overruns_fault > self.rate_hz:
+            problems.append(f"safety.overruns_fault: {safety.overruns_fault} overruns cannot happen within one "
+                            f"second at rate_hz {self.rate_hz:g}")
+        if self.zenoh.controller_hz > self.rate_hz:
+            problems.append(f"zenoh.controller_hz: {self.zenoh.controller_hz:g} is above rate_hz {self.rate_hz:g}")
+        if problems:
+            raise ValueError("\n".join(problems))
+        return self
+
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
@@ -176,21 +248,35 @@ class Config(_Section):
         try:
             return entry.options.model_validate(self.backend.options)
         except ValidationError as exc:
-            raise ConfigError(_describe(exc, prefix=("backend", "options"))) from None
+            raise ConfigError(describe_errors(exc, prefix=("backend", "options"))) from None
 
 
-def _describe(exc: ValidationError, prefix: tuple = ()) -> str:
+def _quote(value: object) -> str:
+    """repr(value), at most MAX_QUOTED characters: an error message never repeats a huge value."""
+    short = reprlib.Repr()
+    short.maxlevel, short.maxstring, short.maxother, short.maxlong = 2, MAX_QUOTED, MAX_QUOTED, MAX_QUOTED
+    text = short.repr(value)
+    return text if len(text) <= MAX_QUOTED else text[:MAX_QUOTED - 3] + "..."
+
+
+def describe_errors(exc: ValidationError, prefix: tuple = ()) -> str:
+    """One line per problem, each starting with the dotted key, for a ConfigError."""
     lines = []
     for error in exc.errors():
-        loc = prefix + tuple(error["loc"])
+        loc = prefix + tuple(part for part in error["loc"] if not _is_union_branch(part))
         key = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
         message = error["msg"].removeprefix("Value error, ")
         if error["type"] == "extra_forbidden":
             message = "unknown key"
-        elif error["type"] != "missing":
-            message += f" (got {error['input']!r})"
-        lines.append(f"{key or 'config'}: {message}")
+        elif error["type"] not in ("missing", "value_error"):
+            message += f" (got {_quote(error['input'])})"
+        for line in message.splitlines():
+            lines.append(line if key == "" and ":" in line.split()[0] else f"{key or 'config'}: {line}")
     return "\n".join(lines)
+
+
+def _is_union_branch(part: object) -> bool:
+    return isinstance(part, str) and part in ("float", "int", "bool", "str", "literal['auto']")
 
 
 def parse_config(data: Any, source: str = "config") -> Config:
@@ -202,7 +288,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     try:
         config = Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_describe(exc)) from None
+        raise ConfigError(describe_errors(exc)) from None
     config.backend_options()
     from myod.backend import backend_entry
 
@@ -210,14 +296,35 @@ def parse_config(data: Any, source: str = "config") -> Config:
     return config
 
 
+def read_yaml_file(path: Path, what: str = "config") -> Any:
+    """A YAML file as data, or ConfigError: unreadable, not UTF-8, not YAML, duplicate keys, alias bombs."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read {what} ({exc.strerror})") from None
+    return parse_yaml(raw, str(path))
+
+
+def parse_yaml(raw: bytes | str, source: str) -> Any:
+    try:
+        return load_yaml(raw)
+    except YamlError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
 def load_config(path: str | Path | None = None) -> Config:
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    return parse_config(data, str(path))
+    return parse_config(read_yaml_file(path), str(path))
+
+
+def config_warnings(config: Config) -> list[str]:
+    """What a valid config switches off that a user must know about, at every start and in check-config."""
+    from myod.backend import backend_entry
+
+    warnings = []
+    if not config.safety.enabled:
+        hardware = backend_entry(config.backend.name).drives_hardware
+        warnings.append("safety.enabled: false: no tension reflex, no release block, no rate limit and no trips"
+                        + (f" ON BACKEND {config.backend.name!r}, WHICH DRIVES HARDWARE: a slack tendon can "
+                           "dislocate the shoulder" if hardware else " (the virtual arm; meant for tests)"))
+    return warnings

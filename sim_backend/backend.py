@@ -10,11 +10,11 @@ import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
-from myod.config import Config, ConfigError
+from myod.config import Config, ConfigError, ConfigModel
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
 from sim_backend.scenarios import ScenarioPhysics
 
@@ -25,18 +25,16 @@ def model_muscles() -> list[str]:
     return [a.get("name") for a in root.find("actuator")]
 
 
-class SimOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    motor_half_range_m: float = Field(default=0.012, gt=0, description="default calibration: l = +-1 is +-this")
-    two_joint_half_range_m: float = Field(default=0.03, gt=0, description="the same for muscles spanning "
+class SimOptions(ConfigModel):
+    motor_half_range_m: float = Field(default=0.012, gt=0, le=0.1, description="default calibration: l = +-1 is +-this")
+    two_joint_half_range_m: float = Field(default=0.03, gt=0, le=0.1, description="the same for muscles spanning "
                                           "shoulder and elbow, whose path lengths change more")
-    spring_max_m: float = Field(default=0.05, gt=0, description="default calibration: spring full scale")
-    speed_limit_m_s: float = Field(default=0.2, gt=0)
-    encoder_quantum_m: float = Field(default=1e-5, gt=0)
-    spring_quantum_m: float = Field(default=1e-4, gt=0)
-    spring_noise_m: float = Field(default=2e-5, ge=0)
-    mechanical_half_range_m: float = Field(default=0.04, gt=0, description="motors' travel either side of the "
+    spring_max_m: float = Field(default=0.05, gt=0, le=0.2, description="default calibration: spring full scale")
+    speed_limit_m_s: float = Field(default=0.2, gt=0, le=5)
+    encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3)
+    spring_quantum_m: float = Field(default=1e-4, gt=0, le=1e-2)
+    spring_noise_m: float = Field(default=2e-5, ge=0, le=1e-2)
+    mechanical_half_range_m: float = Field(default=0.04, gt=0, le=0.1, description="motors' travel either side of the "
                                            "neutral rest length (boards may use it all to hold tension)")
     initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
     scenario: ScenarioPhysics | None = Field(default=None, description="set by myod run --scenario NAME")

@@ -18,8 +18,9 @@ from typing import Annotated, Any, Literal, Union
 
 import mujoco
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BeforeValidator, Field, ValidationError, model_validator
+
+from myod.config import ConfigModel
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 GRAVITY = 9.81
@@ -27,8 +28,12 @@ SLOSH_XI = 1.841  # first root of J1': the first sloshing mode of an upright cyl
 NO_CONTACT = {"contype": 0, "conaffinity": 0}  # loads pass through the arm (and the water through its bottle)
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+_Model = ConfigModel  # strict, like every config section
+
+
+def _list_to_tuple(value: object) -> object:
+    """YAML has lists, not tuples; strict validation takes a tuple only."""
+    return tuple(value) if isinstance(value, list) else value
 
 
 class Pendulum(_Model):
@@ -118,7 +123,7 @@ class Impose(_Timed):
     until: float
     amplitude_m: float = Field(default=0.06, gt=0, le=0.3)
     frequency_hz: float = Field(default=0.6, gt=0, le=5)
-    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    axis: Annotated[tuple[float, float, float], BeforeValidator(_list_to_tuple)] = (1.0, 0.0, 0.0)
 
     @model_validator(mode="after")
     def _check(self) -> "Impose":
@@ -137,7 +142,7 @@ class StringLength(_Timed):
 
 class HoldPost(_Timed):
     action: Literal["hold_post"]
-    until: float = math.inf
+    until: float | None = Field(default=None, description="seconds of simulated time; none: to the end")
 
 
 Action = Annotated[Union[Grab, Release, Impose, StringLength, HoldPost], Field(discriminator="action")]
@@ -268,7 +273,7 @@ class ScenarioRuntime:
             self.model.tendon_range[self._string, 1] = self.string_length(t)
         if self._post_dofs:
             post = self.physics.post
-            held = any(isinstance(a, HoldPost) and a.at <= t < a.until for a in self.physics.schedule)
+            held = any(isinstance(a, HoldPost) and a.at <= t < (math.inf if a.until is None else a.until) for a in self.physics.schedule)
             self.model.dof_damping[self._post_dofs] = post.held_damping_n_m_s_rad if held else post.damping_n_m_s_rad
 
     def string_length(self, t: float) -> float:
@@ -337,17 +342,14 @@ def _merge(base: dict, over: dict) -> dict:
 
 def load_scenario(name: str, _seen: tuple[str, ...] = ()) -> ScenarioFile:
     """Read configs/scenarios/NAME.yaml (following ``extends``); errors name the file and the key."""
-    from myod.config import ConfigError, _describe
+    from myod.config import ConfigError, describe_errors, read_yaml_file
 
     path = SCENARIO_DIR / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError(f"--scenario: unknown scenario {name!r}; there are: {', '.join(scenario_names())}")
     if name in _seen:
         raise ConfigError(f"{path}: extends loops back to {name!r}")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    raw = read_yaml_file(path, "scenario") or {}
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     if raw.get("extends"):
@@ -358,7 +360,7 @@ def load_scenario(name: str, _seen: tuple[str, ...] = ()) -> ScenarioFile:
         scenario = ScenarioFile.model_validate(raw)
         scenario.physics(name)  # validates load, post, hand, schedule
     except ValidationError as exc:
-        raise ConfigError(f"{path}:\n{_describe(exc)}") from None
+        raise ConfigError(f"{path}:\n{describe_errors(exc)}") from None
     return scenario
 
 

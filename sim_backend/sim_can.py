@@ -61,9 +61,9 @@ class SimCanBackend(CanBackend):
 
 def _check(config: Config) -> None:
     check_sim_muscles(config)
-    from drivers.can_backend import _check_ids
+    from drivers.can_backend import check_driver
 
-    _check_ids(config)
+    check_driver(config)
 
 
 ENTRY = BackendEntry(options=SimCanOptions, factory=SimCanBackend, check=_check)

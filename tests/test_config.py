@@ -8,9 +8,10 @@ import sys
 import pytest
 import yaml
 
-from conftest import make_config
+from conftest import REPO, make_config
 from myod.cli import main
 from myod.config import ConfigError, load_config
+from myod.yaml_safe import load_yaml
 
 
 def test_default_config_loads():
@@ -28,8 +29,8 @@ def write(tmp_path, data) -> str:
 @pytest.mark.parametrize("change, expected", [
     ({"dep.kapa": 1.0}, "dep.kapa: unknown key"),
     ({"rate_hz": "fast"}, "rate_hz: Input should be a valid number"),
-    ({"dep.kappa": 0}, "dep.kappa: Input should be greater than 0"),
-    ({"dep.kappa": -1.5}, "dep.kappa: Input should be greater than 0"),
+    ({"dep.kappa": 0}, "dep.kappa: Input should be greater than or equal to 0.001"),
+    ({"dep.kappa": -1.5}, "dep.kappa: Input should be greater than or equal to 0.001"),
     ({"dep.tau": 0.5}, "dep.tau"),
     ({"dep.periodicity.period_steps": 7}, "dep.periodicity.period_steps: must be even"),
     ({"sensors.alpha": 1.5}, "sensors.alpha"),
@@ -75,7 +76,7 @@ def test_cli_exits_2_naming_the_key(tmp_path, default_data, capsys):
     default_data["dep"]["kappa"] = 0
     assert main(["run", "--config", write(tmp_path, default_data), "--duration", "1", "--lockstep"]) == 2
     err = capsys.readouterr().err
-    assert "dep.kappa: Input should be greater than 0 (got 0)" in err and "Traceback" not in err
+    assert "dep.kappa: Input should be greater than or equal to 0.001 (got 0)" in err and "Traceback" not in err
 
 
 def test_cli_reports_unreadable_and_invalid_yaml(tmp_path, capsys):
@@ -91,3 +92,117 @@ def test_installed_command_exits_2_without_traceback(tmp_path, default_data):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "surprise: unknown key" in proc.stderr and "Traceback" not in proc.stderr
+
+
+# -- hostile values: every one of these once validated and then ran silently, crashed or hung ----------------------
+def default_text() -> str:
+    from myod.config import DEFAULT_CONFIG
+
+    return DEFAULT_CONFIG.read_text()
+
+
+HOSTILE = [
+    ("backend:\n  name: sim-can\n  options: {stale_after_cycles: 1000000000}\n", "backend.options.stale_after_cycles"),
+    ("safety: {enabled: 'off'}\n", "safety.enabled: Input should be a valid boolean (got 'off')"),
+    ("safety: {slack_debounce_s: 1.0e9}\n", "safety.slack_debounce_s: Input should be less than or equal to 1"),
+    ("safety: {slack_fault_s: 1.0e9}\n", "safety.slack_fault_s: Input should be less than or equal to 30"),
+    ("safety: {over_tension_s: -1}\n", "safety.over_tension_s: Input should be greater than 0"),
+    ("safety: {over_tension_s: .nan}\n", "safety.over_tension_s: Input should be a finite number"),
+    ("safety: {over_tension_s: 0.8}\n", "safety.over_tension_s: 0.8 can never be reached"),
+    ("safety: {hold_ramp_s: .inf}\n", "safety.hold_ramp_s: Input should be a finite number"),
+    ("safety: {hold_ramp_s: 1.0e9}\n", "safety.hold_ramp_s: Input should be less than or equal to 5"),
+    ("safety: {slack_muscles_fault: 12}\n", "safety.slack_muscles_fault: 12 is more than the 11 connected"),
+    ("safety: {invalid_cycles_fault: 1000}\n", "safety.invalid_cycles_fault: 1000 cycles is more than one second"),
+    ("dep: {kappa: true}\n", "dep.kappa: Input should be a valid number (got True)"),
+    ("dep: {kappa: '0.4'}\n", "dep.kappa: Input should be a valid number (got '0.4')"),
+    ("dep: {kappa: 20}\n", "dep.kappa: Input should be less than or equal to 10"),
+    ("dep: {soft_start_s: .inf}\n", "dep.soft_start_s: Input should be a finite number"),
+    ("dep: {theta: 2.0}\n", "dep.theta: Input should be a valid integer"),
+    ("seed: -1\n", "seed: Input should be greater than or equal to 0"),
+    ("rate_hz: 1.0e-6\n", "rate_hz: Input should be greater than or equal to 10"),
+    ("backend:\n  name: sim-can\n  options: {motor_half_range_m: 1.0e6}\n", "backend.options.motor_half_range_m"),
+    ("zenoh: {listen: ['tcp/127.0.0.1:99999']}\n", "zenoh.listen: 'tcp/127.0.0.1:99999': expected HOST:PORT"),
+    ("zenoh: {listen: [nonsense]}\n", "zenoh.listen: 'nonsense': expected PROTOCOL/ADDRESS"),
+    ("zenoh: {config_file: /nonexistent/zenoh.json5}\n", "zenoh.config_file: no such file"),
+    ("zenoh: {read_only: 'yes'}\n", "zenoh.read_only: Input should be a valid boolean"),
+    ("dep:\n  kappa: 0.4\n  kappa: 5\n", "duplicate key 'kappa'"),
+]
+
+
+def deep_merge(base: dict, extra: dict) -> dict:
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            deep_merge(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+@pytest.mark.parametrize("extra, expected", HOSTILE, ids=[e for e, _ in HOSTILE])
+def test_check_config_refuses_hostile_values_naming_the_key(tmp_path, capsys, extra, expected):
+    path = tmp_path / "bad.yaml"
+    if "kappa: 5" in extra:  # the duplicate key, as raw text: safe_load would hide it
+        path.write_text(default_text().replace("  kappa: 0.4", "  kappa: 0.4\n  kappa: 5", 1))
+    else:
+        path.write_text(yaml.safe_dump(deep_merge(yaml.safe_load(default_text()), load_yaml(extra))))
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert expected in err, err
+    assert "Traceback" not in err
+
+
+def test_exponents_without_a_dot_are_numbers():
+    """YAML 1.1 (PyYAML) reads 1e-3 as a string; a user means a number."""
+    assert load_yaml("a: 1e-3\nb: 1e9\nc: -2.5E+2\nd: '1e3'\n") == {"a": 1e-3, "b": 1e9, "c": -250.0, "d": "1e3"}
+
+
+def test_files_that_are_not_configs(tmp_path, capsys):
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"robot: arm\n\xff\xfe\x00garbage")
+    assert main(["check-config", str(binary)]) == 2
+    assert "not UTF-8 text" in capsys.readouterr().err
+
+
+def test_an_alias_bomb_is_refused_quickly_with_a_short_message(tmp_path):
+    """1 KB of YAML that expands to 9**9 values: once 13 s, 1.5 GB and a 522 MB error message."""
+    lines = ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for prev, name in zip("abcdefgh", "bcdefghi"):
+        lines.append(f"{name}: &{name} [" + ",".join([f"*{prev}"] * 9) + "]")
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\n")
+    proc = subprocess.run([sys.executable, "-m", "myod.cli", "check-config", str(bomb)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "aliases expand to more than" in proc.stderr and len(proc.stderr) < 2000
+
+
+def test_a_huge_value_is_not_repeated_in_the_error(tmp_path, capsys):
+    data = yaml.safe_load(default_text())
+    data["robot"] = "x" * 1_000_000
+    path = tmp_path / "huge.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "robot:" in err and len(err) < 1000
+
+
+def test_anchors_and_merge_keys_still_work(tmp_path, capsys):
+    """sim-tcp.yaml uses anchors; a merge key may override what it merged (that is not a duplicate)."""
+    assert main(["check-config", str(REPO / "configs" / "sim-tcp.yaml")]) == 0
+    text = default_text().replace("dep:\n", "x-dep: &dep {kappa: 0.3, tau: 40}\ndep:\n  <<: *dep\n", 1)
+    text = text.replace("  tau: 40 ", "  tau: 50 ", 1)
+    path = tmp_path / "merged.yaml"
+    path.write_text(text)
+    assert main(["check-config", str(path)]) == 0, capsys.readouterr().err
+    assert load_config(path).dep.tau == 50
+
+
+def test_safety_off_on_hardware_is_said_loudly(tmp_path):
+    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config["safety"] = {"enabled": False}
+    path = tmp_path / "unsafe.yaml"
+    path.write_text(yaml.safe_dump(config))
+    proc = subprocess.run([sys.executable, "-m", "myod.cli", "check-config", str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0
+    assert "WARNING" in proc.stderr and "safety.enabled: false" in proc.stderr and "DRIVES HARDWARE" in proc.stderr

@@ -152,7 +152,7 @@ def test_check_config(tmp_path, default_data):
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(default_data))
     proc = subprocess.run(MYOD + ["check-config", str(bad)], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "rate_hz: Input should be greater than 0" in proc.stderr
+    assert proc.returncode == 2 and "rate_hz: Input should be greater than or equal to 10" in proc.stderr
 
 
 def test_realtime_priority_taken_or_reported(caplog):
