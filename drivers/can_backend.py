@@ -6,12 +6,15 @@ per board. Nothing arriving is trusted blindly: unknown IDs, wrong lengths and o
 counted per reason and logged; sequence gaps are counted; a muscle whose status is older than
 ``stale_after_cycles`` reads as invalid (never silently reused). A board that reboots gets its
 configuration again and stays disarmed until the operator calls ``arm()``. Send errors (ENOBUFS) and
-bus errors are counted and reported, never raised into the loop.
+bus errors are counted and reported, never raised into the loop. A link that fails as a whole (the
+socket to a socketcand server or the adapter gone: an ``OSError`` that is not a ``can.CanError``) is
+reported by ``link_lost()``; the loop then ends the run in FAULT.
 """
 
 from __future__ import annotations
 
 import logging
+import socket
 import time
 from collections import Counter, deque
 from typing import Callable
@@ -121,13 +124,22 @@ class CanBackend(Backend):
         self._newest_status = 0.0
         self._channel_name = getattr(self.options, "channel", "can0")  # as it appears in traffic logs
         self._on_board = {b: np.array([proto.board_of(int(i)) == b for i in self.ids]) for b in self.boards}
+        self._lost: str | None = None
+        self._pump: Callable[[], None] = lambda: time.sleep(0.005)
 
     @staticmethod
     def _open_bus(options: CanOptions) -> can.BusABC:
         kwargs = dict(options.bus_kwargs)
-        if options.interface not in ("virtual", "socketcand"):
+        if options.interface == "socketcand":
+            # python-can's client retries in a tight loop for 10 s, logging every attempt: wait here instead.
+            wait_for_server(kwargs.get("host", "127.0.0.1"), int(kwargs.get("port", 29536)),
+                            options.bringup_timeout_s)
+        elif options.interface != "virtual":
             kwargs.setdefault("bitrate", options.bitrate)
-        return can.Bus(interface=options.interface, channel=options.channel, **kwargs)
+        try:
+            return can.Bus(interface=options.interface, channel=options.channel, **kwargs)
+        except (can.CanError, OSError) as exc:
+            raise ConnectionError(f"cannot open CAN interface {options.interface} {options.channel}: {exc}") from None
 
     # -- bring-up ----------------------------------------------------------------------------------
     def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
@@ -135,6 +147,7 @@ class CanBackend(Backend):
 
         ``pump`` lets time pass while waiting (the embedded simulator advances its boards here).
         """
+        self._pump = pump
         deadline = time.monotonic() + self.options.bringup_timeout_s
         while any(b.state is None for b in self.boards.values()):
             if time.monotonic() > deadline:
@@ -210,6 +223,9 @@ class CanBackend(Backend):
     def estop(self) -> None:
         self._send(self.protocol.encode("EStop", None, Engage=1))
 
+    def link_lost(self) -> str | None:
+        return self._lost
+
     # -- the cycle ---------------------------------------------------------------------------------
     def read(self) -> Measurement:
         self._cycle += 1
@@ -257,18 +273,25 @@ class CanBackend(Backend):
         return {
             "reaction_ms_p50_p99": [round(float(np.percentile(reaction, q)), 3) for q in (50, 99)]
             if len(reaction) else None,
-            "counters": dict(self.counters),
+            "counters": {reason: int(n) for reason, n in self.counters.items()},
             "bus_off": self.bus_off,
             "boards": {b.index: {"state": proto.STATE_NAMES.get(b.state, b.state), "latched": b.latched,
                                  "reboots": b.reboots, "waiting_for_rearm": b.waiting_for_rearm}
                        for b in self.boards.values()},
         }
 
-    def close(self) -> None:
-        """Disarm the boards (they hold at pretension, no fault latched), then release the bus."""
+    def close(self, confirm_s: float = 0.2) -> None:
+        """Disarm the boards (they hold at pretension, no fault latched), wait up to ``confirm_s`` for
+        their acknowledgements (so ``health()`` tells what they said, not what they were told), then
+        release the bus."""
         try:
             for link in self.boards.values():
                 self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_DISARM, Muscle=0, Value=0))
+            deadline = time.monotonic() + confirm_s
+            while self._lost is None and time.monotonic() < deadline and \
+                    any(link.state == proto.ARMED for link in self.boards.values()):
+                self._pump()
+                self._drain()
         finally:
             if self._logger is not None:
                 self._logger.stop()
@@ -276,11 +299,16 @@ class CanBackend(Backend):
 
     # -- frames ------------------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
+        if self._lost is not None:
+            return
         try:
             self.bus.send(msg, timeout=0)
         except can.CanError as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
             self.counters["send_errors"] += 1
             self._warn("send_error", "CAN send failed: %s", exc)
+            return
+        except OSError as exc:  # the link itself: a socketcand socket closed by the other side
+            self._lose(f"send: {exc}")
             return
         if self._logger is not None:
             msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self._channel_name
@@ -288,17 +316,26 @@ class CanBackend(Backend):
 
     def _drain(self) -> None:
         for _ in range(MAX_FRAMES_PER_READ):
+            if self._lost is not None:
+                return
             try:
                 msg = self.bus.recv(timeout=0)
             except can.CanError as exc:
                 self.counters["recv_errors"] += 1
                 self._warn("recv_error", "CAN receive failed: %s", exc)
                 return
+            except OSError as exc:
+                self._lose(f"receive: {exc}")
+                return
             if msg is None:
                 return
             if self._logger is not None:
                 self._logger.on_message_received(msg)
             self._handle(msg)
+
+    def _lose(self, what: str) -> None:
+        self._lost = f"robot link lost ({what}): the boards hold on their own after host_timeout_ms"
+        log.error("%s", self._lost)
 
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame:
@@ -362,6 +399,8 @@ class CanBackend(Backend):
         command, result = int(frame.signals["Command"]), int(frame.signals["Result"])
         if command == proto.CMD_ARM and result == 0:
             link.state, link.latched = proto.ARMED, 0
+        elif command == proto.CMD_DISARM and result == 0 and link.state == proto.ARMED:
+            link.state = proto.READY
         elif result != 0:
             self.counters["commands_rejected"] += 1
             log.warning("board %d rejected command %d", link.index, command)
@@ -374,6 +413,26 @@ class CanBackend(Backend):
             link.state = proto.HOLD
         log.error("board %s fault %d (muscle %d): holding at pretension until cleared", frame.node, code,
                   int(frame.signals["Muscle"]))
+
+
+def wait_for_server(host: str, port: int, timeout_s: float) -> None:
+    """Wait until a TCP server accepts on host:port: quietly (one line a second), for at most ``timeout_s``.
+    Raises ConnectionError naming the address. Signals still reach the caller (no blocking call is long)."""
+    deadline = time.monotonic() + timeout_s
+    next_line = time.monotonic()
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+        now = time.monotonic()
+        if now >= deadline:
+            raise ConnectionError(f"no CAN server (socketcand) at {host}:{port} within {timeout_s:g} s: {reason}")
+        if now >= next_line:
+            log.info("waiting for the CAN server (socketcand) at %s:%d: %s", host, port, reason)
+            next_line = now + 1.0
+        time.sleep(min(0.1, max(0.0, deadline - now)))
 
 
 def _check(config: Config) -> None:

@@ -76,6 +76,11 @@ class Backend(ABC):
         every cycle). Empty when all is well."""
         return []
 
+    def link_lost(self) -> str | None:
+        """Why the robot can no longer be reached at all (the bus or socket itself failed), else None.
+        The loop then enters FAULT and ends the run (``myod run`` exits 3)."""
+        return None
+
     def estop(self) -> None:
         """Tell the robot itself to hold (boards: E-stop frame). The loop holds its set points anyway."""
 

@@ -1,4 +1,11 @@
-"""``myod``: the command line. ``myod run`` drives the robot (by default the virtual arm) with DEP."""
+"""``myod``: the command line. ``myod run`` drives the robot (by default the virtual arm) with DEP.
+
+Exit codes of ``myod run``: 0 stopped as asked (a signal, the end of ``--duration``); 1 the robot did not
+answer at start-up; 2 a configuration error (nothing was armed); 3 the robot link was lost mid-run.
+
+Only the standard library is imported here at first: the signal handlers are in place before the heavy
+imports (numpy, mujoco, zenoh), so a Ctrl-C at any moment of start-up ends quietly.
+"""
 
 from __future__ import annotations
 
@@ -9,22 +16,15 @@ import signal
 import sys
 import time
 
-import yaml
-from rich.console import Console
-from rich.live import Live
-
 from myod import logs
-from myod.backend import backend_entry, create_backend
-from myod.realtime import take_realtime
-from myod.sdnotify import Notifier
-from myod.config import DEFAULT_CONFIG, ConfigError, config_warnings, load_config, parse_config
-from myod.loop import ControlLoop
-from myod.status import StatusTracker, status_line, status_table, summary
 
 log = logging.getLogger("myod")
+EXIT_OK, EXIT_NO_ROBOT, EXIT_CONFIG, EXIT_LINK_LOST = 0, 1, 2, 3
 
 
 def _parser() -> argparse.ArgumentParser:
+    from myod.config import DEFAULT_CONFIG
+
     parser = argparse.ArgumentParser(prog="myod", description="Self-organised DEP control for tendon-driven robots.")
     parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
                         help="(before the command) default: %(default)s")
@@ -76,19 +76,69 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _StopFlag:
-    """Set by SIGINT/SIGTERM; the loop checks it every cycle and ends cleanly."""
+class Interrupted(KeyboardInterrupt):
+    """A stop signal before the control loop runs: start-up (a wait for boards, too) ends at once, and
+    what was armed is disarmed on the way out. A KeyboardInterrupt, so no library swallows it."""
+
+
+class Signals:
+    """SIGINT, SIGTERM and SIGHUP stop myod the way a tendon robot must: once the loop runs, they set
+    ``stop`` and the loop ramps to the safe posture; before (``running`` False) they raise Interrupted.
+    SIGUSR1 asks for one status line in the log. A second stop signal does not cut the ramp short."""
+
+    STOP = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self) -> None:
-        self.set = False
+        self.stop = False
         self.signal_name = ""
+        self.running = False
+        self.status_requested = False
+        self._previous: dict = {}
 
-    def __call__(self, signum: int, frame: object) -> None:
-        self.set = True
-        self.signal_name = signal.Signals(signum).name
+    def install(self) -> None:
+        for signum in self.STOP:
+            self._previous[signum] = signal.signal(signum, self._on_stop)
+        self._previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self._on_status)
+
+    def restore(self) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+    def _on_stop(self, signum: int, frame: object) -> None:
+        self.stop, self.signal_name = True, signal.Signals(signum).name
+        if not self.running:
+            raise Interrupted(self.signal_name)
+
+    def _on_status(self, signum: int, frame: object) -> None:
+        self.status_requested = True
+
+
+signals = Signals()
 
 
 def _run(args: argparse.Namespace) -> int:
+    from myod.config import config_warnings
+
+    config, snapshot, scenario = _run_config(args)
+    for warning in config_warnings(config):
+        log.warning("%s", warning)
+    session = _open_zenoh(config, args)  # before the robot is armed: a bad endpoint is a config error
+    try:
+        loop = _start_robot(config, snapshot, args)
+    except BaseException:
+        if session is not None:
+            session.close()
+        raise
+    code, tracker = _drive(loop, config, session, args)
+    _print_summary(_summary(loop, tracker))
+    return code
+
+
+def _run_config(args: argparse.Namespace):
+    """The effective config of ``myod run``: file or recording, then the command line's overrides."""
+    from myod.backend import backend_entry
+    from myod.config import ConfigError, load_config, parse_config, parse_yaml
+
     snapshot = None
     if args.resume:
         from myod.record import read_attachments, read_snapshot
@@ -101,7 +151,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.config is None:
             if recorded is None:
                 raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
-            config = parse_config(yaml.safe_load(recorded), f"{args.resume} (config.yaml)")
+            config = parse_config(parse_yaml(recorded, args.resume), f"{args.resume} (config.yaml)")
         else:
             config = load_config(args.config)
     elif args.at is not None or args.controller_only:
@@ -109,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
     else:
         config = load_config(args.config)
     if args.seed is not None:
-        config = config.model_copy(update={"seed": args.seed})
+        config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
     if args.backend is not None:
         config = _with_backend_name(config, args.backend)
     scenario = None
@@ -122,32 +172,62 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
         options = dict(config.backend.options, can_log=args.can_log)
         config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration: must be > 0 (got {args.duration})")
+    if args.duration is not None and not 0 < args.duration <= 1e7:
+        raise ConfigError(f"--duration: must be > 0 and at most 1e7 s (got {args.duration})")
     if args.lockstep and args.duration is None:
         if scenario is None:
             raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
         args.duration = scenario.duration_s
+    return config, snapshot, scenario
 
-    stop = _StopFlag()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
-    backend = create_backend(config)
-    telemetry = recorder = None
+
+def _open_zenoh(config, args):
+    if not config.zenoh.enabled or args.no_zenoh:
+        return None
+    from myod.zenoh_api import open_session
+
+    return open_session(config.zenoh)  # ConfigError naming zenoh.listen / connect / config_file
+
+
+def _start_robot(config, snapshot, args):
+    """Bring the robot up (a ConnectionError if it does not answer) and build the loop around it.
+    From here on a stop signal no longer interrupts: the loop ramps to the safe posture instead."""
+    from myod.backend import create_backend
+    from myod.config import ConfigError
+    from myod.loop import ControlLoop
+
+    backend = None
     try:
+        backend = create_backend(config)
+        signals.running = True
         if args.lockstep and not backend.supports_lockstep:
             raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
         loop = ControlLoop(config, backend)
         if snapshot is not None:
             _resume(loop, snapshot, robot=not args.controller_only)
-        if config.zenoh.enabled and not args.no_zenoh:
+    except BaseException:
+        if backend is not None:
+            backend.close()
+        raise
+    return loop
+
+
+def _drive(loop, config, session, args) -> int:
+    """Run the loop until stopped, ramp to the safe posture, close everything. Returns the exit code."""
+    from rich.console import Console
+    from rich.live import Live
+
+    from myod.realtime import take_realtime
+    from myod.sdnotify import Notifier
+    from myod.status import StatusTracker, status_line, status_table
+
+    backend, telemetry, recorder, live, tracker = loop.backend, None, None, None, None
+    try:
+        if session is not None:
             from myod.zenoh_api import ZenohInterface
 
-            try:
-                telemetry = ZenohInterface(config, loop)
-            except Exception as exc:  # zenoh's own exception type: e.g. the port is taken
-                raise ConnectionError(f"zenoh: {exc} (zenoh.listen {config.zenoh.listen}; --no-zenoh to run "
-                                      "without)") from None
+            telemetry = ZenohInterface(config, loop, session)
+            session = None  # the interface owns it now
         recorder = _recorder(args, config, loop)
         tracker = StatusTracker(loop, backend)
         notifier = Notifier()
@@ -165,6 +245,9 @@ def _run(args: argparse.Namespace) -> int:
                 recorder(cycle)
             notifier.tick()  # from the control loop itself: a stalled loop stops the pings
             now = time.monotonic()
+            if signals.status_requested:
+                signals.status_requested = False
+                log.info("%s", status_line(tracker.snapshot()))
             if now >= next_report:
                 next_report = now + (0.25 if interactive else 1.0)
                 notifier.status(f"{loop.supervisor.state.value}: {loop.supervisor.reason}")
@@ -175,13 +258,16 @@ def _run(args: argparse.Namespace) -> int:
 
         log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
                  " (lockstep)" if args.lockstep else "")
+
         def run_and_stop() -> None:
             notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
-            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: stop.set,
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop,
                      on_cycle=observe)
             notifier.stopping()
-            if stop.set:
-                log.info("stopping (%s): ramping to the safe posture", stop.signal_name)
+            if loop.link_lost:
+                log.error("stopping: %s", loop.link_lost)
+            elif signals.stop:
+                log.info("stopping (%s): ramping to the safe posture", signals.signal_name)
             loop.shutdown(lockstep=args.lockstep, on_cycle=observe)  # a second signal does not cut it short
 
         if interactive:
@@ -189,28 +275,37 @@ def _run(args: argparse.Namespace) -> int:
                       console=console, refresh_per_second=4) as live:
                 run_and_stop()
         else:
-            live = None
             run_and_stop()
     finally:
+        loop.requests.close("the daemon has stopped")
         try:
             if telemetry is not None:
                 telemetry.close()  # the liveliness token goes with it
+            if session is not None:
+                session.close()
             if recorder is not None:
                 recorder.close()
         finally:
             backend.close()  # boards: disarm, hold the posture
-    if stop.set:
-        log.info("stopped by %s", stop.signal_name)
+    if signals.stop:
+        log.info("stopped by %s", signals.signal_name)
+    return (EXIT_LINK_LOST if loop.link_lost else EXIT_OK), tracker
+
+
+def _summary(loop, tracker) -> dict:
+    from myod.status import summary
+
     figures = summary(loop, tracker)
-    health = backend.health()
+    health = loop.backend.health()
     if health:
         figures["backend"] = health
-    _print_summary(figures)
-    return 0
+    return figures
 
 
-def _resume(loop: ControlLoop, snapshot: dict, *, robot: bool) -> None:
+def _resume(loop, snapshot: dict, *, robot: bool) -> None:
     """loop.restore, its errors as config errors (its event says what was restored)."""
+    from myod.config import ConfigError
+
     try:
         loop.restore(snapshot, robot=robot)
     except (ValueError, KeyError) as exc:
@@ -226,6 +321,8 @@ def _recorder(args, config, loop):
 def _check_config(args: argparse.Namespace) -> int:
     """For ExecStartPre: everything load_config checks (keys, types, bounds, the backend's options and
     muscles), nothing that touches the robot."""
+    from myod.config import config_warnings, load_config
+
     config = load_config(args.config)
     for warning in config_warnings(config):
         print(f"WARNING: {warning}", file=sys.stderr)
@@ -237,6 +334,7 @@ def _check_config(args: argparse.Namespace) -> int:
 
 def _with_backend_name(config, name: str):
     """The config with another backend, validated again (its options must suit the new backend)."""
+    from myod.config import parse_config
 
     data = config.model_dump()
     data["backend"]["name"] = name
@@ -244,6 +342,9 @@ def _with_backend_name(config, name: str):
 
 
 def _print_summary(figures: dict) -> None:
+    from myod.status import plain
+
+    figures = plain(figures)
     width = max(len(k) for k in figures)
     print("summary:")
     for key, value in figures.items():
@@ -252,6 +353,7 @@ def _print_summary(figures: dict) -> None:
 
 def _analyze(args: argparse.Namespace) -> int:
     from myod.analyze import analyze, load
+    from myod.config import ConfigError
 
     indices = None
     if args.muscles:
@@ -277,9 +379,7 @@ def _record(args: argparse.Namespace) -> int:
     from myod.client import MyodClient, MyodError
     from myod.record import Recorder
 
-    stop = _StopFlag()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    signals.running = True
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # Zenoh threads only enqueue; this thread writes
     with MyodClient(args.connect) as client:
         try:
@@ -293,7 +393,7 @@ def _record(args: argparse.Namespace) -> int:
         log.info("recording %s into %s", args.robot, args.file)
         start = time.monotonic()
         try:
-            while not stop.set and (args.duration is None or time.monotonic() - start < args.duration):
+            while not signals.stop and (args.duration is None or time.monotonic() - start < args.duration):
                 try:
                     topic, message = inbox.get(timeout=0.2)
                 except queue.Empty:
@@ -313,11 +413,12 @@ def _tui(args: argparse.Namespace) -> int:
 
 
 def _sim(args: argparse.Namespace) -> int:
+    from myod.config import ConfigError, load_config, parse_config
     from sim_backend.process import SimProcess
 
     config = load_config(args.config)
     if args.seed is not None:
-        config = config.model_copy(update={"seed": args.seed})
+        config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
     if args.scenario:
         from sim_backend.scenarios import apply_scenario
 
@@ -327,13 +428,11 @@ def _sim(args: argparse.Namespace) -> int:
     host, _, port = args.listen.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"--listen: expected HOST:PORT, got {args.listen!r}")
-    stop = _StopFlag()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
     process = SimProcess(config, listen=(host, int(port)), interface=args.interface, channel=args.channel)
     try:
         log.info("virtual arm boards on %s", process.where)
-        process.run(should_stop=lambda: stop.set, duration_s=args.duration)
+        signals.running = True
+        process.run(should_stop=lambda: signals.stop, duration_s=args.duration)
     finally:
         process.close()
     from drivers.protocol import STATE_NAMES
@@ -346,18 +445,34 @@ def _sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    signals.__init__()
+    signals.install()  # first of all: a signal at any moment of start-up ends quietly
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:  # Interrupted: a stop signal before the loop ran
+        name = str(exc) or "SIGINT"
+        print(f"myod: stopped by {name} before the robot was driven", file=sys.stderr)
+        return EXIT_OK
+    finally:
+        signals.restore()
+        logs.flush()
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     logs.setup(args.log_level)
+    from myod.config import ConfigError
+
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
                     "analyze": _analyze}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_NO_ROBOT
     except ConfigError as exc:
         print(f"myod: configuration error\n{_indent(str(exc))}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG
 
 
 def _indent(text: str) -> str:

@@ -23,11 +23,17 @@ from myod.config import Config
 from myod.dep import DEP
 from myod.events import Event, EventLog
 from myod.numeric import clip
-from myod.supervisor import CommandRejected, Supervisor
+from myod.requests import RequestQueue
+from myod.supervisor import ACTIONS, CommandRejected, Supervisor
 from myod.watchdog import Watchdog
 
 
 CLEAR_GRACE_CYCLES = 50  # after clear_fault, backend faults have this long to resolve
+
+
+def _short(value: object, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def make_controller(config: Config) -> DEP:
@@ -101,26 +107,25 @@ class ControlLoop:
         self._invalid_run = 0
         self._overruns: deque[float] = deque()
         self._backend_faults: list[str] = []
-        self._requests: deque[tuple[str, Future]] = deque()
+        self.requests = RequestQueue()
         self._grace_until = 0
+        self.link_lost: str | None = None  # why the robot can no longer be reached; the run ends
         self.first_index = 0  # a resumed run counts its cycles on from the snapshot's
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
-        """From any thread: carried out at the start of the next cycle; the future holds the reply
-        (a message) or raises CommandRejected."""
-        return self._enqueue(lambda: self._carry_out(action))
+        """From any thread: carried out at the start of a coming cycle (estop: the next one, first); the
+        future holds the reply (a message) or raises CommandRejected, or Busy (too many waiting)."""
+        if action not in ACTIONS:  # refused at once, never queued
+            future: Future = Future()
+            future.set_exception(CommandRejected(f"unknown action {_short(action)}; one of {', '.join(ACTIONS)}"))
+            return future
+        return self.requests.submit(action)
 
-    def submit_params(self, changes: dict[str, float]) -> Future:
+    def submit_params(self, changes: object) -> Future:
         """From any thread: validated now (ParamError, nothing queued), applied together at the start of
-        the next cycle; the future holds the new parameter set."""
-        checked = params.validate(changes)
-        return self._enqueue(lambda: self.apply_params(checked))
-
-    def _enqueue(self, work: Callable[[], object]) -> Future:
-        future: Future = Future()
-        self._requests.append((work, future))
-        return future
+        a coming cycle; the future holds the new parameter set."""
+        return self.requests.submit("params", params.validate(changes))
 
     def params(self) -> dict[str, float]:
         dep = self.controller
@@ -162,12 +167,26 @@ class ControlLoop:
         return reply
 
     def _serve_requests(self) -> None:
-        while self._requests:
-            work, future = self._requests.popleft()
-            try:
-                future.set_result(work())
-            except (CommandRejected, params.ParamError) as exc:
+        """What other threads asked for, bounded per cycle (``myod.requests``); estop first."""
+        estops, groups = self.requests.take()
+        if estops:
+            self._answer(estops, lambda: self._carry_out("estop"))
+        for group in groups:
+            if group.params is not None:
+                self._answer(group.futures, lambda: self.apply_params(group.params))
+            else:
+                self._answer(group.futures, lambda: self._carry_out(group.action))
+
+    @staticmethod
+    def _answer(futures: list[Future], work: Callable[[], object]) -> None:
+        try:
+            result = work()
+        except (CommandRejected, params.ParamError) as exc:
+            for future in futures:
                 future.set_exception(exc)
+        else:
+            for future in futures:
+                future.set_result(result)
 
     # -- the cycle ---------------------------------------------------------------------------------
     def step(self) -> Cycle:
@@ -194,6 +213,10 @@ class ControlLoop:
             self.supervisor.trip(reason, now)
         self.backend.write(command)
         self.backend.advance(self.period_s)
+        lost = self.backend.link_lost()
+        if lost is not None and self.link_lost is None:
+            self.link_lost = lost
+            self.supervisor.fail(lost, now, always=True)  # even with safety off: nothing can be controlled
         any_slack = bool((measurement.s[self._connected_idx] <= self._slack_level).any())
         self.stats.add(measurement.x, any_slack)
         self.stats.robot_time_s = measurement.time
@@ -269,14 +292,15 @@ class ControlLoop:
         should_stop: Callable[[], bool] = lambda: False,
         on_cycle: Callable[[Cycle], None] | None = None,
     ) -> LoopStats:
-        """Run until ``duration_s`` of robot time has passed (None: forever) or ``should_stop()``."""
+        """Run until ``duration_s`` of robot time has passed (None: forever), ``should_stop()``, or the
+        robot link is lost (``link_lost`` says why)."""
         if lockstep and not self.backend.supports_lockstep:
             raise RuntimeError("this backend cannot run in lockstep (only simulators can)")
         max_steps = None if duration_s is None else round(duration_s / self.period_s)
         start = time.monotonic()
         deadline = start
         k = 0
-        while (max_steps is None or k < max_steps) and not should_stop():
+        while (max_steps is None or k < max_steps) and not should_stop() and self.link_lost is None:
             cycle = self.step()
             if on_cycle is not None:
                 on_cycle(cycle)
@@ -294,6 +318,14 @@ class ControlLoop:
 
     def shutdown(self, *, lockstep: bool = False, on_cycle: Callable[[Cycle], None] | None = None) -> None:
         """Stop the way a tendon robot must: ramp to the safe posture (tendons at pretension), then
-        return; closing the backend then tells the boards to hold."""
+        return; closing the backend then tells the boards to hold. From here on no operator command but
+        estop is taken (the supervisor's shutdown latch), and requests still waiting are refused.
+
+        The ramp lasts as long as the farthest set point needs (the reflex may have taken one beyond
+        l = -1), plus 0.2 s. With the link lost there is nothing to ramp: the boards hold on their own."""
         self.supervisor.shutdown(self.stats.robot_time_s)
-        self.run(duration_s=self.config.safety.hold_ramp_s + 0.2, lockstep=lockstep, on_cycle=on_cycle)
+        if self.link_lost is None:
+            farthest = max(1.0, float(np.abs(self.watchdog.last).max()))
+            self.run(duration_s=farthest * self.config.safety.hold_ramp_s + 0.2, lockstep=lockstep,
+                     on_cycle=on_cycle)
+        self.requests.close("the daemon has stopped")

@@ -108,10 +108,22 @@ def status_line(snap: Snapshot) -> str:
             f"slack={100 * snap.slack_fraction:.1f}% reflexes={snap.reflexes}{dislocations}")
 
 
-def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, float | int | None]:
+def plain(value: object) -> object:
+    """numpy scalars and arrays as Python numbers and lists, recursively: what the summary prints."""
+    if isinstance(value, dict):
+        return {plain(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    return value
+
+
+def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, object]:
     """End-of-run figures (printed by ``myod run``; also handy in tests)."""
     stats, truth = loop.stats, loop.backend.ground_truth()
-    return {
+    final = loop.watchdog.last[loop.connected]
+    return plain({
         "state": f"{loop.supervisor.state.value} ({loop.supervisor.reason})",
         "steps": stats.steps,
         "control_time_s": round(stats.steps * loop.period_s, 6),
@@ -126,4 +138,7 @@ def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, float | int 
         "reflexes": loop.watchdog.reflex_count,
         "dislocations": None if truth is None else truth["dislocations"],
         "events": dict(loop.events.counts),
-    }
+        # Where the set points ended: 0 is the safe posture, every tendon at pretension.
+        "final_setpoint_max_abs": round(float(np.abs(final).max()), 4),
+        "final_setpoints": [round(float(v), 3) for v in final],
+    })

@@ -6,10 +6,13 @@ Transitions (README: Safety):
     RUNNING, PAUSED --watchdog trip--> SAFE_HOLD          (the reason stays until clear_fault)
     any --estop--> ESTOP
     SAFE_HOLD, ESTOP, FAULT --clear_fault--> PAUSED --resume--> RUNNING
-    RUNNING, PAUSED, SAFE_HOLD --no valid data for long--> FAULT
+    RUNNING, PAUSED, SAFE_HOLD --no valid data for long, or the robot link lost--> FAULT
 
 Only RUNNING steps the controller. In SAFE_HOLD, ESTOP and FAULT the set points ramp to the safe
 posture (l = 0: every tendon at pretension in the neutral pose) with the tension reflex still active.
+
+Shutdown is a latch, not a state an operator can leave: once the daemon is stopping it holds (SAFE_HOLD,
+or the ESTOP or FAULT it was already in) until it exits, and the only command it still takes is estop.
 """
 
 from __future__ import annotations
@@ -31,22 +34,23 @@ class Supervisor:
         self.state = State.INIT
         self.reason = ""
         self.trips_enabled = trips_enabled
+        self.stopping = False  # the shutdown latch: set once, never cleared
 
     @property
     def controlling(self) -> bool:
-        return self.state == State.RUNNING
+        return self.state == State.RUNNING and not self.stopping
 
     @property
     def holding(self) -> bool:
         """Set points ramp to the safe posture."""
-        return self.state in (State.SAFE_HOLD, State.ESTOP, State.FAULT)
+        return self.stopping or self.state in (State.SAFE_HOLD, State.ESTOP, State.FAULT)
 
     def _enter(self, state: State, reason: str, now: float, level: int = logging.INFO) -> None:
         previous, self.state, self.reason = self.state, state, reason
         self.events.add(Event(now, "state", f"{previous.value} -> {state.value}: {reason}", level=level))
 
     def start(self, now: float) -> None:
-        if self.state == State.INIT:
+        if self.state == State.INIT and not self.stopping:
             self._enter(State.RUNNING, "started", now)
 
     def trip(self, reason: str, now: float) -> None:
@@ -54,13 +58,17 @@ class Supervisor:
         if self.trips_enabled and self.state in (State.INIT, State.RUNNING, State.PAUSED):
             self._enter(State.SAFE_HOLD, reason, now, logging.ERROR)
 
-    def fail(self, reason: str, now: float) -> None:
-        if self.trips_enabled and self.state not in (State.ESTOP, State.FAULT):
+    def fail(self, reason: str, now: float, *, always: bool = False) -> None:
+        """The robot cannot be controlled. ``always``: even with trips disabled (the link itself is gone)."""
+        if (self.trips_enabled or always) and self.state not in (State.ESTOP, State.FAULT):
             self._enter(State.FAULT, reason, now, logging.ERROR)
 
     def shutdown(self, now: float) -> None:
-        """The daemon is stopping: hold (an E-stop stays an E-stop)."""
-        if self.state != State.ESTOP:
+        """The daemon is stopping: latch, and hold (an E-stop stays an E-stop, a FAULT keeps its reason)."""
+        if self.stopping:
+            return
+        self.stopping = True
+        if self.state not in (State.ESTOP, State.FAULT):
             self._enter(State.SAFE_HOLD, "shutdown", now)
 
     def command(self, action: str, now: float) -> str:
@@ -72,6 +80,9 @@ class Supervisor:
             if state != State.ESTOP:
                 self._enter(State.ESTOP, "operator E-stop", now, logging.WARNING)
             return "E-stop: holding the safe posture at pretension"
+        if self.stopping:
+            raise CommandRejected(f"{action}: the daemon is shutting down, holding the safe posture at pretension; "
+                                  "only estop is accepted")
         if action == "hold":
             if state != State.RUNNING:
                 raise CommandRejected(f"hold: not running (state {state.value})")

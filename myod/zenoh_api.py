@@ -6,14 +6,19 @@ config: ``myod/<robot>/state``, ``/controller``, ``/events``, ``/params`` (query
 
 Never in the robot's way: publishers use congestion control DROP (a slow or dead subscriber loses
 messages, the loop loses nothing); query callbacks on Zenoh's threads only parse, validate and queue
-work for the loop (``ControlLoop.submit``), and the reply is sent when the loop has carried it out.
+work for the loop (``ControlLoop.submit``, bounded and coalesced by ``myod.requests``), and the reply is
+sent when the loop has carried it out. Every query gets an answer: a payload that is too large, not
+UTF-8, not JSON, or JSON that Python cannot hold (nested too deeply, integers of thousands of digits)
+gets ``reply_err`` with the reason, as does anything unexpected inside a callback.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
-from concurrent.futures import Future
+import re
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import yaml
@@ -30,6 +35,11 @@ log = logging.getLogger(__name__)
 PARAMS_SCHEMA = "myod.params/1"
 CMD_SCHEMA = "myod.cmd_reply/1"
 ERROR_SCHEMA = "myod.error/1"
+MAX_PAYLOAD_BYTES = 64 * 1024  # a params or cmd request is a few dozen bytes
+
+
+class RequestError(ValueError):
+    """A query payload that cannot be a request; the message says why."""
 
 
 def session_config(zc: ZenohConfig) -> zenoh.Config:
@@ -48,16 +58,84 @@ def session_config(zc: ZenohConfig) -> zenoh.Config:
     return config
 
 
+def open_session(zc: ZenohConfig) -> zenoh.Session:
+    """A Zenoh session for the daemon, or ConfigError naming the key: this runs before the robot is
+    armed, so a bad endpoint or a port another process holds stops start-up with exit code 2."""
+    try:
+        return zenoh.open(session_config(zc))
+    except ConfigError:
+        raise
+    except Exception as exc:  # zenoh.ZError: the endpoint cannot be used
+        reason = zenoh_reason(exc)
+        hint = " (another myod on this port? choose another in zenoh.listen, or run with --no-zenoh)" \
+            if "in use" in reason else ""
+        keys = "zenoh.listen" if zc.listen else "zenoh.connect"
+        raise ConfigError(f"{keys}: cannot open the Zenoh session on {zc.listen + zc.connect}: {reason}{hint}") \
+            from None
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """zenoh's error text without the Rust source locations it carries."""
+    return re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", str(exc)).strip()
+
+
 def error_payload(message: str) -> str:
     return json.dumps({"schema": ERROR_SCHEMA, "error": message})
 
 
+def request_json(query: zenoh.Query) -> object | None:
+    """The query's payload as JSON (None if empty), or RequestError saying why it cannot be."""
+    raw = query.payload.to_bytes() if query.payload is not None else b""
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise RequestError(f"payload of {len(raw)} bytes is too large (at most {MAX_PAYLOAD_BYTES})")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RequestError(f"payload is not UTF-8 (invalid byte at offset {exc.start})") from None
+    if not text.strip():
+        return None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RequestError(f"payload is not JSON: {exc.msg} at position {exc.pos}") from None
+    except RecursionError:
+        raise RequestError("payload is nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise RequestError(f"payload cannot be read: {str(exc)[:120]}") from None
+
+
+DEFERRED = object()  # a callback's return value: the reply comes later, from the loop (it drops the query)
+
+
+def always_answers(callback):
+    """A query callback that cannot leave a query unanswered: anything it raises becomes reply_err, and
+    the query is finished (dropped) as soon as its reply is, unless the callback returned DEFERRED."""
+
+    @functools.wraps(callback)
+    def guarded(self, query: zenoh.Query) -> None:
+        deferred = False
+        try:
+            deferred = callback(self, query) is DEFERRED
+        except RequestError as exc:
+            query.reply_err(error_payload(str(exc)))
+        except Exception as exc:  # a bug here must not cost the client its answer
+            log.exception("zenoh %s: query failed", callback.__name__)
+            query.reply_err(error_payload(f"internal error: {type(exc).__name__}: {str(exc)[:200]}"))
+        finally:
+            if not deferred:
+                query.drop()
+
+    return guarded
+
+
 class ZenohInterface:
-    def __init__(self, config: Config, loop: ControlLoop) -> None:
+    def __init__(self, config: Config, loop: ControlLoop, session: zenoh.Session | None = None) -> None:
+        """On ``session`` (from ``open_session``; opened here if None), which it closes at ``close``."""
         self.config = config
         self.loop = loop
         self.prefix = f"myod/{config.robot}"
-        self.session = zenoh.open(session_config(config.zenoh))
+        self._replies = ThreadPoolExecutor(max_workers=1, thread_name_prefix="myod-zenoh-reply")
+        self.session = session if session is not None else open_session(config.zenoh)
         try:
             drop = zenoh.CongestionControl.DROP
             self._state = self.session.declare_publisher(f"{self.prefix}/state", congestion_control=drop)
@@ -102,35 +180,31 @@ class ZenohInterface:
         self._events.put(self.messages.event(event))
 
     # -- in (Zenoh threads: parse, validate, queue; the loop does the work) ---------------------------
+    @always_answers
     def _on_config(self, query: zenoh.Query) -> None:
         """The effective config as YAML (recorders attach it)."""
         query.reply(query.key_expr, self._config_yaml)
 
+    @always_answers
     def _on_params(self, query: zenoh.Query) -> None:
-        text = query.payload.to_string() if query.payload is not None else ""
-        if not text.strip():
+        request = request_json(query)
+        if request is None:
             query.reply(query.key_expr, json.dumps({"schema": PARAMS_SCHEMA, "params": params.describe(self.loop.params())}))
             return
         if self.config.zenoh.read_only:
             query.reply_err(error_payload("params are read-only on this daemon (zenoh.read_only)"))
             return
         try:
-            future = self.loop.submit_params(json.loads(text))
-        except json.JSONDecodeError as exc:
-            query.reply_err(error_payload(f"payload is not JSON: {exc.msg} at position {exc.pos}"))
-            return
+            future = self.loop.submit_params(request)
         except params.ParamError as exc:
             query.reply_err(error_payload(str(exc)))
             return
-        self._reply_when_done(query, future, lambda value: {"schema": PARAMS_SCHEMA, "params": params.describe(value)})
+        return self._reply_when_done(query, future,
+                                     lambda value: {"schema": PARAMS_SCHEMA, "params": params.describe(value)})
 
+    @always_answers
     def _on_cmd(self, query: zenoh.Query) -> None:
-        text = query.payload.to_string() if query.payload is not None else ""
-        try:
-            request = json.loads(text)
-        except json.JSONDecodeError as exc:
-            query.reply_err(error_payload(f"payload is not JSON: {exc.msg} at position {exc.pos}"))
-            return
+        request = request_json(query)
         if not isinstance(request, dict) or not isinstance(request.get("action"), str):
             query.reply_err(error_payload('expected {"action": "estop" | "hold" | "resume" | "reset" | "clear_fault"}'))
             return
@@ -138,24 +212,33 @@ class ZenohInterface:
             query.reply_err(error_payload("commands are read-only on this daemon (zenoh.read_only); estop is always accepted"))
             return
         future = self.loop.submit(request["action"])
-        self._reply_when_done(query, future, lambda message: {
+        return self._reply_when_done(query, future, lambda message: {
             "schema": CMD_SCHEMA, "ok": True, "message": message, "state": self.loop.supervisor.state.value})
 
-    @staticmethod
-    def _reply_when_done(query: zenoh.Query, future: Future, body) -> None:
+    def _reply_when_done(self, query: zenoh.Query, future: Future, body) -> object:
+        """Answer when the loop has carried the request out. The answer is sent from a thread of its own:
+        the loop only resolves the future, so a burst of replies never lengthens a cycle."""
         def reply(done: Future) -> None:
             try:
                 query.reply(query.key_expr, json.dumps(body(done.result())))
-            except Exception as exc:  # rejected by the loop: say why
+            except Exception as exc:  # rejected by the loop (or busy): say why
                 query.reply_err(error_payload(str(exc)))
             finally:
                 query.drop()  # the reply is final now, not when the garbage collector gets to the query
 
-        future.add_done_callback(reply)
+        def send_later(done: Future) -> None:
+            try:
+                self._replies.submit(reply, done)
+            except RuntimeError:  # closing: no reply thread any more
+                reply(done)
+
+        future.add_done_callback(send_later)
+        return DEFERRED
 
     def close(self) -> None:
         try:
             self.loop.events.listeners.remove(self._on_event)
             self._alive.undeclare()
+            self._replies.shutdown(wait=True)  # the answers already decided still go out
         finally:
             self.session.close()

@@ -60,7 +60,8 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         assert run.returncode == 0, run.stderr
         figures = summary_of(run.stdout)
         assert figures["steps"] == "1320" and float(figures["motion_amplitude_x"]) > 0.1  # 12 s + shutdown ramp
-        assert "'ARMED'" in figures["backend"] and "stale" not in figures["backend"]
+        assert "'READY'" in figures["backend"] and "'ARMED'" not in figures["backend"]  # disarmed, and they said so
+        assert "stale" not in figures["backend"]
         sim.send_signal(signal.SIGTERM)
         out, err = sim.communicate(timeout=30)
     finally:
