@@ -7,12 +7,13 @@ counted per reason and logged; sequence gaps are counted; a muscle whose status 
 ``stale_after_cycles`` reads as invalid (never silently reused). A board that reboots gets its
 configuration again and stays disarmed until the operator calls ``arm()``. Send errors (ENOBUFS) and
 bus errors are counted and reported, never raised into the loop. A link that fails as a whole (the
-socket to a socketcand server or the adapter gone: an ``OSError`` that is not a ``can.CanError``) is
-reported by ``link_lost()``; the loop then ends the run in FAULT.
+socket to a socketcand server reset, the adapter gone: ``link_failure``) is reported by ``link_lost()``;
+the loop then ends the run in FAULT.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import socket
 import time
@@ -303,12 +304,12 @@ class CanBackend(Backend):
             return
         try:
             self.bus.send(msg, timeout=0)
-        except can.CanError as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
+        except (can.CanError, OSError) as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
+            if link_failure(exc):  # ... unless the link itself is gone
+                self._lose(f"send: {short_error(exc)}")
+                return
             self.counters["send_errors"] += 1
-            self._warn("send_error", "CAN send failed: %s", exc)
-            return
-        except OSError as exc:  # the link itself: a socketcand socket closed by the other side
-            self._lose(f"send: {exc}")
+            self._warn("send_error", "CAN send failed: %s", short_error(exc))
             return
         if self._logger is not None:
             msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self._channel_name
@@ -320,12 +321,12 @@ class CanBackend(Backend):
                 return
             try:
                 msg = self.bus.recv(timeout=0)
-            except can.CanError as exc:
+            except (can.CanError, OSError) as exc:
+                if link_failure(exc):
+                    self._lose(f"receive: {short_error(exc)}")
+                    return
                 self.counters["recv_errors"] += 1
-                self._warn("recv_error", "CAN receive failed: %s", exc)
-                return
-            except OSError as exc:
-                self._lose(f"receive: {exc}")
+                self._warn("recv_error", "CAN receive failed: %s", short_error(exc))
                 return
             if msg is None:
                 return
@@ -413,6 +414,27 @@ class CanBackend(Backend):
             link.state = proto.HOLD
         log.error("board %s fault %d (muscle %d): holding at pretension until cleared", frame.node, code,
                   int(frame.signals["Muscle"]))
+
+
+_GONE = {errno.EBADF, errno.ENODEV, errno.ENXIO, errno.ENOTCONN, errno.ESHUTDOWN}
+
+
+def link_failure(exc: BaseException | None) -> bool:
+    """True when an error means the link itself is gone (a socket reset or closed by the other side, the
+    adapter unplugged), raised directly or as the cause python-can wrapped. ENOBUFS (transmit queue full)
+    or ENETDOWN (the interface set down: it may come back) are not: they are counted, and the stale data
+    they lead to trips the watchdog."""
+    while exc is not None:
+        if isinstance(exc, ConnectionError) or (isinstance(exc, OSError) and exc.errno in _GONE):
+            return True
+        exc = exc.__cause__
+    return False
+
+
+def short_error(exc: BaseException) -> str:
+    """The error's first line, without the traceback python-can puts into some messages."""
+    text = str(exc).split("Traceback", 1)[0].strip()
+    return (text.splitlines() or [type(exc).__name__])[0][:200]
 
 
 def wait_for_server(host: str, port: int, timeout_s: float) -> None:

@@ -10,6 +10,7 @@ imports (numpy, mujoco, zenoh), so a Ctrl-C at any moment of start-up ends quiet
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
@@ -77,23 +78,43 @@ def _parser() -> argparse.ArgumentParser:
 
 
 class Interrupted(KeyboardInterrupt):
-    """A stop signal before the control loop runs: start-up (a wait for boards, too) ends at once, and
-    what was armed is disarmed on the way out. A KeyboardInterrupt, so no library swallows it."""
+    """A stop signal before the control loop runs: start-up ends, and what was armed is disarmed on the
+    way out. A KeyboardInterrupt, so no library's ``except Exception`` swallows it."""
 
 
 class Signals:
-    """SIGINT, SIGTERM and SIGHUP stop myod the way a tendon robot must: once the loop runs, they set
-    ``stop`` and the loop ramps to the safe posture; before (``running`` False) they raise Interrupted.
+    """SIGINT, SIGTERM and SIGHUP stop myod the way a tendon robot must: they set ``stop``; the loop then
+    ramps to the safe posture, and start-up ends at its next checkpoint. Only inside ``interruptible()``
+    (waits for the robot) does the handler raise Interrupted at once: an exception raised while an
+    extension module initialises (numpy, mujoco, pydantic-core) turns into an ImportError or a panic.
     SIGUSR1 asks for one status line in the log. A second stop signal does not cut the ramp short."""
 
     STOP = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
         self.stop = False
         self.signal_name = ""
         self.running = False
         self.status_requested = False
+        self._interruptible = False
         self._previous: dict = {}
+
+    def checkpoint(self) -> None:
+        """Between start-up steps: end start-up now if a stop signal came."""
+        if self.stop and not self.running:
+            raise Interrupted(self.signal_name)
+
+    @contextlib.contextmanager
+    def interruptible(self):
+        self.checkpoint()
+        self._interruptible = True
+        try:
+            yield
+        finally:
+            self._interruptible = False
 
     def install(self) -> None:
         for signum in self.STOP:
@@ -106,7 +127,7 @@ class Signals:
 
     def _on_stop(self, signum: int, frame: object) -> None:
         self.stop, self.signal_name = True, signal.Signals(signum).name
-        if not self.running:
+        if self._interruptible and not self.running:
             raise Interrupted(self.signal_name)
 
     def _on_status(self, signum: int, frame: object) -> None:
@@ -122,6 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     config, snapshot, scenario = _run_config(args)
     for warning in config_warnings(config):
         log.warning("%s", warning)
+    signals.checkpoint()
     session = _open_zenoh(config, args)  # before the robot is armed: a bad endpoint is a config error
     try:
         loop = _start_robot(config, snapshot, args)
@@ -198,7 +220,8 @@ def _start_robot(config, snapshot, args):
 
     backend = None
     try:
-        backend = create_backend(config)
+        with signals.interruptible():  # a robot that does not answer: the wait ends at a signal
+            backend = create_backend(config)
         signals.running = True
         if args.lockstep and not backend.supports_lockstep:
             raise ConfigError(f"--lockstep: backend {config.backend.name!r} runs in real time only")
@@ -364,7 +387,8 @@ def _analyze(args: argparse.Namespace) -> int:
             raise ConfigError(f"--muscles: unknown {', '.join(unknown)}; the recording has {', '.join(names)}")
         indices = [names.index(n) for n in wanted]
     try:
-        summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty())
+        with signals.interruptible():  # the imports are done: Ctrl-C ends a long analysis at once
+            summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty())
     except (OSError, ValueError) as exc:
         print(f"myod analyze: {exc}", file=sys.stderr)
         return 1
@@ -408,6 +432,8 @@ def _record(args: argparse.Namespace) -> int:
 def _tui(args: argparse.Namespace) -> int:
     from myod.tui.app import MyodTui
 
+    signals.restore()  # the app has its own keys; a signal ends it as usual
+
     MyodTui(connect=args.connect, robot=args.robot).run()
     return 0
 
@@ -445,7 +471,7 @@ def _sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    signals.__init__()
+    signals.reset()
     signals.install()  # first of all: a signal at any moment of start-up ends quietly
     try:
         return _main(argv)

@@ -42,7 +42,9 @@ class RepeatFilter(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if not record.name.startswith(self.prefixes):
             return True
-        key = (record.name, re.sub(r"\d+", "#", record.getMessage()[:60]))
+        message = record.getMessage().split("Traceback", 1)[0].strip()  # python-can logs tracebacks as text
+        record.msg, record.args = (message.splitlines() or [""])[0][:300], ()
+        key = (record.name, re.sub(r"\d+", "#", record.msg[:60]))
         now = time.monotonic()
         if now - self._last.get(key, -1e18) < self.every_s:
             self._held[key] = self._held.get(key, 0) + 1
@@ -50,7 +52,7 @@ class RepeatFilter(logging.Filter):
         self._last[key] = now
         held = self._held.pop(key, 0)
         if held:
-            record.msg, record.args = f"{record.getMessage()} ({held} like it in the last {self.every_s:g} s)", ()
+            record.msg = f"{record.msg} ({held} like it in the last {self.every_s:g} s)"
         return True
 
 

@@ -20,6 +20,7 @@ import can
 
 log = logging.getLogger(__name__)
 
+MAX_LINE = 256  # bytes: the longest valid "< send ... >" is about 40; anything longer is garbage
 _SEND = re.compile(r"<\s*send\s+([0-9A-Fa-f]+)\s+([0-9A-Fa-f]+)((?:\s+[0-9A-Fa-f]{1,2})*)\s*>")
 
 
@@ -37,6 +38,50 @@ def parse_send(text: str) -> can.Message | None:
     if dlc != len(data) or dlc > 8:
         return None
     return can.Message(arbitration_id=can_id, data=data, is_extended_id=len(match[1]) > 3)
+
+
+class LineSplitter:
+    """``< ... >`` elements out of a byte stream, in time linear in its length: each byte is looked at
+    once, and an element longer than ``MAX_LINE`` is dropped as it grows (a client sending megabytes
+    without a ``>`` costs nothing but the bytes)."""
+
+    def __init__(self, max_line: int = MAX_LINE) -> None:
+        self.max_line = max_line
+        self._buffer = bytearray()
+        self._inside = False
+        self.rejected = 0  # elements dropped or unparsable (counted by the caller too)
+
+    def feed(self, chunk: bytes) -> list[str]:
+        elements = []
+        for part in re_split_keep(chunk):
+            if part == b"<":
+                if self._inside and self._buffer:
+                    self.rejected += 1  # a new element began before the old one ended
+                self._buffer.clear()
+                self._buffer += part
+                self._inside = True
+            elif part == b">":
+                if self._inside:
+                    self._buffer += part
+                    elements.append(self._buffer.decode("ascii", "replace"))
+                self._buffer.clear()
+                self._inside = False
+            elif self._inside:
+                if len(self._buffer) + len(part) > self.max_line:
+                    self.rejected += 1
+                    self._buffer.clear()
+                    self._inside = False
+                else:
+                    self._buffer += part
+        return elements
+
+
+_DELIMITERS = re.compile(rb"([<>])")
+
+
+def re_split_keep(chunk: bytes) -> list[bytes]:
+    """The chunk split at "<" and ">", which are kept as parts of their own."""
+    return [part for part in _DELIMITERS.split(chunk) if part]
 
 
 class SocketcandServer:
@@ -84,10 +129,12 @@ class SocketcandServer:
             opened = self._expect(conn, r"<\s*open\s+(\S+)\s*>")
             if opened is None or opened.split()[2] != self.bus_name:
                 conn.sendall(f"< error unknown bus, serving {self.bus_name} >".encode())
+                conn.close()
                 return
             conn.sendall(b"< ok >")
             if self._expect(conn, r"<\s*rawmode\s*>") is None:
                 conn.sendall(b"< error only rawmode is served >")
+                conn.close()
                 return
             conn.sendall(b"< ok >")
         except OSError:
@@ -109,7 +156,7 @@ class SocketcandServer:
             log.info("socketcand client %s:%d left", peer[0], peer[1])
 
     def _from_client(self, conn: socket.socket, bus: can.BusABC) -> None:
-        buffer = ""
+        splitter = LineSplitter()
         conn.settimeout(0.2)
         while not self._stop.is_set():
             try:
@@ -120,15 +167,12 @@ class SocketcandServer:
                 return
             if not chunk:
                 return
-            buffer += chunk.decode("ascii", "replace")
-            while ">" in buffer:
-                text, buffer = buffer.split(">", 1)
-                start = text.find("<")
-                if start < 0:
-                    continue
-                msg = parse_send(text[start:] + ">")
+            for text in splitter.feed(chunk):
+                msg = parse_send(text)
                 if msg is None:
-                    log.warning("socketcand: ignoring %r", text[start:] + ">")
+                    splitter.rejected += 1
+                    if splitter.rejected in (1, 10, 100) or splitter.rejected % 1000 == 0:
+                        log.warning("socketcand: ignoring %r (%d so far)", text[:80], splitter.rejected)
                     continue
                 bus.send(msg)
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import copy
+import json
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -13,6 +16,7 @@ import yaml
 from myod.config import DEFAULT_CONFIG, Config, parse_config
 
 REPO = Path(__file__).resolve().parent.parent
+MYOD = [sys.executable, "-m", "myod.cli"]
 
 
 @pytest.fixture
@@ -62,3 +66,67 @@ def summary_of(stdout: str) -> dict[str, str]:
     """The key/value lines after "summary:" in myod's output."""
     lines = stdout.split("summary:", 1)[1].strip().splitlines()
     return dict(line.split(None, 1) for line in lines)
+
+
+def deep_merge(base: dict, extra: dict) -> dict:
+    """``extra`` merged into ``base`` (nested mappings key by key); returns base."""
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            deep_merge(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+def start_daemon(tmp_path, port: int, changes: dict | None = None, args: tuple = (), config: str = "sim.yaml",
+                 **zenoh_options) -> subprocess.Popen:
+    """``myod run`` as a process of its own on the shipped config, Zenoh on 127.0.0.1:port."""
+    data = yaml.safe_load((REPO / "configs" / config).read_text())
+    data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"], **zenoh_options}
+    deep_merge(data, changes or {})
+    path = tmp_path / f"daemon-{port}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return subprocess.Popen(MYOD + ["run", "--config", str(path), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen) -> tuple[str, str]:
+    proc.terminate()
+    try:
+        return proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+
+
+def plain_session(port: int):
+    """A plain zenoh-python client session (no myod code) connected to 127.0.0.1:port."""
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    return zenoh.open(config)
+
+
+def wait_for(predicate, timeout=20.0, step=0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step)
+    return False
+
+
+def get(session, key, payload=None, timeout=3.0):
+    """One query, one reply: (True, body) or (False, error body)."""
+    replies = list(session.get(key, payload=payload, timeout=timeout))
+    assert len(replies) == 1, f"{len(replies)} replies to {key}"
+    reply = replies[0]
+    return (True, json.loads(reply.ok.payload.to_string())) if reply.ok else \
+        (False, json.loads(reply.err.payload.to_string()))
+
+
+def wait_alive(session, robot: str = "arm", timeout: float = 30.0) -> bool:
+    return wait_for(lambda: any(r.ok for r in session.liveliness().get(f"myod/{robot}/alive", timeout=0.5)),
+                    timeout=timeout)

@@ -253,3 +253,17 @@ def test_set_points_never_leave_the_calibrated_range(rig):
         for slot, setpoint in enumerate(board.setpoint_m):
             limit = half_range.get(proto.SLOTS_PER_BOARD * board.index + slot, 0.0)
             assert abs(setpoint) <= limit + 1e-5
+
+
+def test_only_errors_of_a_gone_link_count_as_link_loss():
+    import errno
+
+    from drivers.can_backend import link_failure
+
+    wrapped = can.CanOperationError("Failed to receive")
+    wrapped.__cause__ = ConnectionResetError(errno.ECONNRESET, "Connection reset by peer")
+    assert link_failure(BrokenPipeError(errno.EPIPE, "Broken pipe")) and link_failure(wrapped)
+    assert link_failure(OSError(errno.ENODEV, "No such device"))
+    full = can.CanOperationError("Transmit buffer full")
+    full.__cause__ = OSError(errno.ENOBUFS, "No buffer space available")
+    assert not link_failure(full) and not link_failure(OSError(errno.ENETDOWN, "Network is down"))

@@ -8,7 +8,7 @@ import sys
 import pytest
 import yaml
 
-from conftest import REPO, make_config
+from conftest import REPO, deep_merge, make_config
 from myod.cli import main
 from myod.config import ConfigError, load_config
 from myod.yaml_safe import load_yaml
@@ -127,15 +127,6 @@ HOSTILE = [
     ("zenoh: {read_only: 'yes'}\n", "zenoh.read_only: Input should be a valid boolean"),
     ("dep:\n  kappa: 0.4\n  kappa: 5\n", "duplicate key 'kappa'"),
 ]
-
-
-def deep_merge(base: dict, extra: dict) -> dict:
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            deep_merge(base[key], value)
-        else:
-            base[key] = value
-    return base
 
 
 @pytest.mark.parametrize("extra, expected", HOSTILE, ids=[e for e, _ in HOSTILE])

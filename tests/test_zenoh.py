@@ -5,60 +5,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import subprocess
-import sys
 import time
 
 import pytest
-import yaml
-import zenoh
 
-from conftest import REPO, free_port
-
-MYOD = [sys.executable, "-m", "myod.cli"]
-
-
-def start_daemon(tmp_path, port: int, **zenoh_options) -> subprocess.Popen:
-    config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
-    config["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"], **zenoh_options}
-    path = tmp_path / f"daemon-{port}.yaml"
-    path.write_text(yaml.safe_dump(config))
-    return subprocess.Popen(MYOD + ["run", "--config", str(path)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def stop(proc: subprocess.Popen) -> tuple[str, str]:
-    proc.terminate()
-    try:
-        return proc.communicate(timeout=30)
-    finally:
-        proc.kill()
-
-
-def plain_session(port: int) -> zenoh.Session:
-    config = zenoh.Config()
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", "[]")
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    return zenoh.open(config)
-
-
-def wait_for(predicate, timeout=20.0, step=0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step)
-    return False
-
-
-def get(session, key, payload=None):
-    replies = list(session.get(key, payload=payload, timeout=3.0))
-    assert len(replies) == 1
-    reply = replies[0]
-    return (True, json.loads(reply.ok.payload.to_string())) if reply.ok else \
-        (False, json.loads(reply.err.payload.to_string()))
-
+from conftest import free_port, get, plain_session, start_daemon, stop, wait_for
 
 @pytest.fixture
 def daemon(tmp_path):

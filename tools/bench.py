@@ -5,13 +5,16 @@
 
 Targets: DEP step <= 20 us at n = 11; lockstep (``sim``) >= 50x real time; CAN reaction time (newest
 status frame received -> last set-point frame sent, over the virtual bus) p99 <= 1 ms; 200 Hz with 11
-muscles at <= 45 % load on classic CAN. Timings are printed, never asserted (shared machines are noisy).
+muscles at <= 45 % load on classic CAN; under a flood of 1000 accepted operator requests per second for
+10 s, at most 1 % of cycles overrun and an estop is carried out within 20 ms. Timings are printed, never
+asserted (shared machines are noisy).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import threading
 import time
 
 import numpy as np
@@ -136,6 +139,113 @@ def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, flo
             float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99)))
 
 
+def request_flood(seconds: float, per_s: float, kind: str = "params", estops: int = 5, repo: str | None = None) -> dict:
+    """A real ``myod run`` (default config, real time, its log read through a pipe as journald would) in
+    its own process, and from this one a Zenoh client that sends ``per_s`` valid parameter sets (``kind``
+    "params") or ``reset`` commands a second for ``seconds``, with ``estops`` estops
+    (each followed by clear_fault and resume) spread over the flood. Returns the overrun fraction during
+    the flood (from the daemon's state messages), the estop round trips (the loop calls the boards'
+    estop before it answers, so the round trip bounds when the boards got it) and what was answered."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import yaml
+    import zenoh
+
+    repo = repo or str(Path(__file__).resolve().parent.parent)
+    with socket_port() as port:
+        pass
+    data = yaml.safe_load((Path(repo) / "configs" / "sim.yaml").read_text())
+    data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        yaml.safe_dump(data, f)
+    env = dict(os.environ, PYTHONPATH=repo)
+    daemon = subprocess.Popen([sys.executable, "-m", "myod.cli", "run", "--config", f.name], cwd=repo, env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log_lines = [0]
+
+    def read_log() -> None:
+        for _ in daemon.stderr:
+            log_lines[0] += 1
+
+    threading.Thread(target=read_log, daemon=True).start()
+    zc = zenoh.Config()
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    zc.insert_json5("listen/endpoints", "[]")
+    zc.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(zc)
+    states: list[dict] = []
+    answers = {"ok": 0, "err": 0, "errors": {}}
+    try:
+        deadline = time.monotonic() + 60
+        while not any(r.ok for r in session.liveliness().get("myod/arm/alive", timeout=0.5)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the daemon did not come up")
+        session.declare_subscriber("myod/arm/state", lambda s: states.append(json.loads(s.payload.to_string())))
+        time.sleep(4.0)  # past the soft start
+
+        def answered(reply) -> None:
+            if reply.ok is not None:
+                answers["ok"] += 1
+            else:
+                text = json.loads(reply.err.payload.to_string()).get("error", "?")[:40]
+                answers["err"] += 1
+                answers["errors"][text] = answers["errors"].get(text, 0) + 1
+
+        def command(action: str) -> float:
+            start = time.perf_counter()
+            list(session.get("myod/arm/cmd", payload=json.dumps({"action": action}), timeout=5.0))
+            return time.perf_counter() - start
+
+        first = states[-1]
+        estop_every = int(seconds * per_s / (estops + 1))
+        round_trips = []
+        start = time.perf_counter()
+        for i in range(int(seconds * per_s)):
+            if kind == "params":
+                session.get("myod/arm/params", answered, payload=json.dumps({"kappa": 0.40 + 0.01 * (i % 2)}),
+                            timeout=10.0)
+            else:
+                session.get("myod/arm/cmd", answered, payload='{"action": "reset"}', timeout=10.0)
+            if i and i % estop_every == 0 and len(round_trips) < estops:
+                round_trips.append(command("estop"))
+                command("clear_fault")
+                command("resume")
+            time.sleep(max(0.0, start + (i + 1) / per_s - time.perf_counter()))
+        sent_s = time.perf_counter() - start
+        last = states[-1]
+        lines_during = log_lines[0]
+        time.sleep(2.0)  # the last answers
+    finally:
+        session.close()
+        daemon.terminate()
+        daemon.communicate(timeout=60)
+    cycles = (last["time"] - first["time"]) * data["rate_hz"]
+    return {"overrun_fraction": (last["overruns"] - first["overruns"]) / max(cycles, 1.0),
+            "estop_ms": [round(t * 1e3, 2) for t in round_trips], "sent_per_s": seconds * per_s / sent_s,
+            "answered": answers, "state_messages_per_s": None if cycles <= 0 else
+            sum(first["time"] <= s["time"] <= last["time"] for s in states) / (last["time"] - first["time"]),
+            "final_state": last["state"], "log_lines": lines_during}
+
+
+class socket_port:
+    """A free TCP port on 127.0.0.1 (``with socket_port() as port``)."""
+
+    def __enter__(self) -> int:
+        import socket
+
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            return sock.getsockname()[1]
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
 def main() -> None:
     import logging
 
@@ -170,6 +280,15 @@ def main() -> None:
         c50, c99, l50, l99 = zenoh_path(rate, 2.0 if args.quick else 8.0)
         print(f"  {rate:3d} Hz: publish cost in the loop p50 {c50:5.0f} us  p99 {c99:5.0f} us   "
               f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
+    flood_s = 3.0 if args.quick else 10.0
+    print(f"Operator request flood: myod run (default, real time) and a client sending 1000 parameter sets or resets/s "
+          f"for {flood_s:g} s, 5 estops among them   target overruns <= 1 %, estop <= 20 ms")
+    for kind in ("params", "reset"):
+        flood = request_flood(flood_s, 1000.0, kind)
+        print(f"  {kind:6s}: overruns {100 * flood['overrun_fraction']:5.2f} % of cycles   estop round trip (ms) {flood['estop_ms']}   "
+          f"sent {flood['sent_per_s']:.0f}/s   answered ok {flood['answered']['ok']} refused {flood['answered']['err']}"
+              f" {flood['answered']['errors'] or ''}   state messages {flood['state_messages_per_s']:.0f}/s   "
+              f"{flood['log_lines']} log lines   final state {flood['final_state']}")
 
 
 if __name__ == "__main__":
