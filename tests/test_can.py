@@ -105,6 +105,7 @@ def test_dropped_frames_are_counted_as_sequence_gaps(rig):
     emulator.faults.drop_probability = 0.2
     health = run(loop, 3.0)
     assert health["counters"]["sequence_gap"] > 300  # ~20 % of 3300 status frames
+    assert type(health["counters"]["sequence_gap"]) is int  # printed as a number, not np.int64(...)
     assert loop.stats.steps == 300  # and the loop went on
 
 

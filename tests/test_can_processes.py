@@ -62,6 +62,8 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         assert figures["steps"] == "1320" and float(figures["motion_amplitude_x"]) > 0.1  # 12 s + shutdown ramp
         assert "'READY'" in figures["backend"] and "'ARMED'" not in figures["backend"]  # disarmed, and they said so
         assert "stale" not in figures["backend"]
+        # python-can's socketcand client warns on every TCP segment that splits a frame: rate limited.
+        assert run.stderr.count("incomplete message") <= 3, run.stderr.count("incomplete message")
         sim.send_signal(signal.SIGTERM)
         out, err = sim.communicate(timeout=30)
     finally:

@@ -9,7 +9,9 @@ import time
 
 import pytest
 
-from conftest import summary_of
+import yaml
+
+from conftest import REPO, summary_of
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 
@@ -59,3 +61,30 @@ def test_backend_override_runs_the_direct_simulator_and_rejects_unknown_names():
     proc = subprocess.run(MYOD + ["run", "--backend", "nope", "--duration", "1", "--lockstep"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "backend.name: unknown backend 'nope'" in proc.stderr
+
+
+def test_safety_off_is_warned_about_at_every_start(tmp_path):
+    config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    config["safety"] = {"enabled": False}
+    path = tmp_path / "unsafe.yaml"
+    path.write_text(yaml.safe_dump(config))
+    proc = subprocess.run(MYOD + ["run", "--config", str(path), "--duration", "0.5", "--lockstep", "--no-zenoh"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "WARNING myod: safety.enabled: false" in proc.stderr
+
+
+def test_repeated_library_warnings_are_rate_limited():
+    import logging
+
+    from myod.logs import RepeatFilter
+
+    kept = RepeatFilter(every_s=10.0)
+    records = [logging.LogRecord("can.interfaces.socketcand.socketcand", logging.WARNING, __file__, 1,
+                                 "Got incomplete message => waiting for more data %d", (i,), None) for i in range(500)]
+    passed = [r for r in records if kept.filter(r)]
+    assert len(passed) == 1
+    own = logging.LogRecord("myod.events", logging.WARNING, __file__, 1, "reflex", (), None)
+    assert all(kept.filter(own) for _ in range(5))  # myod's own lines are never held back
+    traced = logging.LogRecord("can.x", logging.ERROR, __file__, 1, "Failed: reset  Traceback (most recent ...", (), None)
+    assert kept.filter(traced) and traced.getMessage() == "Failed: reset"
