@@ -1,0 +1,115 @@
+"""Operator requests from other threads: bounded, coalesced, estop first, refused after the stop; and a
+lost robot link that ends the run whatever the config says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import make_config
+from myod.backend import create_backend
+from myod.events import State
+from myod.loop import ControlLoop
+from myod.requests import MAX_GROUPS_PER_CYCLE, Busy, RequestQueue
+from myod.supervisor import CommandRejected
+
+
+def test_the_queue_is_bounded_and_refuses_at_once():
+    queue = RequestQueue(max_pending=4)
+    accepted = [queue.submit("hold"), queue.submit("resume"), queue.submit("hold"), queue.submit("resume")]
+    refused = queue.submit("hold")
+    assert not any(f.done() for f in accepted)
+    with pytest.raises(Busy, match="busy: 4 requests are waiting"):
+        refused.result(timeout=0)
+    assert queue.refused == 1
+    estop = queue.submit("estop")  # never refused as busy
+    assert not estop.done()
+    estops, groups = queue.take()
+    assert estops == [estop] and [g.action for g in groups] == ["hold", "resume", "hold", "resume"]
+
+
+def test_consecutive_requests_are_merged_and_groups_per_cycle_are_bounded():
+    queue = RequestQueue()
+    for i in range(10):
+        queue.submit("params", {"kappa": 0.1 + i / 100})
+    queue.submit("params", {"tau": 30.0})
+    for _ in range(5):
+        queue.submit("reset")
+    for action in ("hold", "resume") * 10:
+        queue.submit(action)
+    estops, groups = queue.take()
+    assert not estops
+    assert groups[0].params == {"kappa": 0.19, "tau": 30.0} and len(groups[0].futures) == 11
+    assert groups[1].action == "reset" and len(groups[1].futures) == 5
+    assert len(groups) == MAX_GROUPS_PER_CYCLE  # the rest waits for the next cycles
+    later = []
+    while True:
+        _, more = queue.take()
+        if not more:
+            break
+        assert len(more) <= MAX_GROUPS_PER_CYCLE
+        later += more
+    assert len(groups) + len(later) == 2 + 20
+
+
+def test_close_fails_what_waits_and_what_comes():
+    queue = RequestQueue()
+    waiting, estop = queue.submit("reset"), queue.submit("estop")
+    queue.close("the daemon has stopped")
+    for future in (waiting, estop, queue.submit("hold"), queue.submit("estop")):
+        with pytest.raises(Busy, match="the daemon has stopped"):
+            future.result(timeout=0)
+
+
+@pytest.fixture
+def loop(direct_data):
+    config = make_config(direct_data)
+    backend = create_backend(config)
+    yield ControlLoop(config, backend)
+    backend.close()
+
+
+def test_the_loop_carries_out_estop_first_and_merged_params_once(loop):
+    loop.run(duration_s=0.1, lockstep=True)
+    params = [loop.submit_params({"kappa": k}) for k in (0.5, 0.6, 0.7)]
+    estop = loop.submit("estop")
+    loop.step()
+    assert estop.result(timeout=0) and loop.supervisor.state == State.ESTOP
+    assert all(f.result(timeout=0)["kappa"] == 0.7 for f in params)
+    assert loop.controller.kappa == 0.7
+    assert loop.events.counts["params"] == 1  # one change, one event, one log line
+    with pytest.raises(CommandRejected, match="unknown action"):
+        loop.submit("x" * 10_000).result(timeout=0)
+
+
+def test_after_shutdown_nothing_but_a_refusal(loop):
+    loop.run(duration_s=0.1, lockstep=True)
+    pending = loop.submit("hold")
+    loop.supervisor.shutdown(loop.stats.robot_time_s)
+    loop.step()
+    with pytest.raises(CommandRejected, match="shutting down"):
+        pending.result(timeout=0)
+    loop.shutdown(lockstep=True)
+    with pytest.raises(Busy, match="stopped"):
+        loop.submit("clear_fault").result(timeout=0)
+    assert np.abs(loop.watchdog.last).max() < 0.2
+
+
+def test_a_lost_link_ends_the_run_in_fault_even_with_safety_off(direct_data):
+    config = make_config(direct_data, **{"safety.enabled": False})
+    backend = create_backend(config)
+    lost_after = [30]
+
+    def link_lost():
+        lost_after[0] -= 1
+        return "robot link lost (send: Broken pipe)" if lost_after[0] <= 0 else None
+
+    backend.link_lost = link_lost
+    loop = ControlLoop(config, backend)
+    loop.run(duration_s=5.0, lockstep=True)
+    assert loop.stats.steps == 30 and loop.link_lost.startswith("robot link lost")
+    assert loop.supervisor.state == State.FAULT and "Broken pipe" in loop.supervisor.reason
+    steps = loop.stats.steps
+    loop.shutdown(lockstep=True)
+    assert loop.stats.steps == steps  # nothing to ramp through a dead link
+    backend.close()
