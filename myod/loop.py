@@ -321,11 +321,10 @@ class ControlLoop:
         return; closing the backend then tells the boards to hold. From here on no operator command but
         estop is taken (the supervisor's shutdown latch), and requests still waiting are refused.
 
-        The ramp lasts as long as the farthest set point needs (the reflex may have taken one beyond
-        l = -1), plus 0.2 s. With the link lost there is nothing to ramp: the boards hold on their own."""
+        ``hold_ramp_s`` takes every set point home from anywhere in [-1, 1] (beyond -1 only the reflex
+        holds one, and it lets go where the tendon is taut). With the link lost there is nothing to ramp:
+        the boards hold on their own."""
         self.supervisor.shutdown(self.stats.robot_time_s)
         if self.link_lost is None:
-            farthest = max(1.0, float(np.abs(self.watchdog.last).max()))
-            self.run(duration_s=farthest * self.config.safety.hold_ramp_s + 0.2, lockstep=lockstep,
-                     on_cycle=on_cycle)
+            self.run(duration_s=self.config.safety.hold_ramp_s + 0.2, lockstep=lockstep, on_cycle=on_cycle)
         self.requests.close("the daemon has stopped")

@@ -18,6 +18,8 @@ from typing import Any
 import yaml
 from yaml.nodes import MappingNode, Node, SequenceNode
 
+from myod.untrusted import UntrustedInput, bounded_text
+
 MAX_BYTES = 1 << 20
 MAX_NODES = 100_000
 _MERGE = "tag:yaml.org,2002:merge"
@@ -75,12 +77,10 @@ def expanded_size(node: Node, limit: int = MAX_NODES) -> int:
 def load_yaml(raw: bytes | str) -> Any:
     """One YAML document as plain data (None if empty), or YamlError."""
     if isinstance(raw, bytes):
-        if len(raw) > MAX_BYTES:
-            raise YamlError(f"larger than {MAX_BYTES >> 10} KiB: not a config file")
         try:
-            raw = raw.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise YamlError(f"not UTF-8 text (invalid byte at offset {exc.start})") from None
+            raw = bounded_text(raw, MAX_BYTES)
+        except UntrustedInput as exc:
+            raise YamlError(f"{exc}: not a config file") from None
     loader = _StrictLoader(raw)
     try:
         node = loader.get_single_node()

@@ -29,6 +29,7 @@ from myod.config import Config, ConfigError, ZenohConfig
 from myod.events import Event
 from myod.loop import ControlLoop, Cycle
 from myod.messages import MessageBuilder
+from myod.untrusted import UntrustedInput, bounded_text
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +86,10 @@ def error_payload(message: str) -> str:
 
 def request_json(query: zenoh.Query) -> object | None:
     """The query's payload as JSON (None if empty), or RequestError saying why it cannot be."""
-    raw = query.payload.to_bytes() if query.payload is not None else b""
-    if len(raw) > MAX_PAYLOAD_BYTES:
-        raise RequestError(f"payload of {len(raw)} bytes is too large (at most {MAX_PAYLOAD_BYTES})")
     try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RequestError(f"payload is not UTF-8 (invalid byte at offset {exc.start})") from None
+        text = bounded_text(query.payload.to_bytes() if query.payload is not None else b"", MAX_PAYLOAD_BYTES)
+    except UntrustedInput as exc:
+        raise RequestError(f"payload: {exc}") from None
     if not text.strip():
         return None
     try:

@@ -103,6 +103,7 @@ def default_text() -> str:
 
 HOSTILE = [
     ("backend:\n  name: sim-can\n  options: {stale_after_cycles: 1000000000}\n", "backend.options.stale_after_cycles"),
+    ("backend:\n  options: {stale_after_cycles: 20}\n", "200 ms at rate_hz 100, longer than host_timeout_ms 100"),
     ("safety: {enabled: 'off'}\n", "safety.enabled: Input should be a valid boolean (got 'off')"),
     ("safety: {slack_debounce_s: 1.0e9}\n", "safety.slack_debounce_s: Input should be less than or equal to 1"),
     ("safety: {slack_fault_s: 1.0e9}\n", "safety.slack_fault_s: Input should be less than or equal to 30"),

@@ -113,3 +113,4 @@ def test_a_lost_link_ends_the_run_in_fault_even_with_safety_off(direct_data):
     loop.shutdown(lockstep=True)
     assert loop.stats.steps == steps  # nothing to ramp through a dead link
     backend.close()
+
