@@ -5,19 +5,17 @@ keeps the latest status per muscle; ``write()`` sends the host heartbeat (Sync) 
 per board. Nothing arriving is trusted blindly: unknown IDs, wrong lengths and out-of-range values are
 counted per reason and logged; sequence gaps are counted; a muscle whose status is older than
 ``stale_after_cycles`` reads as invalid (never silently reused). A board that reboots gets its
-configuration again and stays disarmed until the operator calls ``arm()``. Send errors (ENOBUFS) and
-bus errors are counted and reported, never raised into the loop. A link that fails as a whole (the
-socket to a socketcand server reset, the adapter gone: ``link_failure``) is reported by ``link_lost()``;
-the loop then ends the run in FAULT.
+configuration again and stays disarmed until the operator calls ``arm()``. The bus itself is a
+``drivers.transport.CanTransport``: send errors (ENOBUFS) and bus errors are counted and reported,
+never raised into the loop, and a link that fails as a whole is reported by ``link_lost()`` (the loop
+then ends the run in FAULT).
 """
 
 from __future__ import annotations
 
-import errno
 import logging
-import socket
 import time
-from collections import Counter, deque
+from collections import deque
 from typing import Callable
 
 import can
@@ -26,14 +24,13 @@ from pydantic import Field
 
 from drivers import protocol as proto
 from drivers.protocol import FrameError, Protocol
+from drivers.transport import CanTransport, open_bus
 from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 
 log = logging.getLogger(__name__)
 
-CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit (linux/can/error.h)
-MAX_FRAMES_PER_READ = 2000  # bounds read() even on a flooded bus
 
 
 class DriverOptions(ConfigModel):
@@ -55,21 +52,6 @@ class CanOptions(DriverOptions):
     channel: str = Field(default="can0", min_length=1)
     bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000, description="classic CAN, bit/s")
     bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments (e.g. host, port)")
-
-
-class RateLimitedLog:
-    """First occurrence of each reason logged at WARNING, then every ``every``-th: a flooded bus
-    must not flood the journal."""
-
-    def __init__(self, every: int = 1000) -> None:
-        self.every = every
-        self.counts: Counter[str] = Counter()
-
-    def __call__(self, reason: str, message: str, *args: object) -> None:
-        self.counts[reason] += 1
-        n = self.counts[reason]
-        if n == 1 or n % self.every == 0:
-            log.warning(message + " (%d so far)", *args, n)
 
 
 def calibration_from_config(config: Config) -> Calibration:
@@ -103,7 +85,13 @@ class CanBackend(Backend):
         self.options = options or config.backend_options()
         self.protocol = Protocol()
         self.calibration = calibration or calibration_from_config(config)
-        self.bus = bus if bus is not None else self._open_bus(self.options)
+        if bus is None:
+            bus = open_bus(self.options.interface, self.options.channel, self.options.bitrate,
+                           self.options.bus_kwargs, self.options.bringup_timeout_s)
+        self.transport = CanTransport(bus, channel_name=getattr(self.options, "channel", "can0"),
+                                      can_log=self.options.can_log,
+                                      lost_means="the boards hold on their own after host_timeout_ms")
+        self.bus, self.counters, self._warn = bus, self.transport.counters, self.transport.warn
         self.ids = np.array([m.id for m in config.muscles])
         self.connected = np.array([m.connected for m in config.muscles])
         n = len(self.ids)
@@ -115,32 +103,12 @@ class CanBackend(Backend):
         self._last_cycle = np.full(n, -(10**9))
         self._cycle = 0
         self._sync_seq = 0
-        self.counters: Counter[str] = Counter()
-        self.bus_off = False
-        self._warn = RateLimitedLog()
-        self._logger: can.Listener | None = can.Logger(self.options.can_log) if self.options.can_log else None
         self._time = 0.0
         # Reaction time: newest status frame of this cycle received -> last set point sent (seconds).
         self.reaction_times: deque[float] = deque(maxlen=10_000)
         self._newest_status = 0.0
-        self._channel_name = getattr(self.options, "channel", "can0")  # as it appears in traffic logs
         self._on_board = {b: np.array([proto.board_of(int(i)) == b for i in self.ids]) for b in self.boards}
-        self._lost: str | None = None
         self._pump: Callable[[], None] = lambda: time.sleep(0.005)
-
-    @staticmethod
-    def _open_bus(options: CanOptions) -> can.BusABC:
-        kwargs = dict(options.bus_kwargs)
-        if options.interface == "socketcand":
-            # python-can's client retries in a tight loop for 10 s, logging every attempt: wait here instead.
-            wait_for_server(kwargs.get("host", "127.0.0.1"), int(kwargs.get("port", 29536)),
-                            options.bringup_timeout_s)
-        elif options.interface != "virtual":
-            kwargs.setdefault("bitrate", options.bitrate)
-        try:
-            return can.Bus(interface=options.interface, channel=options.channel, **kwargs)
-        except (can.CanError, OSError) as exc:
-            raise ConnectionError(f"cannot open CAN interface {options.interface} {options.channel}: {exc}") from None
 
     # -- bring-up ----------------------------------------------------------------------------------
     def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
@@ -210,7 +178,7 @@ class CanBackend(Backend):
         self.arm(board)
 
     def faults(self) -> list[str]:
-        found = ["CAN bus-off: no frame reaches the boards"] if self.bus_off else []
+        found = ["CAN bus-off: no frame reaches the boards"] if self.transport.bus_off else []
         for link in self.boards.values():
             if link.waiting_for_rearm:
                 found.append(f"board {link.index} rebooted: re-configured, waiting for the operator to re-arm")
@@ -225,7 +193,7 @@ class CanBackend(Backend):
         self._send(self.protocol.encode("EStop", None, Engage=1))
 
     def link_lost(self) -> str | None:
-        return self._lost
+        return self.transport.lost
 
     # -- the cycle ---------------------------------------------------------------------------------
     def read(self) -> Measurement:
@@ -275,7 +243,7 @@ class CanBackend(Backend):
             "reaction_ms_p50_p99": [round(float(np.percentile(reaction, q)), 3) for q in (50, 99)]
             if len(reaction) else None,
             "counters": {reason: int(n) for reason, n in self.counters.items()},
-            "bus_off": self.bus_off,
+            "bus_off": self.transport.bus_off,
             "boards": {b.index: {"state": proto.STATE_NAMES.get(b.state, b.state), "latched": b.latched,
                                  "reboots": b.reboots, "waiting_for_rearm": b.waiting_for_rearm}
                        for b in self.boards.values()},
@@ -289,62 +257,22 @@ class CanBackend(Backend):
             for link in self.boards.values():
                 self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_DISARM, Muscle=0, Value=0))
             deadline = time.monotonic() + confirm_s
-            while self._lost is None and time.monotonic() < deadline and \
+            while self.transport.lost is None and time.monotonic() < deadline and \
                     any(link.state == proto.ARMED for link in self.boards.values()):
                 self._pump()
                 self._drain()
         finally:
-            if self._logger is not None:
-                self._logger.stop()
-            self.bus.shutdown()
+            self.transport.close()
 
     # -- frames ------------------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
-        if self._lost is not None:
-            return
-        try:
-            self.bus.send(msg, timeout=0)
-        except (can.CanError, OSError) as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
-            if link_failure(exc):  # ... unless the link itself is gone
-                self._lose(f"send: {short_error(exc)}")
-                return
-            self.counters["send_errors"] += 1
-            self._warn("send_error", "CAN send failed: %s", short_error(exc))
-            return
-        if self._logger is not None:
-            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self._channel_name
-            self._logger.on_message_received(msg)
+        self.transport.send(msg)
 
     def _drain(self) -> None:
-        for _ in range(MAX_FRAMES_PER_READ):
-            if self._lost is not None:
-                return
-            try:
-                msg = self.bus.recv(timeout=0)
-            except (can.CanError, OSError) as exc:
-                if link_failure(exc):
-                    self._lose(f"receive: {short_error(exc)}")
-                    return
-                self.counters["recv_errors"] += 1
-                self._warn("recv_error", "CAN receive failed: %s", short_error(exc))
-                return
-            if msg is None:
-                return
-            if self._logger is not None:
-                self._logger.on_message_received(msg)
+        for msg in self.transport.receive():
             self._handle(msg)
 
-    def _lose(self, what: str) -> None:
-        self._lost = f"robot link lost ({what}): the boards hold on their own after host_timeout_ms"
-        log.error("%s", self._lost)
-
     def _handle(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
-            self.counters["error_frames"] += 1
-            if msg.arbitration_id & CAN_ERR_BUSOFF and not self.bus_off:
-                self.bus_off = True
-                log.error("CAN bus-off reported by the controller: no frame reaches the boards")
-            return
         try:
             frame = self.protocol.decode(msg)
         except FrameError as exc:
@@ -414,47 +342,6 @@ class CanBackend(Backend):
             link.state = proto.HOLD
         log.error("board %s fault %d (muscle %d): holding at pretension until cleared", frame.node, code,
                   int(frame.signals["Muscle"]))
-
-
-_GONE = {errno.EBADF, errno.ENODEV, errno.ENXIO, errno.ENOTCONN, errno.ESHUTDOWN}
-
-
-def link_failure(exc: BaseException | None) -> bool:
-    """True when an error means the link itself is gone (a socket reset or closed by the other side, the
-    adapter unplugged), raised directly or as the cause python-can wrapped. ENOBUFS (transmit queue full)
-    or ENETDOWN (the interface set down: it may come back) are not: they are counted, and the stale data
-    they lead to trips the watchdog."""
-    while exc is not None:
-        if isinstance(exc, ConnectionError) or (isinstance(exc, OSError) and exc.errno in _GONE):
-            return True
-        exc = exc.__cause__
-    return False
-
-
-def short_error(exc: BaseException) -> str:
-    """The error's first line, without the traceback python-can puts into some messages."""
-    text = str(exc).split("Traceback", 1)[0].strip()
-    return (text.splitlines() or [type(exc).__name__])[0][:200]
-
-
-def wait_for_server(host: str, port: int, timeout_s: float) -> None:
-    """Wait until a TCP server accepts on host:port: quietly (one line a second), for at most ``timeout_s``.
-    Raises ConnectionError naming the address. Signals still reach the caller (no blocking call is long)."""
-    deadline = time.monotonic() + timeout_s
-    next_line = time.monotonic()
-    while True:
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return
-        except OSError as exc:
-            reason = exc.strerror or str(exc)
-        now = time.monotonic()
-        if now >= deadline:
-            raise ConnectionError(f"no CAN server (socketcand) at {host}:{port} within {timeout_s:g} s: {reason}")
-        if now >= next_line:
-            log.info("waiting for the CAN server (socketcand) at %s:%d: %s", host, port, reason)
-            next_line = now + 1.0
-        time.sleep(min(0.1, max(0.0, deadline - now)))
 
 
 def _check(config: Config) -> None:

@@ -259,7 +259,7 @@ def test_set_points_never_leave_the_calibrated_range(rig):
 def test_only_errors_of_a_gone_link_count_as_link_loss():
     import errno
 
-    from drivers.can_backend import link_failure
+    from drivers.transport import link_failure
 
     wrapped = can.CanOperationError("Failed to receive")
     wrapped.__cause__ = ConnectionResetError(errno.ECONNRESET, "Connection reset by peer")

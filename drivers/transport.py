@@ -1,0 +1,161 @@
+"""One CAN bus as a driver sees it, whatever protocol the boards on it speak.
+
+Kept apart from the protocols (as moteus keeps its transport apart from its commands): sending never
+blocks and never raises, receiving never waits, every error is counted by reason and logged at a bounded
+rate, error frames are counted (bus-off remembered), the traffic can be logged in any python-can format,
+and a link that fails as a whole is remembered as ``lost``. Both board profiles (myod's own protocol,
+``drivers.can_backend``; the Myorobotics motor boards' API, ``drivers.motorboard``) use it.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import time
+from collections import Counter
+from typing import Iterator
+
+import can
+
+log = logging.getLogger(__name__)
+
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit (linux/can/error.h)
+MAX_FRAMES_PER_READ = 2000  # bounds a drain even on a flooded bus
+_GONE = {errno.EBADF, errno.ENODEV, errno.ENXIO, errno.ENOTCONN, errno.ESHUTDOWN}
+
+
+class RateLimitedLog:
+    """First occurrence of each reason logged at WARNING, then every ``every``-th: a flooded bus
+    must not flood the journal."""
+
+    def __init__(self, every: int = 1000) -> None:
+        self.every = every
+        self.counts: Counter[str] = Counter()
+
+    def __call__(self, reason: str, message: str, *args: object) -> None:
+        self.counts[reason] += 1
+        n = self.counts[reason]
+        if n == 1 or n % self.every == 0:
+            log.warning(message + " (%d so far)", *args, n)
+
+
+def link_failure(exc: BaseException | None) -> bool:
+    """True when an error means the link itself is gone (a socket reset or closed by the other side, the
+    adapter unplugged), raised directly or as the cause python-can wrapped. ENOBUFS (transmit queue full)
+    or ENETDOWN (the interface set down: it may come back) are not: they are counted, and the stale data
+    they lead to trips the watchdog."""
+    while exc is not None:
+        if isinstance(exc, ConnectionError) or (isinstance(exc, OSError) and exc.errno in _GONE):
+            return True
+        exc = exc.__cause__
+    return False
+
+
+def short_error(exc: BaseException) -> str:
+    """The error's first line, without the traceback python-can puts into some messages."""
+    text = str(exc).split("Traceback", 1)[0].strip()
+    return (text.splitlines() or [type(exc).__name__])[0][:200]
+
+
+def wait_for_server(host: str, port: int, timeout_s: float) -> None:
+    """Wait until a TCP server accepts on host:port: quietly (one line a second), for at most ``timeout_s``.
+    Raises ConnectionError naming the address. Signals still reach the caller (no blocking call is long)."""
+    deadline = time.monotonic() + timeout_s
+    next_line = time.monotonic()
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+        now = time.monotonic()
+        if now >= deadline:
+            raise ConnectionError(f"no CAN server (socketcand) at {host}:{port} within {timeout_s:g} s: {reason}")
+        if now >= next_line:
+            log.info("waiting for the CAN server (socketcand) at %s:%d: %s", host, port, reason)
+            next_line = now + 1.0
+        time.sleep(min(0.1, max(0.0, deadline - now)))
+
+
+def open_bus(interface: str, channel: str, bitrate: int, bus_kwargs: dict, wait_s: float) -> can.BusABC:
+    """A python-can bus, or ConnectionError saying why not. A socketcand server is waited for (up to
+    ``wait_s``): python-can's own client retries in a tight loop for 10 s, logging every attempt."""
+    kwargs = dict(bus_kwargs)
+    if interface == "socketcand":
+        wait_for_server(kwargs.get("host", "127.0.0.1"), int(kwargs.get("port", 29536)), wait_s)
+    elif interface != "virtual":
+        kwargs.setdefault("bitrate", bitrate)
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except (can.CanError, OSError) as exc:
+        raise ConnectionError(f"cannot open CAN interface {interface} {channel}: {exc}") from None
+
+
+class CanTransport:
+    def __init__(self, bus: can.BusABC, *, channel_name: str = "can0", can_log: str | None = None,
+                 lost_means: str = "the boards are on their own") -> None:
+        self.bus = bus
+        self.channel_name = channel_name  # as sent frames appear in traffic logs
+        self.counters: Counter[str] = Counter()
+        self.warn = RateLimitedLog()
+        self.bus_off = False
+        self.lost: str | None = None  # why the link is gone, once it is
+        self._lost_means = lost_means
+        self._logger: can.Listener | None = can.Logger(can_log) if can_log else None
+
+    def send(self, msg: can.Message) -> bool:
+        """Queue a frame; False if it could not be (counted, logged at a bounded rate, never raised)."""
+        if self.lost is not None:
+            return False
+        try:
+            self.bus.send(msg, timeout=0)
+        except (can.CanError, OSError) as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
+            if link_failure(exc):  # ... unless the link itself is gone
+                self._lose(f"send: {short_error(exc)}")
+                return False
+            self.counters["send_errors"] += 1
+            self.warn("send_error", "CAN send failed: %s", short_error(exc))
+            return False
+        if self._logger is not None:
+            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self.channel_name
+            self._logger.on_message_received(msg)
+        return True
+
+    def receive(self) -> Iterator[can.Message]:
+        """Every data frame waiting now (at most MAX_FRAMES_PER_READ), without waiting. Error frames are
+        counted here (bus-off remembered) and not yielded."""
+        for _ in range(MAX_FRAMES_PER_READ):
+            if self.lost is not None:
+                return
+            try:
+                msg = self.bus.recv(timeout=0)
+            except (can.CanError, OSError) as exc:
+                if link_failure(exc):
+                    self._lose(f"receive: {short_error(exc)}")
+                    return
+                self.counters["recv_errors"] += 1
+                self.warn("recv_error", "CAN receive failed: %s", short_error(exc))
+                return
+            if msg is None:
+                return
+            if self._logger is not None:
+                self._logger.on_message_received(msg)
+            if msg.is_error_frame:
+                self.counters["error_frames"] += 1
+                if msg.arbitration_id & CAN_ERR_BUSOFF and not self.bus_off:
+                    self.bus_off = True
+                    log.error("CAN bus-off reported by the controller: no frame reaches the boards")
+                continue
+            yield msg
+
+    def _lose(self, what: str) -> None:
+        self.lost = f"robot link lost ({what}): {self._lost_means}"
+        log.error("%s", self.lost)
+
+    def close(self) -> None:
+        try:
+            if self._logger is not None:
+                self._logger.stop()
+        finally:
+            self.bus.shutdown()
