@@ -16,13 +16,14 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from typing import Callable
+from typing import Callable, Literal
 
 import can
 import numpy as np
 from pydantic import Field
 
 from drivers import protocol as proto
+from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, check_motor_ids
 from drivers.protocol import FrameError, Protocol
 from drivers.transport import CanTransport, open_bus
 from myod.backend import Backend, BackendEntry, Command, Measurement
@@ -52,6 +53,11 @@ class CanOptions(DriverOptions):
     channel: str = Field(default="can0", min_length=1)
     bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000, description="classic CAN, bit/s")
     bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments (e.g. host, port)")
+    profile: Literal["myod", "motor-board"] = Field(default="myod", description="what the boards speak: myod's own "
+                                                    "protocol (configs/myoarm.dbc) or the Myorobotics motor boards' "
+                                                    "public API (drivers/motorboard.py)")
+    motor_board: MotorBoardOptions | None = Field(default=None, description="with profile motor-board: IDs, "
+                                                  "mechanics, the host loop (defaults if omitted)")
 
 
 def calibration_from_config(config: Config) -> Calibration:
@@ -346,6 +352,12 @@ class CanBackend(Backend):
 
 def _check(config: Config) -> None:
     calibration_from_config(config)
+    options = config.backend_options()
+    if options.profile == "motor-board":
+        check_motor_ids(config, options.motor_board or MotorBoardOptions())
+        return
+    if options.motor_board is not None:
+        raise ConfigError("backend.options.motor_board: only with profile: motor-board")
     check_driver(config)
     low, high = Protocol().signal_range("Setpoints", 0, "Setpoint0")
     bad = [f"muscles[{k}].calibration: length range must lie within the protocol's set-point range "
@@ -371,8 +383,29 @@ def check_driver(config: Config) -> None:
         raise ConfigError("\n".join(bad))
 
 
-def _create(config: Config) -> CanBackend:
+def _create(config: Config) -> Backend:
+    options: CanOptions = config.backend_options()  # type: ignore[assignment]
+    if options.profile == "motor-board":
+        return create_motor_board_backend(config, options)
     backend = CanBackend(config)
+    try:
+        backend.start()
+    except BaseException:
+        backend.close()
+        raise
+    return backend
+
+
+def create_motor_board_backend(config: Config, options: CanOptions) -> MotorBoardBackend:
+    """The motor-board profile on the configured bus: no board-side timeout, so a lost link says who
+    must stop the motors."""
+    bus = open_bus(options.interface, options.channel, options.bitrate, options.bus_kwargs, options.bringup_timeout_s)
+    transport = CanTransport(bus, channel_name=options.channel, can_log=options.can_log,
+                             lost_means="the motor boards keep their last duty: myod guard must stop them")
+    backend = MotorBoardBackend(config, transport, options.motor_board or MotorBoardOptions(),
+                                calibration_from_config(config), stale_after_cycles=options.stale_after_cycles,
+                                bringup_timeout_s=options.bringup_timeout_s,
+                                max_length_excursion=options.max_length_excursion)
     try:
         backend.start()
     except BaseException:

@@ -51,8 +51,9 @@ _NAME = re.compile(r"^(?P<kind>[A-Za-z]+)(?:_(?P<scope>[BM])(?P<node>\d+))?$")
 class Protocol:
     """The DBC, indexed for the hot path: one dict lookup per frame each way."""
 
-    def __init__(self, dbc_path: Path | str = DBC_PATH) -> None:
-        self.db = cantools.database.load_file(str(dbc_path))
+    def __init__(self, dbc_path: Path | str = DBC_PATH, *, text: str | None = None) -> None:
+        """The DBC at ``dbc_path``, or given as ``text`` (a DBC made for a config's IDs)."""
+        self.db = cantools.database.load_string(text) if text is not None else cantools.database.load_file(str(dbc_path))
         self._by_id: dict[int, tuple[str, int | None, cantools.database.Message, list]] = {}
         self._by_kind: dict[tuple[str, int | None], cantools.database.Message] = {}
         for message in self.db.messages:
@@ -63,8 +64,8 @@ class Protocol:
             limits = [(s.name, s.minimum, s.maximum, abs(s.scale) / 2) for s in message.signals]
             self._by_id[message.frame_id] = (match["kind"], node, message, limits)
             self._by_kind[(match["kind"], node)] = message
-        self.n_boards = 1 + max(node for (kind, node) in self._by_kind if kind == "Setpoints")
-        self.n_muscles = 1 + max(node for (kind, node) in self._by_kind if kind == "Status")
+        self.n_boards = 1 + max((node for (kind, node) in self._by_kind if kind == "Setpoints"), default=-1)
+        self.n_muscles = 1 + max((node for (kind, node) in self._by_kind if kind == "Status"), default=-1)
 
     def message(self, kind: str, node: int | None = None) -> cantools.database.Message:
         try:
@@ -105,7 +106,9 @@ class Protocol:
         signals = message.decode(bytes(msg.data), decode_choices=False)
         for name, low, high, tolerance in limits:
             value = signals[name]
-            if (low is not None and value < low - tolerance) or (high is not None and value > high + tolerance):
+            # Written so that NaN (a float signal) fails too: every comparison with NaN is False.
+            if not ((low is None or value >= low - tolerance) and (high is None or value <= high + tolerance)) \
+                    or value != value:
                 raise FrameError("out_of_range", f"{message.name}.{name} = {value} outside [{low}, {high}]")
         return Frame(kind, node, signals, msg.timestamp)
 

@@ -120,6 +120,7 @@ class BackendEntry:
 _BUILTIN = {
     "sim": "sim_backend.backend:ENTRY",
     "sim-can": "sim_backend.sim_can:ENTRY",
+    "sim-motor": "sim_backend.sim_motor:ENTRY",
     "can": "drivers.can_backend:ENTRY",
 }
 _registry: dict[str, BackendEntry] = {}

@@ -65,6 +65,15 @@ def _parser() -> argparse.ArgumentParser:
     record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
     record.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
     record.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    guard = sub.add_parser("guard", help="motor-board profile: send duty 0 to every motor when the daemon goes "
+                           "quiet (boards without a timeout)")
+    guard.add_argument("--config", required=True, help="the daemon's config (backend can, profile motor-board)")
+    guard.add_argument("--silence-ms", type=float, default=50.0, help="take over after this long without a "
+                       "command frame (default: %(default)s)")
+    guard.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    dbc = sub.add_parser("dbc", help="write the DBC of a config's boards (motor-board profile: for its IDs)")
+    dbc.add_argument("--config", required=True)
+    dbc.add_argument("--out", metavar="FILE", help="write here (default: standard output)")
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
     sim.add_argument("--config", default=str(DEFAULT_CONFIG), help="virtual-arm config (default: %(default)s)")
     sim.add_argument("--listen", default="127.0.0.1:29536", metavar="HOST:PORT",
@@ -429,6 +438,52 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _guard(args: argparse.Namespace) -> int:
+    from drivers.guard import guard_for
+    from myod.config import ConfigError, load_config
+    from myod.sdnotify import Notifier
+
+    if not 5.0 <= args.silence_ms <= 1000.0:
+        raise ConfigError(f"--silence-ms: between 5 and 1000 (got {args.silence_ms:g})")
+    config = load_config(args.config)
+    with signals.interruptible():
+        guard = guard_for(config, silence_s=args.silence_ms / 1000.0)
+    signals.running = True
+    notifier = Notifier()
+    notifier.ready(f"guarding {len(config.muscles)} motors: duty 0 after {args.silence_ms:g} ms of silence")
+    start = time.monotonic()
+    log.info("guarding %d motors on %s: duty 0 after %g ms without a command", len(config.muscles),
+             config.backend_options().channel, args.silence_ms)
+    try:
+        guard.run(lambda: signals.stop or (args.duration is not None and time.monotonic() - start > args.duration),
+                  tick=notifier.tick)
+    finally:
+        guard.transport.close()
+    _print_summary({"took_over": guard.episodes, "zero_frames_sent": guard.zero_frames,
+                    "link_lost": guard.transport.lost})
+    return EXIT_LINK_LOST if guard.transport.lost else EXIT_OK
+
+
+def _dbc(args: argparse.Namespace) -> int:
+    from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids
+    from drivers.protocol import DBC_PATH
+    from myod.config import load_config
+
+    config = load_config(args.config)
+    options = config.backend_options()
+    if getattr(options, "motor_board", None) is not None or getattr(options, "profile", None) == "motor-board":
+        board = options.motor_board or MotorBoardOptions()
+        text = motor_board_dbc(config.muscle_names, motor_ids(config, board))
+    else:
+        text = DBC_PATH.read_text()  # myod's own protocol: one DBC for every config
+    if args.out:
+        with open(args.out, "w") as out:
+            out.write(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def _tui(args: argparse.Namespace) -> int:
     from myod.tui.app import MyodTui
 
@@ -461,12 +516,8 @@ def _sim(args: argparse.Namespace) -> int:
         process.run(should_stop=lambda: signals.stop, duration_s=args.duration)
     finally:
         process.close()
-    from drivers.protocol import STATE_NAMES
-
-    _print_summary({"tip_motion_std_m": process.tip_motion_std_m(),
-                    "dislocations": process.setup.arm.dislocations,
-                    "boards": {b.index: {"state": STATE_NAMES[b.state], "latched": b.latched}
-                               for b in process.emulator.boards}})
+    _print_summary({"tip_motion_std_m": process.tip_motion_std_m(), "dislocations": process.setup.arm.dislocations,
+                    **process.boards_summary()})
     return 0
 
 
@@ -491,7 +542,7 @@ def _main(argv: list[str] | None) -> int:
 
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
-                    "analyze": _analyze}
+                    "analyze": _analyze, "guard": _guard, "dbc": _dbc}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

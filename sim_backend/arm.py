@@ -174,6 +174,15 @@ class VirtualArm:
         self.data.act[:] = position
         mujoco.mj_forward(self.model, self.data)
 
+    def drive_motors(self, position_m: np.ndarray) -> np.ndarray:
+        """Set the motors' positions directly, for a caller that models the motors' dynamics itself (the
+        emulated motor boards' DC motors). Clipped to the motor range; returns what was set."""
+        position = clip(position_m, self._low, self._high)
+        self._target = position.copy()
+        self.data.ctrl[:] = position
+        self.data.act[:] = position
+        return position
+
     def command(self, rest_length_m: np.ndarray) -> None:
         """Set the motors' target rest lengths (metres); reached with lag and speed limit."""
         self._target = clip(rest_length_m, self._low, self._high)

@@ -27,11 +27,15 @@ _channels = itertools.count()
 class SimProcess:
     def __init__(self, config: Config, *, listen: tuple[str, int] | None = ("127.0.0.1", 29536),
                  interface: str | None = None, channel: str | None = None) -> None:
-        if config.backend.name not in ("sim", "sim-can"):
-            raise ConfigError(f"backend.name: myod sim needs a virtual-arm config (sim or sim-can), "
+        if config.backend.name not in ("sim", "sim-can", "sim-motor"):
+            raise ConfigError(f"backend.name: myod sim needs a virtual-arm config (sim, sim-can or sim-motor), "
                               f"got {config.backend.name!r}")
-        options = SimOptions.model_validate({k: v for k, v in config.backend.options.items()
-                                             if k in SimOptions.model_fields})
+        self.profile = "motor-board" if config.backend.name == "sim-motor" else "myod"
+        if self.profile == "motor-board":
+            options = config.backend_options()
+        else:
+            options = SimOptions.model_validate({k: v for k, v in config.backend.options.items()
+                                                 if k in SimOptions.model_fields})
         self.setup = VirtualArmSetup(config, options)
         self.server: SocketcandServer | None = None
         if interface is not None:
@@ -43,17 +47,25 @@ class SimProcess:
             self.server = SocketcandServer(virtual, host=listen[0], port=listen[1])
             host, port = self.server.address[:2]
             self.where = f"socketcand tcp {host}:{port}, bus can0"
-        bus_ids = [0] * len(self.setup.arm.muscles)
-        for muscle, model_index in zip(config.muscles, self.setup.order):
-            bus_ids[model_index] = muscle.id
-        self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
+        if self.profile == "motor-board":
+            from drivers.motorboard import profile_protocol
+            from sim_backend.sim_motor import build_emulator
+
+            self.emulator = build_emulator(config, options, self.setup, self.bus,
+                                           profile_protocol(config, options.motor_board))
+        else:
+            bus_ids = [0] * len(self.setup.arm.muscles)
+            for muscle, model_index in zip(config.muscles, self.setup.order):
+                bus_ids[model_index] = muscle.id
+            self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
         self.tips: list[list[float]] = []
 
     def run(self, should_stop=lambda: False, duration_s: float | None = None) -> None:
         """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines."""
         if self.server is not None:
             self.server.start()
-        self.emulator.start()
+        if self.profile == "myod":
+            self.emulator.start()
         start = deadline = time.monotonic()
         ticks = 0
         while not should_stop() and (duration_s is None or ticks * TICK_S < duration_s):
@@ -68,6 +80,16 @@ class SimProcess:
             elif delay < -0.1:  # fell far behind (machine stalled): resynchronise, do not burst
                 deadline = time.monotonic()
         log.info("virtual arm stopped after %.1f s", time.monotonic() - start)
+
+    def boards_summary(self) -> dict:
+        """The emulated boards at the end: each board's state (myod's protocol), or the motors' duties and
+        the longest command silence (motor-board profile)."""
+        if self.profile == "motor-board":
+            return self.emulator.summary()
+        from drivers.protocol import STATE_NAMES
+
+        return {"boards": {b.index: {"state": STATE_NAMES[b.state], "latched": b.latched}
+                           for b in self.emulator.boards}}
 
     def tip_motion_std_m(self) -> float | None:
         if len(self.tips) < 2:

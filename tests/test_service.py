@@ -31,10 +31,11 @@ MYOD = [sys.executable, "-m", "myod.cli"]
 def test_units_pass_systemd_analyze_verify(tmp_path):
     myod = shutil.which("myod") or str(Path(sys.executable).with_name("myod"))
     assert Path(myod).exists(), "the myod entry point must be installed (pip install -e .)"
-    for name in ("myod.service", "myod@.service"):
+    for name in ("myod.service", "myod@.service", "myod-guard.service"):
         text = (REPO / "systemd" / name).read_text().replace("/opt/myod/venv/bin/myod", myod)
         (tmp_path / name.replace("@.", "@arm.")).write_text(text)
-    proc = subprocess.run(["systemd-analyze", "verify", "--man=no", "myod.service", "myod@arm.service"],
+    proc = subprocess.run(["systemd-analyze", "verify", "--man=no", "myod.service", "myod@arm.service",
+                           "myod-guard.service"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
 

@@ -1,0 +1,46 @@
+# The daemon side of the two-process motor-board setup: the motor-board profile over TCP to `myod sim`.
+#   terminal 1:  myod sim --config configs/motorboard-sim.yaml      (emulated motor boards, 127.0.0.1:29536)
+#   terminal 2:  myod guard --config configs/motorboard-tcp.yaml     (stops the motors if the daemon goes quiet)
+#   terminal 3:  myod run --config configs/motorboard-tcp.yaml
+# On the robot: interface socketcan, channel can0, bus_kwargs {}, your boards' IDs under motor_board.ids and
+# the measured calibration of each muscle.
+robot: arm
+rate_hz: 100
+
+backend:
+  name: can
+  options:
+    interface: socketcand
+    channel: can0
+    bus_kwargs: {host: 127.0.0.1, port: 29536, tcp_tune: true}
+    profile: motor-board
+    motor_board:
+      counts_per_rev: 2000
+      gear_ratio: 53
+      winch_radius_m: 0.006
+      spring_m_per_tick: 2.0e-5
+      kp_duty_per_m: 500000.0
+      kff_duty_per_m_s: 10000.0
+
+dep:
+  kappa: 0.4
+  tau: 40
+
+sensors:
+  alpha: 0.3
+
+# Motor positions from the encoder zero at the neutral posture, as the emulated boards report them.
+x-calibration: &cal {length_min_m: -0.012, length_max_m: 0.012, spring_max_m: 0.05}
+x-two-joint: &cal2 {length_min_m: -0.03, length_max_m: 0.03, spring_max_m: 0.05}
+muscles:
+  - {name: shoulder_front,     id: 0,  calibration: *cal}
+  - {name: shoulder_front_lat, id: 1,  calibration: *cal}
+  - {name: shoulder_lat,       id: 2,  calibration: *cal}
+  - {name: shoulder_back_lat,  id: 3,  calibration: *cal}
+  - {name: shoulder_back,      id: 4,  calibration: *cal}
+  - {name: shoulder_back_med,  id: 5,  calibration: *cal}
+  - {name: shoulder_med,       id: 6,  calibration: *cal}
+  - {name: shoulder_front_med, id: 7,  calibration: *cal}
+  - {name: biceps,             id: 8,  calibration: *cal}
+  - {name: triceps,            id: 9,  calibration: *cal}
+  - {name: biarticular,        id: 10, calibration: *cal2}

@@ -1,0 +1,353 @@
+"""The Myorobotics motor driver boards that exist, through their public CAN API (ipa320/myorobotics,
+``myoMotorAPI_CAN``): the "motor-board" profile.
+
+What the boards do (and do not): one command frame per motor, a float32 duty cycle in [-4000, 4000]
+(open-loop PWM); two status frames per motor, at the status ID (float32 omega in encoder counts per
+millisecond, int32 encoder position) and at the status ID + 1 (int16 motor current in mA, int16 spring
+displacement in ticks of the magnetic strip, two unused uint16). No heartbeat, no timeout, no state
+machine: a board keeps its last duty cycle until told otherwise. So myod closes the loops here, on the
+host: per motor a position loop on tendon length with velocity feedback, a duty limit and a slew limit,
+and the tension floor (never pay a tendon out below it) from the spring reading. Every exit path sends
+duty 0 and waits for it to leave; ``myod guard`` covers the exits that cannot (SIGKILL, a hang).
+
+The frames are described by a DBC made for the config's IDs (``motor_board_dbc``; ``myod dbc``), with
+float signals declared as IEEE floats, so ``cantools decode`` reads a traffic log of this profile.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from typing import Callable, Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from drivers.protocol import FrameError, Protocol
+from drivers.transport import CanTransport
+from myod.backend import Backend, Command, Measurement
+from myod.calibration import Calibration
+from myod.config import Config, ConfigError, ConfigModel
+
+log = logging.getLogger(__name__)
+
+DUTY_MAX = 4000.0  # the API's full scale
+
+
+class MotorIds(ConfigModel):
+    command: int = Field(ge=0, le=0x7FF, description="11-bit ID of the motor's command frame")
+    status: int = Field(ge=0, le=0x7FE, description="11-bit ID of its first status frame (the second is +1)")
+
+
+class MotorBoardOptions(ConfigModel):
+    """The motor-board profile: IDs, the mechanics that turn counts and ticks into metres, the host loop."""
+
+    command_base: int = Field(default=0x110, ge=0, le=0x7FF, description="muscle id k commands at this + k")
+    status_base: int = Field(default=0x120, ge=0, le=0x7FE, description="muscle id k reports at this + 2k, +2k+1")
+    ids: dict[str, MotorIds] = Field(default_factory=dict, description="per muscle name: IDs set on its board "
+                                     "(overrides the bases)")
+    counts_per_rev: int = Field(default=2000, ge=1, le=1_000_000, description="encoder counts per motor turn")
+    gear_ratio: float = Field(default=53.0, gt=0, le=1000, description="motor turns per winch turn")
+    winch_radius_m: float = Field(default=0.006, gt=0, le=0.1)
+    spring_m_per_tick: float = Field(default=2e-5, gt=0, le=1e-2, description="spring displacement per strip tick")
+    direction: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where a "
+                                            "positive duty shortens the tendon (default +1: lengthens)")
+    spring_force_poly: dict[str, list[float]] = Field(default_factory=dict, description="per muscle name: "
+                                                      "force (N) as a polynomial in ticks, lowest order first")
+    kp_duty_per_m: float = Field(default=5e5, ge=0, le=1e9, description="position loop: duty per metre of error")
+    kd_duty_per_m_s: float = Field(default=0.0, ge=0, le=1e7, description="velocity feedback: duty per m/s of "
+                                   "tendon speed (the back-EMF already damps)")
+    kff_duty_per_m_s: float = Field(default=1e4, ge=0, le=1e7, description="feedforward: duty per m/s of set-point "
+                                    "speed (about full duty / no-load tendon speed)")
+    duty_limit: float = Field(default=4000.0, gt=0, le=DUTY_MAX, description="largest |duty| the loop commands")
+    duty_slew_per_cycle: float = Field(default=1000.0, gt=0, le=2 * DUTY_MAX, description="largest duty change "
+                                       "per control cycle")
+    stall_s: float = Field(default=0.5, gt=0, le=10, description="a motor driven at the duty limit that does not "
+                           "move for this long is a fault (stalled or unplugged)")
+    exit_flush_s: float = Field(default=0.5, ge=0, le=5, description="after the final duty 0, wait this long so "
+                                "that it leaves the adapter (the API waits 500 ms)")
+
+    @field_validator("spring_force_poly")
+    @classmethod
+    def _cubic_at_most(cls, polys: dict[str, list[float]]) -> dict[str, list[float]]:
+        for name, poly in polys.items():
+            if not 1 <= len(poly) <= 4:
+                raise ValueError(f"{name}: 1 to 4 coefficients (up to a cubic)")
+        return polys
+
+
+class Mechanics:
+    """The one place that turns a motor's counts and ticks into metres and newtons (and back)."""
+
+    def __init__(self, options: MotorBoardOptions, names: list[str]) -> None:
+        self.m_per_count = 2 * math.pi * options.winch_radius_m / (options.counts_per_rev * options.gear_ratio)
+        self.direction = np.array([float(options.direction.get(n, 1)) for n in names])
+        self.spring_m_per_tick = options.spring_m_per_tick
+        self._polys = {i: np.polynomial.Polynomial(options.spring_force_poly[n])
+                       for i, n in enumerate(names) if n in options.spring_force_poly}
+
+    def position_m(self, counts: np.ndarray) -> np.ndarray:
+        """Tendon rest length from the encoder zero (metres; + is longer)."""
+        return counts * self.m_per_count * self.direction
+
+    def velocity_m_s(self, counts_per_ms: np.ndarray) -> np.ndarray:
+        return counts_per_ms * 1000.0 * self.m_per_count * self.direction
+
+    def counts(self, position_m: np.ndarray) -> np.ndarray:
+        return position_m / (self.m_per_count * self.direction)
+
+    def spring_m(self, ticks: np.ndarray) -> np.ndarray:
+        return np.maximum(0.0, ticks * self.spring_m_per_tick)
+
+    def force_n(self, ticks: np.ndarray) -> dict[int, float]:
+        """Spring force by muscle index, where a polynomial is configured."""
+        return {i: float(poly(ticks[i])) for i, poly in self._polys.items()}
+
+
+def motor_ids(config: Config, options: MotorBoardOptions) -> list[MotorIds]:
+    """Each configured muscle's IDs: its own if given, else from the bases and its ``id``."""
+    return [options.ids.get(m.name) or MotorIds(command=options.command_base + m.id,
+                                                 status=options.status_base + 2 * m.id) for m in config.muscles]
+
+
+def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
+    """Every ID on the bus belongs to one frame only; names in the per-muscle tables are muscles."""
+    problems = [f"backend.options.motor_board.{table}.{name}: no such muscle"
+                for table in ("ids", "direction", "spring_force_poly")
+                for name in getattr(options, table) if name not in config.muscle_names]
+    owner: dict[int, str] = {}
+    for muscle, ids in zip(config.muscles, motor_ids(config, options)):
+        for frame_id, what in ((ids.command, "command"), (ids.status, "status"), (ids.status + 1, "status + 1")):
+            if frame_id > 0x7FF:
+                problems.append(f"muscles: {muscle.name}'s {what} ID 0x{frame_id:x} is beyond 11 bits")
+            elif frame_id in owner:
+                problems.append(f"muscles: {muscle.name}'s {what} ID 0x{frame_id:03x} is also {owner[frame_id]}")
+            owner[frame_id] = f"{muscle.name}'s {what} ID"
+    if problems:
+        raise ConfigError("\n".join(problems))
+
+
+def motor_board_dbc(names: list[str], ids: list[MotorIds]) -> str:
+    """The DBC text of the motor-board API for these muscles and IDs. Frames are named
+    ``MotorCommand_M<k>``, ``MotorStatus_M<k>``, ``MotorAux_M<k>`` (k: the muscle's place in the config);
+    a comment on each names the muscle."""
+    lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: Host MotorBoard", ""]
+    floats, comments = [], []
+    for k, (name, i) in enumerate(zip(names, ids)):
+        lines += [f"BO_ {i.command} MotorCommand_M{k}: 8 Host",
+                  f' SG_ DutyCycle : 0|32@1- (1,0) [-{DUTY_MAX:g}|{DUTY_MAX:g}] "" MotorBoard',
+                  ' SG_ Unused : 32|32@1- (1,0) [-1|1] "" MotorBoard', "",
+                  f"BO_ {i.status} MotorStatus_M{k}: 8 MotorBoard",
+                  ' SG_ Omega : 0|32@1- (1,0) [-100000|100000] "counts/ms" Host',
+                  ' SG_ Position : 32|32@1- (1,0) [-2147483648|2147483647] "counts" Host', "",
+                  f"BO_ {i.status + 1} MotorAux_M{k}: 8 MotorBoard",
+                  ' SG_ Current : 0|16@1- (1,0) [-32768|32767] "mA" Host',
+                  ' SG_ Spring : 16|16@1- (1,0) [-32768|32767] "ticks" Host',
+                  ' SG_ Unused1 : 32|16@1+ (1,0) [0|65535] "" Host',
+                  ' SG_ Unused2 : 48|16@1+ (1,0) [0|65535] "" Host', ""]
+        floats += [f"SIG_VALTYPE_ {i.command} DutyCycle : 1;", f"SIG_VALTYPE_ {i.command} Unused : 1;",
+                   f"SIG_VALTYPE_ {i.status} Omega : 1;"]
+        comments += [f'CM_ BO_ {i.command} "duty cycle for muscle {name}";',
+                     f'CM_ BO_ {i.status} "muscle {name}: encoder";', f'CM_ BO_ {i.status + 1} "muscle {name}: '
+                     'current and spring";']
+    header = ['CM_ "The Myorobotics motor driver boards\' public CAN API (myoMotorAPI_CAN): little-endian C '
+              'structs, 1 Mbit/s, no timeout. Made by myod for one config\'s IDs.";']
+    return "\n".join(lines + header + comments + [""] + floats) + "\n"
+
+
+def motor_board_bus_load(n_motors: int, rate_hz: float, status_hz: float | None = None,
+                         bitrate: float = 1e6) -> dict[str, float]:
+    """Frames per second and worst-case load of this profile's traffic on one bus: per motor one 8-byte
+    command per cycle and two 8-byte status frames per status period (by default the control rate)."""
+    from drivers.protocol import frame_bits
+
+    status_hz = rate_hz if status_hz is None else status_hz
+    frames = n_motors * (rate_hz + 2 * status_hz)
+    bits = frames * frame_bits(8)
+    return {"frames_per_s": frames, "bits_per_s": bits, "load": bits / bitrate}
+
+
+def profile_protocol(config: Config, options: MotorBoardOptions) -> Protocol:
+    return Protocol(text=motor_board_dbc(config.muscle_names, motor_ids(config, options)))
+
+
+class MotorBoardBackend(Backend):
+    """The motor boards through one CAN transport, with the position loops on the host."""
+
+    def __init__(self, config: Config, transport: CanTransport, options: MotorBoardOptions,
+                 calibration: Calibration, *, stale_after_cycles: int = 3, bringup_timeout_s: float = 3.0,
+                 max_length_excursion: float = 1.5) -> None:
+        self.config, self.options, self.transport, self.calibration = config, options, transport, calibration
+        self.protocol = profile_protocol(config, options)
+        self.mechanics = Mechanics(options, config.muscle_names)
+        self.connected = np.array([m.connected for m in config.muscles])
+        n = len(config.muscles)
+        self.stale_after_cycles, self.bringup_timeout_s = stale_after_cycles, bringup_timeout_s
+        self.max_length_excursion = max_length_excursion
+        self._counts = np.zeros(n)
+        self._omega = np.zeros(n)  # counts per ms
+        self._current_ma = np.zeros(n)
+        self._ticks = np.zeros(n)
+        self._seen = np.full((2, n), -(10**9))  # cycle of the latest frame of each kind
+        self._cycle = 0
+        self._time = 0.0
+        self.duty = np.zeros(n)
+        self._target_m = np.zeros(n)
+        alpha, fraction = config.sensors.alpha, config.safety.slack_tension_fraction
+        self._floor_m = calibration.spring_max_m * alpha * min(1.0, 2 * fraction)  # the watchdog's release level
+        self._duty_step = options.duty_slew_per_cycle
+        self._stalled_for = np.zeros(n)
+        self._stalled: list[str] = []
+        self._estopped = False
+        self._newest_status = 0.0
+        self.sample_ages: deque[float] = deque(maxlen=10_000)
+        self.tracking_errors_m: deque[np.ndarray] = deque(maxlen=1000)
+        self._saturated_cycles = 0
+        self._cycles_written = 0
+        self._pump: Callable[[], None] = lambda: time.sleep(0.005)
+
+    # -- bring-up --------------------------------------------------------------------------------
+    def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
+        """Command duty 0 to every motor and wait until each one's two status frames arrive."""
+        self._pump = pump
+        deadline = time.monotonic() + self.bringup_timeout_s
+        while (self._seen < 0).any():
+            if time.monotonic() > deadline:
+                silent = [self.config.muscle_names[k] for k in np.flatnonzero((self._seen < 0).any(axis=0))]
+                raise ConnectionError(f"no status from motor board(s) of {', '.join(silent)} within "
+                                      f"{self.bringup_timeout_s:g} s (IDs: myod dbc --config FILE)")
+            self._send_duty(np.zeros(len(self.duty)))
+            pump()
+            self._drain()
+        self._target_m = self.mechanics.position_m(self._counts)
+
+    # -- the cycle -------------------------------------------------------------------------------
+    def read(self) -> Measurement:
+        self._cycle += 1
+        self._drain()
+        raw = np.vstack([self.mechanics.position_m(self._counts), self.mechanics.spring_m(self._ticks)])
+        l, s, x = self.calibration.normalise(raw)
+        fresh = ((self._cycle - self._seen) <= self.stale_after_cycles).all(axis=0)
+        if (~fresh & (self._cycle > self.stale_after_cycles)).any():
+            self.transport.counters["stale_cycles"] += 1
+        margin = self.max_length_excursion - 1.0
+        where = (raw[0] - self.calibration.centre_m) / self.calibration.half_range_m
+        valid = fresh & (where <= 1.0 + margin) & (where >= -1.0 - self.calibration.reach - margin)
+        return Measurement(self._time, l, s, x, valid)
+
+    def write(self, command: Command) -> None:
+        """The host's position loop: duty from the error to the set point, velocity feedback, limits."""
+        target = self.calibration.setpoint_m(command.setpoint)
+        position = self.mechanics.position_m(self._counts)
+        velocity = self.mechanics.velocity_m_s(self._omega)
+        error = target - position
+        o = self.options
+        # Positive "lengthening duty" pays the tendon out; the board's sign is the mechanics' direction.
+        target_speed = (target - self._target_m) / self.config.period_s
+        lengthen = o.kp_duty_per_m * error - o.kd_duty_per_m_s * velocity + o.kff_duty_per_m_s * target_speed
+        spring = self.mechanics.spring_m(self._ticks)
+        low = spring < self._floor_m
+        lengthen[low] = np.minimum(lengthen[low], 0.0)  # the tension floor: never pay out a slack tendon
+        duty = np.clip(lengthen * self.mechanics.direction, -o.duty_limit, o.duty_limit)
+        duty = self.duty + np.clip(duty - self.duty, -self._duty_step, self._duty_step)
+        duty[~self.connected] = 0.0
+        if self._estopped:
+            duty[:] = 0.0
+        self._watch_stall(duty, error)
+        self._send_duty(duty)
+        self._target_m = target
+        self.tracking_errors_m.append(np.abs(error[self.connected]))
+        self._cycles_written += 1
+        self._saturated_cycles += bool((np.abs(duty) >= 0.999 * o.duty_limit).any())
+        if self._newest_status:
+            self.sample_ages.append(time.time() - self._newest_status)
+            self._newest_status = 0.0
+
+    def _watch_stall(self, duty: np.ndarray, error: np.ndarray) -> None:
+        """A motor at the duty limit that does not move while far from its target: stalled or unplugged."""
+        pushing = (np.abs(duty) >= 0.95 * self.options.duty_limit) & (np.abs(self._omega) < 0.5) & \
+                  (np.abs(error) > 0.2 * self.calibration.half_range_m)
+        period = self.config.period_s
+        self._stalled_for = np.where(pushing, self._stalled_for + period, 0.0)
+        stalled = [self.config.muscle_names[k] for k in np.flatnonzero(self._stalled_for >= self.options.stall_s)]
+        for name in set(stalled) - set(self._stalled):
+            log.error("motor of %s does not move at full duty (stalled or unplugged)", name)
+        self._stalled = stalled
+
+    def advance(self, period_s: float) -> None:
+        self._time += period_s
+
+    def faults(self) -> list[str]:
+        found = ["CAN bus-off: no frame reaches the boards"] if self.transport.bus_off else []
+        found += [f"motor of {name} does not move when driven (stalled or unplugged)" for name in self._stalled]
+        return found
+
+    def link_lost(self) -> str | None:
+        return self.transport.lost
+
+    def estop(self) -> None:
+        """These boards have no E-stop of their own: duty 0 to every motor, at once and every cycle until
+        the operator clears it (the gearbox then holds the tendons where they are)."""
+        self._estopped = True
+        self.duty[:] = 0.0
+        self._send_duty(self.duty)
+
+    def clear_faults(self) -> None:
+        self._estopped = False
+        self._stalled_for[:] = 0.0
+        self._stalled = []
+
+    def health(self) -> dict:
+        ages = np.array(self.sample_ages) * 1e3
+        errors = np.array(self.tracking_errors_m) * 1e3 if self.tracking_errors_m else np.zeros((0, 1))
+        return {
+            "profile": "motor-board",
+            "sample_age_ms_p50_p99": [round(float(np.percentile(ages, q)), 3) for q in (50, 99)] if len(ages) else None,
+            "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
+            "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
+                                          round(float(errors.max()), 3)] if errors.size else None,
+            "counters": {reason: int(n) for reason, n in self.transport.counters.items()},
+            "bus_off": self.transport.bus_off,
+            "estopped": self._estopped,
+        }
+
+    def close(self) -> None:
+        """Duty 0 to every motor, several times, then wait ``exit_flush_s`` so it leaves the adapter."""
+        try:
+            zero = np.zeros(len(self.duty))
+            for _ in range(3):
+                self._send_duty(zero)
+            deadline = time.monotonic() + self.options.exit_flush_s
+            while time.monotonic() < deadline and self.transport.lost is None:
+                self._pump()
+                self._drain()
+        finally:
+            self.transport.close()
+
+    # -- frames ----------------------------------------------------------------------------------
+    def _send_duty(self, duty: np.ndarray) -> None:
+        self.duty = duty
+        for k, value in enumerate(duty):
+            self.transport.send(self.protocol.encode("MotorCommand", k, checked=False, DutyCycle=float(value),
+                                                     Unused=0.0))
+
+    def _drain(self) -> None:
+        for msg in self.transport.receive():
+            try:
+                frame = self.protocol.decode(msg)
+            except FrameError as exc:
+                self.transport.counters[exc.reason] += 1
+                self.transport.warn(exc.reason, "rejected CAN frame: %s", exc)
+                continue
+            k = frame.node
+            if frame.kind == "MotorStatus":
+                self._omega[k], self._counts[k] = frame.signals["Omega"], frame.signals["Position"]
+                self._seen[0, k] = self._cycle
+                self._newest_status = max(self._newest_status, frame.timestamp)
+            elif frame.kind == "MotorAux":
+                self._current_ma[k], self._ticks[k] = frame.signals["Current"], frame.signals["Spring"]
+                self._seen[1, k] = self._cycle
+            else:  # another host's command frames (myod guard, a second daemon): not ours to act on
+                self.transport.counters["foreign_commands"] += 1

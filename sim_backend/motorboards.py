@@ -1,0 +1,171 @@
+"""Emulated Myorobotics motor driver boards (the motor-board profile) on the virtual arm.
+
+What ``drivers.motorboard`` drives on the robot: per motor a command frame (float32 duty cycle in
+[-4000, 4000], open-loop PWM) in, two status frames (omega in counts per ms and encoder counts; current
+in mA and spring ticks) out, at ``status_period_s``; no heartbeat, no timeout. The motors are DC motors
+with a gearbox and a winch: supply voltage times duty, winding resistance, back-EMF, a current limit,
+Coulomb and viscous friction, and the tendon's tension as load. With duty 0 the H-bridge brakes (the
+winding is shorted): a tendon at pretension is held by friction, a strongly loaded one creeps out
+slowly. Integrated at the physics' 1 ms, the motor position driving the arm's tendon rest length.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+
+import can
+import numpy as np
+from pydantic import Field
+
+from drivers.motorboard import DUTY_MAX, Mechanics
+from drivers.protocol import FrameError, Protocol
+from myod.config import ConfigModel
+from sim_backend.arm import VirtualArm
+
+log = logging.getLogger(__name__)
+TICK_S = 0.001
+
+
+class DCMotorOptions(ConfigModel):
+    """A small brushed DC motor with a planetary gearbox (Myorobotics-like numbers)."""
+
+    supply_v: float = Field(default=24.0, gt=0, le=60)
+    resistance_ohm: float = Field(default=2.0, gt=0, le=100)
+    torque_constant_nm_a: float = Field(default=0.0135, gt=0, le=1, description="also the back-EMF constant, V s/rad "
+                                        "(with 24 V, 53:1 and a 6 mm winch: 0.2 m/s of tendon at no load)")
+    inertia_kg_m2: float = Field(default=2e-6, gt=0, le=1e-2, description="rotor and gearbox, at the motor")
+    friction_nm: float = Field(default=0.004, ge=0, le=1, description="Coulomb friction at the motor (holds the "
+                               "tendon at pretension with duty 0)")
+    viscous_nm_s: float = Field(default=1e-5, ge=0, le=1e-2)
+    current_limit_a: float = Field(default=4.0, gt=0, le=50)
+    status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
+
+
+class MotorBoardEmulator:
+    def __init__(self, arm: VirtualArm, bus: can.BusABC, protocol: Protocol, order: np.ndarray, home_m: np.ndarray,
+                 mechanics: Mechanics, motor: DCMotorOptions, winch_radius_m: float, gear_ratio: float) -> None:
+        """``order[k]``: the arm's muscle index of config muscle k; ``home_m``: the encoder zeros (arm order)."""
+        self.arm, self.bus, self.protocol, self.motor = arm, bus, protocol, motor
+        self.order = np.asarray(order)
+        self.home_m = np.asarray(home_m, dtype=float)[self.order]  # config order from here on
+        self.mechanics = mechanics
+        self._m_per_rad = winch_radius_m / gear_ratio  # tendon metres per motor radian
+        n = len(self.order)
+        self.duty = np.zeros(n)
+        self.theta = (arm.data.act[self.order] - self.home_m) / (self._m_per_rad * mechanics.direction)
+        self.omega = np.zeros(n)
+        self.current = np.zeros(n)
+        self._stiffness = arm.spring_stiffness[self.order]
+        self._next_status = 0.0
+        self.stalled: set[int] = set()  # config indices of motors that do not turn (tests)
+        self.unplugged: set[int] = set()  # ... and of boards that send nothing
+        self.commands_received = 0
+        self.duty_changed_at = np.zeros(n)  # arm time of each motor's latest duty change
+        self._last_command_at = np.full(n, np.nan)
+        self.max_command_gap_s = np.zeros(n)  # longest silence between two command frames, per motor
+        self._springs: deque[tuple[float, float]] = deque()  # (time, least spring of a connected tendon)
+        self._connected = arm.connected[self.order]
+
+    # -- frames in ---------------------------------------------------------------------------------
+    def process(self) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return
+            try:
+                frame = self.protocol.decode(msg)
+            except FrameError:
+                continue  # not for these boards
+            if frame.kind == "MotorCommand" and frame.node not in self.unplugged:
+                duty = float(np.clip(frame.signals["DutyCycle"], -DUTY_MAX, DUTY_MAX))
+                if duty != self.duty[frame.node]:
+                    self.duty_changed_at[frame.node] = self.arm.time
+                self.duty[frame.node] = duty
+                self.commands_received += 1
+                k, now = frame.node, self.arm.time
+                if self._last_command_at[k] == self._last_command_at[k]:  # not NaN: a gap to measure
+                    self.max_command_gap_s[k] = max(self.max_command_gap_s[k], now - self._last_command_at[k])
+                self._last_command_at[k] = now
+
+    # -- physics -----------------------------------------------------------------------------------
+    def advance(self, duration_s: float) -> None:
+        """Frames in, then the motors and the arm in 1 ms ticks, reporting at the status period."""
+        self.process()
+        for _ in range(max(1, round(duration_s / TICK_S))):
+            self._tick()
+            if self.arm.time >= self._next_status - 1e-9:
+                self._next_status = max(self._next_status + self.motor.status_period_s,
+                                        self.arm.time + 0.5 * self.motor.status_period_s)
+                self.publish_status()
+
+    def _tick(self) -> None:
+        m, direction = self.motor, self.mechanics.direction
+        tension = self._stiffness * self.arm.spring_elongation()[self.order]
+        volts = m.supply_v * self.duty / DUTY_MAX
+        self.current = np.clip((volts - m.torque_constant_nm_a * self.omega) / m.resistance_ohm,
+                               -m.current_limit_a, m.current_limit_a)
+        # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
+        torque = m.torque_constant_nm_a * self.current + direction * tension * self._m_per_rad - m.viscous_nm_s * self.omega
+        moving = np.abs(self.omega) > 1e-3
+        sticking = ~moving & (np.abs(torque) <= m.friction_nm)
+        torque = torque - m.friction_nm * np.sign(np.where(moving, self.omega, torque))
+        omega = self.omega + torque / m.inertia_kg_m2 * TICK_S
+        # Friction can stop the motor, never reverse it within a tick.
+        omega = np.where(moving & (np.sign(omega) != np.sign(self.omega)), 0.0, omega)
+        omega[sticking] = 0.0
+        for k in self.stalled:
+            omega[k] = 0.0
+        theta = self.theta + omega * TICK_S
+        wanted = self.home_m + direction * theta * self._m_per_rad
+        placed = self.arm.drive_motors(self._to_arm(wanted))[self.order]
+        at_stop = np.abs(placed - wanted) > 1e-12  # the motor range's end stop
+        self.theta = np.where(at_stop, (placed - self.home_m) / (direction * self._m_per_rad), theta)
+        self.omega = np.where(at_stop, 0.0, omega)
+        self.arm.advance(TICK_S)
+
+    def _to_arm(self, config_order: np.ndarray) -> np.ndarray:
+        out = np.empty_like(config_order)
+        out[self.order] = config_order
+        return out
+
+    # -- frames out --------------------------------------------------------------------------------
+    def publish_status(self) -> None:
+        raw = self.arm.read()
+        spring_m = raw.spring_elongation_m[self.order]
+        now = self.arm.time
+        self._springs.append((now, float(spring_m[self._connected].min())))
+        while self._springs and self._springs[0][0] < now - 10.0:
+            self._springs.popleft()
+        counts = np.rint(self.theta * self._m_per_rad / self.mechanics.m_per_count)  # motor turns, as encoders count
+        counts_per_ms = self.omega * self._m_per_rad / self.mechanics.m_per_count / 1000.0
+        ticks = np.clip(np.rint(spring_m / self.mechanics.spring_m_per_tick), -32768, 32767)
+        milliamps = np.clip(np.rint(self.current * 1000.0), -32768, 32767)
+        for k in range(len(self.order)):
+            if k in self.unplugged:
+                continue
+            self._transmit(self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
+                                                Position=int(counts[k])))
+            self._transmit(self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]),
+                                                Spring=int(ticks[k]), Unused1=0, Unused2=0))
+
+    def _transmit(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            log.debug("motor board frame not sent: %s", exc)
+
+    def summary(self) -> dict:
+        """What the boards saw: last duties, the longest silence between commands (one still going at the
+        end counts too), and the least spring elongation of a connected tendon over the last 10 s."""
+        now = self.arm.time
+        silent = np.where(np.isnan(self._last_command_at), now, now - self._last_command_at)
+        return {"duties": [round(float(d), 1) for d in self.duty],
+                "max_command_gap_ms": round(1000 * float(np.maximum(self.max_command_gap_s, silent).max()), 1),
+                "min_spring_mm_last_10s": round(1000 * min((s for _, s in self._springs), default=0.0), 2),
+                "commands_received": self.commands_received}
+
+    def tendon_speed_limit_m_s(self) -> float:
+        """No-load tendon speed at full duty (for docs and tests)."""
+        return self.motor.supply_v / self.motor.torque_constant_nm_a * self._m_per_rad
+

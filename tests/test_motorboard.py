@@ -1,0 +1,227 @@
+"""The motor-board profile: the Myorobotics motor driver boards' public CAN API, driven through the real
+driver (host-side position loops) against emulated DC-motor boards; its DBC; and the guard that stops
+the motors when the daemon dies (these boards have no timeout)."""
+
+from __future__ import annotations
+
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import can
+import cantools
+import numpy as np
+import pytest
+import yaml
+
+from conftest import MYOD, REPO, free_port, summary_of, wait_for_port
+from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids, profile_protocol
+from drivers.protocol import FrameError
+from myod.backend import create_backend
+from myod.config import ConfigError, load_config, parse_config
+from myod.loop import ControlLoop
+
+SIM = REPO / "configs" / "motorboard-sim.yaml"
+TCP = REPO / "configs" / "motorboard-tcp.yaml"
+
+
+def sim_data() -> dict:
+    return yaml.safe_load(SIM.read_text())
+
+
+def test_frames_are_the_apis_little_endian_structs():
+    """Duty as float32 at bytes 0-3; omega float32 + position int32; current, spring int16 + 2 x uint16."""
+    config = load_config(SIM)
+    protocol = profile_protocol(config, MotorBoardOptions())
+    msg = protocol.encode("MotorCommand", 2, DutyCycle=-1500.0, Unused=0.0)
+    assert msg.arbitration_id == 0x112 and bytes(msg.data) == struct.pack("<ff", -1500.0, 0.0)
+    status = protocol.decode(can.Message(arbitration_id=0x124, data=struct.pack("<fi", 3.5, -4242), is_extended_id=False))
+    assert status.kind == "MotorStatus" and status.node == 2 and status.signals == {"Omega": 3.5, "Position": -4242}
+    aux = protocol.decode(can.Message(arbitration_id=0x125, data=struct.pack("<hhHH", -120, 800, 0, 0),
+                                      is_extended_id=False))
+    assert aux.kind == "MotorAux" and aux.signals["Current"] == -120 and aux.signals["Spring"] == 800
+    with pytest.raises(FrameError, match="out_of_range"):  # a NaN omega is never used
+        protocol.decode(can.Message(arbitration_id=0x124, data=struct.pack("<fi", float("nan"), 0), is_extended_id=False))
+    with pytest.raises(FrameError, match="wrong_length"):
+        protocol.decode(can.Message(arbitration_id=0x124, data=b"\x00" * 5, is_extended_id=False))
+
+
+def test_the_shipped_dbc_is_the_one_myod_dbc_writes(tmp_path):
+    out = tmp_path / "mine.dbc"
+    proc = subprocess.run(MYOD + ["dbc", "--config", str(SIM), "--out", str(out)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_text() == (REPO / "configs" / "motorboard-example.dbc").read_text()
+    db = cantools.database.load_file(str(out))
+    assert db.get_message_by_frame_id(0x110).get_signal_by_name("DutyCycle").is_float
+
+
+def test_ids_from_the_config_and_clashes_refused():
+    data = sim_data()
+    data["backend"]["options"]["motor_board"]["ids"] = {"biceps": {"command": 0x300, "status": 0x310}}
+    config = parse_config(data)
+    ids = motor_ids(config, config.backend_options().motor_board)
+    assert (ids[8].command, ids[8].status) == (0x300, 0x310) and ids[0].command == 0x110
+    assert "BO_ 784 MotorStatus_M8" in motor_board_dbc(config.muscle_names, ids)
+    data["backend"]["options"]["motor_board"]["ids"] = {"biceps": {"command": 0x121, "status": 0x310}}
+    with pytest.raises(ConfigError, match="biceps's command ID 0x121 is also shoulder_front's status \\+ 1"):
+        parse_config(data)
+    data["backend"]["options"]["motor_board"]["ids"] = {"bicep": {"command": 0x300, "status": 0x310}}
+    with pytest.raises(ConfigError, match="motor_board.ids.bicep: no such muscle"):
+        parse_config(data)
+
+
+def run_lockstep(config, seconds: float):
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    loop.run(duration_s=seconds, lockstep=True)
+    return loop, backend
+
+
+def test_dep_drives_the_arm_through_duty_cycles():
+    """The free arm through the motor-board API: it moves, no tendon at zero tension, no dislocation, the
+    inner loop tracks within millimetres and is rarely at the duty limit."""
+    loop, backend = run_lockstep(load_config(SIM), 20.0)
+    try:
+        health = backend.health()
+        assert loop.supervisor.state.value == "RUNNING" and loop.stats.invalid_cycles == 0
+        assert loop.stats.motion_amplitude > 0.2
+        assert loop.stats.slack_fraction < 0.01 and backend.ground_truth()["dislocations"] == 0
+        rms, worst = health["tracking_error_mm_rms_max"]
+        assert rms < 3.0 and health["duty_saturation_fraction"] < 0.1, health
+        assert health["sample_age_ms_p50_p99"] is not None
+    finally:
+        backend.close()
+    assert np.all(backend.emulator.duty == 0.0)  # close sent duty 0 to every motor
+
+
+def test_lockstep_is_deterministic():
+    def trajectory():
+        backend = create_backend(load_config(SIM))
+        loop, xs = ControlLoop(backend.config, backend), []
+        loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: xs.append(c.measurement.x.copy()))
+        backend.close()
+        return np.array(xs)
+
+    assert np.array_equal(trajectory(), trajectory())
+
+
+def test_estop_means_duty_zero_until_cleared():
+    loop, backend = run_lockstep(load_config(SIM), 4.0)
+    try:
+        loop.command("estop")
+        loop.run(duration_s=0.5, lockstep=True)
+        assert np.all(backend.emulator.duty == 0.0) and backend.health()["estopped"]
+        loop.command("clear_fault")
+        loop.command("resume")
+        loop.run(duration_s=0.5, lockstep=True)
+        assert np.any(backend.emulator.duty != 0.0)
+    finally:
+        backend.close()
+
+
+def test_a_stalled_motor_is_named_and_the_arm_held():
+    loop, backend = run_lockstep(load_config(SIM), 4.0)
+    try:
+        biceps = loop.config.muscle_names.index("biceps")
+        backend.emulator.stalled.add(biceps)
+        loop.command("hold")  # a set point far from where the stalled motor is
+        loop.watchdog._last[biceps] = 0.9
+        loop.command("resume")
+        for _ in range(300):
+            loop.step()
+            if loop.supervisor.state.value == "SAFE_HOLD":
+                break
+        assert loop.supervisor.state.value == "SAFE_HOLD"
+        assert "motor of biceps does not move when driven" in loop.supervisor.reason
+    finally:
+        backend.close()
+
+
+def test_a_silent_motor_board_makes_its_muscle_invalid_and_trips():
+    loop, backend = run_lockstep(load_config(SIM), 3.0)
+    try:
+        backend.emulator.unplugged.add(2)
+        loop.run(duration_s=1.0, lockstep=True)
+        assert loop.supervisor.state.value == "SAFE_HOLD" and "shoulder_lat" in loop.supervisor.reason
+    finally:
+        backend.close()
+
+
+# -- the guard, across processes: kill -9 of the daemon -------------------------------------------------------
+def tcp_config(tmp_path, port: int) -> str:
+    data = yaml.safe_load(TCP.read_text())
+    data["backend"]["options"]["bus_kwargs"]["port"] = port
+    path = tmp_path / "motor-tcp.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def kill_the_daemon(tmp_path, with_guard: bool) -> dict:
+    port = free_port()
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    guard = None
+    try:
+        assert wait_for_port(port)
+        config = tcp_config(tmp_path, port)
+        if with_guard:
+            guard = subprocess.Popen(MYOD + ["guard", "--config", config], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+            time.sleep(2.0)
+        daemon = subprocess.Popen(MYOD + ["run", "--config", config, "--no-zenoh"], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        time.sleep(7.0)  # past the soft start: the motors are driven hard
+        assert daemon.poll() is None
+        daemon.kill()
+        daemon.wait()
+        time.sleep(10.0)
+        sim.send_signal(signal.SIGTERM)
+        out, err = sim.communicate(timeout=30)
+        assert sim.returncode == 0, err
+    finally:
+        sim.kill()
+        if guard is not None:
+            guard.send_signal(signal.SIGTERM)
+            guard_out, guard_err = guard.communicate(timeout=30)
+            guard.kill()
+            assert "sending duty 0 to every motor" in guard_err, guard_err
+            assert guard.returncode in (0, 3), guard_err  # 3: the simulator (its bus) left first
+    return summary_of(out)
+
+
+def test_kill_9_with_the_guard_stops_every_motor_within_100_ms(tmp_path):
+    figures = kill_the_daemon(tmp_path, with_guard=True)
+    duties = yaml.safe_load(figures["duties"])
+    assert all(d == 0.0 for d in duties), duties
+    assert float(figures["max_command_gap_ms"]) <= 100.0, figures
+    assert int(figures["dislocations"]) == 0
+    assert float(figures["min_spring_mm_last_10s"]) > 0.0  # every tendon stayed taut
+
+
+def test_kill_9_without_the_guard_leaves_the_motors_running(tmp_path):
+    """The counterfactual: what the guard is for."""
+    figures = kill_the_daemon(tmp_path, with_guard=False)
+    duties = yaml.safe_load(figures["duties"])
+    assert any(d != 0.0 for d in duties), duties
+    assert float(figures["max_command_gap_ms"]) > 9000.0
+
+
+def test_the_guard_refuses_a_config_whose_boards_hold_by_themselves(tmp_path):
+    proc = subprocess.run(MYOD + ["guard", "--config", str(REPO / "configs" / "sim-tcp.yaml"), "--duration", "1"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "myod guard watches the motor-board profile" in proc.stderr
+
+
+def test_traffic_log_of_this_profile_decodes_with_its_dbc(tmp_path):
+    log_path = tmp_path / "motor.log"
+    proc = subprocess.run(MYOD + ["run", "--config", str(SIM), "--duration", "1", "--lockstep", "--no-zenoh",
+                                  "--can-log", str(log_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(REPO / "configs" / "motorboard-example.dbc")],
+                             stdin=log_path.open(), capture_output=True, text=True, timeout=120)
+    assert decoded.returncode == 0, decoded.stderr
+    assert "MotorCommand_M10(" in decoded.stdout and "MotorAux_M3(" in decoded.stdout
+    assert "Unknown" not in decoded.stdout
