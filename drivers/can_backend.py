@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from drivers import protocol as proto
-from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, check_motor_ids
+from drivers.motorboard import ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.protocol import FrameError, Protocol
 from drivers.transport import CanTransport, open_bus
 from myod.backend import Backend, BackendEntry, Command, Measurement
@@ -58,6 +58,8 @@ class CanOptions(DriverOptions):
                                                     "public API (drivers/motorboard.py)")
     motor_board: MotorBoardOptions | None = Field(default=None, description="with profile motor-board: IDs, "
                                                   "mechanics, the host loop (defaults if omitted)")
+    extra_buses: list[ExtraBus] = Field(default_factory=list, max_length=7, description="profile motor-board: "
+                                        "more interfaces, each with its muscles (the rest stay on channel)")
 
 
 def calibration_from_config(config: Config) -> Calibration:
@@ -355,9 +357,10 @@ def _check(config: Config) -> None:
     options = config.backend_options()
     if options.profile == "motor-board":
         check_motor_ids(config, options.motor_board or MotorBoardOptions())
+        bus_assignment(config, [bus.muscles for bus in options.extra_buses])
         return
-    if options.motor_board is not None:
-        raise ConfigError("backend.options.motor_board: only with profile: motor-board")
+    if options.motor_board is not None or options.extra_buses:
+        raise ConfigError("backend.options.motor_board, extra_buses: only with profile: motor-board")
     check_driver(config)
     low, high = Protocol().signal_range("Setpoints", 0, "Setpoint0")
     bad = [f"muscles[{k}].calibration: length range must lie within the protocol's set-point range "
@@ -399,11 +402,22 @@ def _create(config: Config) -> Backend:
 def create_motor_board_backend(config: Config, options: CanOptions) -> MotorBoardBackend:
     """The motor-board profile on the configured bus: no board-side timeout, so a lost link says who
     must stop the motors."""
-    bus = open_bus(options.interface, options.channel, options.bitrate, options.bus_kwargs, options.bringup_timeout_s)
-    transport = CanTransport(bus, channel_name=options.channel, can_log=options.can_log,
-                             lost_means="the motor boards keep their last duty: myod guard must stop them")
-    backend = MotorBoardBackend(config, transport, options.motor_board or MotorBoardOptions(),
-                                calibration_from_config(config), stale_after_cycles=options.stale_after_cycles,
+    lost_means = "the motor boards keep their last duty: myod guard must stop them"
+    transports = []
+    try:
+        for interface, channel, kwargs in [(options.interface, options.channel, options.bus_kwargs)] + \
+                [(b.interface or options.interface, b.channel, b.bus_kwargs) for b in options.extra_buses]:
+            bus = open_bus(interface, channel, options.bitrate, kwargs, options.bringup_timeout_s)
+            log_file = options.can_log if not transports else None  # the main bus's traffic only
+            transports.append(CanTransport(bus, channel_name=channel, can_log=log_file, lost_means=lost_means))
+    except BaseException:
+        for transport in transports:
+            transport.close()
+        raise
+    backend = MotorBoardBackend(config, transports, options.motor_board or MotorBoardOptions(),
+                                calibration_from_config(config),
+                                bus_of=bus_assignment(config, [b.muscles for b in options.extra_buses]),
+                                stale_after_cycles=options.stale_after_cycles,
                                 bringup_timeout_s=options.bringup_timeout_s,
                                 max_length_excursion=options.max_length_excursion)
     try:

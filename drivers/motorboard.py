@@ -173,13 +173,43 @@ def profile_protocol(config: Config, options: MotorBoardOptions) -> Protocol:
     return Protocol(text=motor_board_dbc(config.muscle_names, motor_ids(config, options)))
 
 
-class MotorBoardBackend(Backend):
-    """The motor boards through one CAN transport, with the position loops on the host."""
+class ExtraBus(ConfigModel):
+    """A further CAN interface and the muscles whose boards are on it (11 motors fill one bus at 100 Hz)."""
 
-    def __init__(self, config: Config, transport: CanTransport, options: MotorBoardOptions,
-                 calibration: Calibration, *, stale_after_cycles: int = 3, bringup_timeout_s: float = 3.0,
-                 max_length_excursion: float = 1.5) -> None:
-        self.config, self.options, self.transport, self.calibration = config, options, transport, calibration
+    interface: str | None = Field(default=None, description="python-can interface (default: the main bus's)")
+    channel: str = Field(min_length=1)
+    bus_kwargs: dict = Field(default_factory=dict)
+    muscles: list[str] = Field(min_length=1)
+
+
+def bus_assignment(config: Config, groups: list[list[str]]) -> list[int]:
+    """Each muscle's bus (0: the main one; i: the i-th extra), or ConfigError naming the key."""
+    bus_of = [0] * len(config.muscles)
+    problems = []
+    for i, names in enumerate(groups, start=1):
+        for name in names:
+            if name not in config.muscle_names:
+                problems.append(f"backend.options.extra_buses[{i - 1}].muscles: no such muscle {name!r}")
+            elif bus_of[config.muscle_names.index(name)]:
+                problems.append(f"backend.options.extra_buses[{i - 1}].muscles: {name} is on another bus already")
+            else:
+                bus_of[config.muscle_names.index(name)] = i
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return bus_of
+
+
+class MotorBoardBackend(Backend):
+    """The motor boards through one CAN transport or several (``bus_of[k]``: muscle k's), with the
+    position loops on the host. Each bus is drained and written on its own; none waits for another."""
+
+    def __init__(self, config: Config, transports: CanTransport | list[CanTransport], options: MotorBoardOptions,
+                 calibration: Calibration, *, bus_of: list[int] | None = None, stale_after_cycles: int = 3,
+                 bringup_timeout_s: float = 3.0, max_length_excursion: float = 1.5) -> None:
+        self.transports = transports if isinstance(transports, list) else [transports]
+        self.transport = self.transports[0]
+        self._bus_of = list(bus_of) if bus_of is not None else [0] * len(config.muscles)
+        self.config, self.options, self.calibration = config, options, calibration
         self.protocol = profile_protocol(config, options)
         self.mechanics = Mechanics(options, config.muscle_names)
         self.connected = np.array([m.connected for m in config.muscles])
@@ -280,12 +310,12 @@ class MotorBoardBackend(Backend):
         self._time += period_s
 
     def faults(self) -> list[str]:
-        found = ["CAN bus-off: no frame reaches the boards"] if self.transport.bus_off else []
+        found = [f"CAN bus-off on {t.channel_name}: no frame reaches its boards" for t in self.transports if t.bus_off]
         found += [f"motor of {name} does not move when driven (stalled or unplugged)" for name in self._stalled]
         return found
 
     def link_lost(self) -> str | None:
-        return self.transport.lost
+        return next((t.lost for t in self.transports if t.lost is not None), None)
 
     def estop(self) -> None:
         """These boards have no E-stop of their own: duty 0 to every motor, at once and every cycle until
@@ -308,10 +338,11 @@ class MotorBoardBackend(Backend):
             "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
             "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
                                           round(float(errors.max()), 3)] if errors.size else None,
-            "counters": {reason: int(n) for reason, n in self.transport.counters.items()},
-            "bus_off": self.transport.bus_off,
+            "counters": {reason: int(n) for t in self.transports for reason, n in t.counters.items()},
+            "bus_off": any(t.bus_off for t in self.transports),
             "estopped": self._estopped,
-        }
+        } | ({"buses": {t.channel_name: {"muscles": self._bus_of.count(i), "counters": dict(t.counters)}
+                        for i, t in enumerate(self.transports)}} if len(self.transports) > 1 else {})
 
     def close(self) -> None:
         """Duty 0 to every motor, several times, then wait ``exit_flush_s`` so it leaves the adapter."""
@@ -320,26 +351,31 @@ class MotorBoardBackend(Backend):
             for _ in range(3):
                 self._send_duty(zero)
             deadline = time.monotonic() + self.options.exit_flush_s
-            while time.monotonic() < deadline and self.transport.lost is None:
+            while time.monotonic() < deadline and self.link_lost() is None:
                 self._pump()
                 self._drain()
         finally:
-            self.transport.close()
+            for transport in self.transports:
+                transport.close()
 
     # -- frames ----------------------------------------------------------------------------------
     def _send_duty(self, duty: np.ndarray) -> None:
         self.duty = duty
         for k, value in enumerate(duty):
-            self.transport.send(self.protocol.encode("MotorCommand", k, checked=False, DutyCycle=float(value),
+            self.transports[self._bus_of[k]].send(self.protocol.encode("MotorCommand", k, checked=False, DutyCycle=float(value),
                                                      Unused=0.0))
 
     def _drain(self) -> None:
-        for msg in self.transport.receive():
+        for transport in self.transports:
+            self._drain_one(transport)
+
+    def _drain_one(self, transport: CanTransport) -> None:
+        for msg in transport.receive():
             try:
                 frame = self.protocol.decode(msg)
             except FrameError as exc:
-                self.transport.counters[exc.reason] += 1
-                self.transport.warn(exc.reason, "rejected CAN frame: %s", exc)
+                transport.counters[exc.reason] += 1
+                transport.warn(exc.reason, "rejected CAN frame: %s", exc)
                 continue
             k = frame.node
             if frame.kind == "MotorStatus":
@@ -350,4 +386,4 @@ class MotorBoardBackend(Backend):
                 self._current_ma[k], self._ticks[k] = frame.signals["Current"], frame.signals["Spring"]
                 self._seen[1, k] = self._cycle
             else:  # another host's command frames (myod guard, a second daemon): not ours to act on
-                self.transport.counters["foreign_commands"] += 1
+                transport.counters["foreign_commands"] += 1

@@ -43,10 +43,15 @@ class DCMotorOptions(ConfigModel):
 
 
 class MotorBoardEmulator:
-    def __init__(self, arm: VirtualArm, bus: can.BusABC, protocol: Protocol, order: np.ndarray, home_m: np.ndarray,
-                 mechanics: Mechanics, motor: DCMotorOptions, winch_radius_m: float, gear_ratio: float) -> None:
-        """``order[k]``: the arm's muscle index of config muscle k; ``home_m``: the encoder zeros (arm order)."""
-        self.arm, self.bus, self.protocol, self.motor = arm, bus, protocol, motor
+    def __init__(self, arm: VirtualArm, bus: can.BusABC | list[can.BusABC], protocol: Protocol, order: np.ndarray,
+                 home_m: np.ndarray, mechanics: Mechanics, motor: DCMotorOptions, winch_radius_m: float,
+                 gear_ratio: float, bus_of: list[int] | None = None) -> None:
+        """``order[k]``: the arm's muscle index of config muscle k; ``home_m``: the encoder zeros (arm order);
+        ``bus_of[k]``: which of the buses config muscle k's board is on."""
+        self.buses = bus if isinstance(bus, list) else [bus]
+        self.bus = self.buses[0]
+        self.arm, self.protocol, self.motor = arm, protocol, motor
+        self._bus_of = list(bus_of) if bus_of is not None else [0] * len(order)
         self.order = np.asarray(order)
         self.home_m = np.asarray(home_m, dtype=float)[self.order]  # config order from here on
         self.mechanics = mechanics
@@ -69,8 +74,12 @@ class MotorBoardEmulator:
 
     # -- frames in ---------------------------------------------------------------------------------
     def process(self) -> None:
+        for bus in self.buses:
+            self._process(bus)
+
+    def _process(self, bus: can.BusABC) -> None:
         while True:
-            msg = self.bus.recv(timeout=0)
+            msg = bus.recv(timeout=0)
             if msg is None:
                 return
             try:
@@ -144,14 +153,16 @@ class MotorBoardEmulator:
         for k in range(len(self.order)):
             if k in self.unplugged:
                 continue
-            self._transmit(self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
-                                                Position=int(counts[k])))
-            self._transmit(self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]),
-                                                Spring=int(ticks[k]), Unused1=0, Unused2=0))
+            bus = self.buses[self._bus_of[k]]
+            self._transmit(bus, self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
+                                                     Position=int(counts[k])))
+            self._transmit(bus, self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]),
+                                                     Spring=int(ticks[k]), Unused1=0, Unused2=0))
 
-    def _transmit(self, msg: can.Message) -> None:
+    @staticmethod
+    def _transmit(bus: can.BusABC, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
+            bus.send(msg)
         except can.CanError as exc:
             log.debug("motor board frame not sent: %s", exc)
 

@@ -13,10 +13,10 @@ import can
 from pydantic import Field
 
 from drivers.can_backend import DriverOptions
-from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, check_motor_ids
+from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.transport import CanTransport
 from myod.backend import BackendEntry
-from myod.config import Config
+from myod.config import Config, ConfigError
 from sim_backend.backend import SimOptions, VirtualArmSetup, check as check_sim_muscles
 from sim_backend.motorboards import DCMotorOptions, MotorBoardEmulator
 
@@ -28,16 +28,18 @@ class SimMotorOptions(SimOptions, DriverOptions):
 
     motor_board: MotorBoardOptions = Field(default_factory=MotorBoardOptions)
     motors: DCMotorOptions = Field(default_factory=DCMotorOptions)
+    extra_buses: list[list[str]] = Field(default_factory=list, max_length=7, description="muscle names on each "
+                                         "further virtual bus (the rest stay on the first)")
 
 
-def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSetup, bus: can.BusABC,
-                   protocol) -> MotorBoardEmulator:
+def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSetup,
+                   bus: can.BusABC | list[can.BusABC], protocol, bus_of: list[int] | None = None) -> MotorBoardEmulator:
     """Motor boards on the virtual arm of ``setup`` (shared with ``myod sim``)."""
     from drivers.motorboard import Mechanics
 
     mb = options.motor_board
-    return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.home_m,
-                              Mechanics(mb, config.muscle_names), options.motors, mb.winch_radius_m, mb.gear_ratio)
+    return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.home_m, Mechanics(mb, config.muscle_names),
+                              options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of)
 
 
 class SimMotorBackend(MotorBoardBackend):
@@ -46,15 +48,19 @@ class SimMotorBackend(MotorBoardBackend):
     def __init__(self, config: Config) -> None:
         options: SimMotorOptions = config.backend_options()  # type: ignore[assignment]
         self.setup = VirtualArmSetup(config, options)
-        channel = f"myod-sim-motor-{next(_channels)}"
-        board_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        transport = CanTransport(host_bus, can_log=options.can_log,
-                                 lost_means="the motor boards keep their last duty: myod guard must stop them")
-        super().__init__(config, transport, options.motor_board, self.setup.calibration,
+        bus_of = bus_assignment(config, options.extra_buses)
+        board_buses, transports = [], []
+        for i in range(1 + len(options.extra_buses)):
+            channel = f"myod-sim-motor-{next(_channels)}"
+            board_buses.append(can.Bus(interface="virtual", channel=channel, receive_own_messages=False))
+            host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            transports.append(CanTransport(host_bus, channel_name=f"can{i}", can_log=options.can_log if i == 0 else None,
+                                           lost_means="the motor boards keep their last duty: myod guard must stop "
+                                           "them"))
+        super().__init__(config, transports, options.motor_board, self.setup.calibration, bus_of=bus_of,
                          stale_after_cycles=options.stale_after_cycles, bringup_timeout_s=options.bringup_timeout_s,
                          max_length_excursion=options.max_length_excursion)
-        self.emulator = build_emulator(config, options, self.setup, board_bus, self.protocol)
+        self.emulator = build_emulator(config, options, self.setup, board_buses, self.protocol, bus_of)
         try:
             self.start(pump=self._pump_bringup)
         except BaseException:
@@ -78,12 +84,20 @@ class SimMotorBackend(MotorBoardBackend):
         try:
             super().close()
         finally:
-            self.emulator.bus.shutdown()
+            for bus in self.emulator.buses:
+                bus.shutdown()
 
 
 def _check(config: Config) -> None:
     check_sim_muscles(config)
-    check_motor_ids(config, config.backend_options().motor_board)
+    options = config.backend_options()
+    check_motor_ids(config, options.motor_board)
+    bus_assignment(config, options.extra_buses)
+    if options.motors.status_period_s > config.period_s + 1e-12:
+        # Measured: at 200 Hz with 100 Hz status the free arm's motion amplitude fell from 0.55 to 0.02.
+        raise ConfigError(f"backend.options.motors.status_period_s: {options.motors.status_period_s:g} s is longer "
+                          f"than the control period {config.period_s:g} s: DEP would see each sample twice "
+                          "(xdot = 0 every other step) and the arm would barely move")
 
 
 ENTRY = BackendEntry(options=SimMotorOptions, factory=SimMotorBackend, check=_check)

@@ -225,3 +225,50 @@ def test_traffic_log_of_this_profile_decodes_with_its_dbc(tmp_path):
     assert decoded.returncode == 0, decoded.stderr
     assert "MotorCommand_M10(" in decoded.stdout and "MotorAux_M3(" in decoded.stdout
     assert "Unknown" not in decoded.stdout
+
+
+def test_two_buses_at_200_hz_each_under_half_load():
+    """11 motors fill one bus at 100 Hz (44.6 %); split over two they run at 200 Hz."""
+    from drivers.protocol import frame_bits
+    from myod.yaml_safe import load_yaml
+
+    data = load_yaml(SIM.read_text())
+    data["rate_hz"] = 200
+    data["backend"]["options"]["motors"]["status_period_s"] = 0.005
+    data["backend"]["options"]["extra_buses"] = [["shoulder_back_med", "shoulder_med", "shoulder_front_med",
+                                                  "biceps", "triceps", "biarticular"]]
+    config = parse_config(data)
+    backend = create_backend(config)
+    frames = [0, 0]
+    for i, bus in enumerate(backend.emulator.buses + [t.bus for t in backend.transports]):
+        real = bus.send
+
+        def counting(msg, timeout=None, i=i % 2, real=real):
+            frames[i] += 1
+            return real(msg, timeout)
+
+        bus.send = counting
+    loop = ControlLoop(config, backend)
+    try:
+        loop.run(duration_s=5.0, lockstep=True)
+        assert loop.supervisor.state.value == "RUNNING" and loop.stats.invalid_cycles == 0
+        loads = [n / 5.0 * frame_bits(8) / 1e6 for n in frames]
+        assert all(0.3 < load < 0.5 for load in loads), loads
+        assert set(backend.health()["buses"]) == {"can0", "can1"}
+    finally:
+        backend.close()
+
+
+def test_bus_assignment_and_sample_rate_are_checked():
+    from myod.yaml_safe import load_yaml
+
+    data = load_yaml(SIM.read_text())
+    data["backend"]["options"]["extra_buses"] = [["biceps", "bicep"], ["biceps"]]
+    with pytest.raises(ConfigError) as info:
+        parse_config(data)
+    assert "extra_buses[0].muscles: no such muscle 'bicep'" in str(info.value)
+    assert "extra_buses[1].muscles: biceps is on another bus already" in str(info.value)
+    data = load_yaml(SIM.read_text())
+    data["rate_hz"] = 200
+    with pytest.raises(ConfigError, match="status_period_s: 0.01 s is longer than the control period"):
+        parse_config(data)
