@@ -46,9 +46,15 @@ class DriverOptions(ConfigModel):
                                         "from -1 - safety.reflex_reach) is implausible")
     can_log: str | None = Field(default=None, description="write all traffic here (python-can writer by "
                                 "extension: .log for cantools, .asc, .blf, .csv)")
+    sample_driven: bool = Field(default=False, description="boards sample on each Sync (STATUS_PERIOD 0); read() "
+                                "sends it and waits up to sample_wait_ms for this cycle's samples")
+    sample_wait_ms: float = Field(default=3.0, ge=0.5, le=50, description="the longest read() waits for samples")
 
 
 class CanOptions(DriverOptions):
+    sample_driven: bool = Field(default=True, description="boards sample on each Sync (STATUS_PERIOD 0); read() "
+                                "sends it and waits up to sample_wait_ms for this cycle's samples: the command "
+                                "follows a fresh sample, not one up to a period old")
     interface: str = Field(default="socketcan", min_length=1, description="python-can interface name")
     channel: str = Field(default="can0", min_length=1)
     bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000, description="classic CAN, bit/s")
@@ -159,7 +165,7 @@ class CanBackend(Backend):
         send = lambda command, muscle, value: self._send(self.protocol.encode(  # noqa: E731
             "Command", board, Command=command, Muscle=muscle, Value=int(value)))
         send(proto.CMD_TIMEOUT, 0, self.options.host_timeout_ms)
-        send(proto.CMD_STATUS_PERIOD, 0, round(self.config.period_s * 1e6))
+        send(proto.CMD_STATUS_PERIOD, 0, 0 if self.options.sample_driven else round(self.config.period_s * 1e6))
         pretension_m = self.calibration.alpha * self.calibration.spring_max_m
         for k, bus_id in enumerate(self.ids):
             if proto.board_of(int(bus_id)) == board:
@@ -191,8 +197,7 @@ class CanBackend(Backend):
             if link.waiting_for_rearm:
                 found.append(f"board {link.index} rebooted: re-configured, waiting for the operator to re-arm")
             elif link.state != proto.ARMED:
-                latched = ", ".join(name for bit, name in ((1, "HOST_TIMEOUT"), (2, "ESTOP"), (4, "OVER_TENSION"),
-                                                           (8, "SENSOR"), (16, "MOTOR_DRIVER")) if link.latched & bit)
+                latched = ", ".join(proto.latched_names(link.latched))
                 found.append(f"board {link.index} {proto.STATE_NAMES.get(link.state, link.state)}"
                              + (f" (latched {latched})" if latched else ""))
         return found
@@ -206,7 +211,12 @@ class CanBackend(Backend):
     # -- the cycle ---------------------------------------------------------------------------------
     def read(self) -> Measurement:
         self._cycle += 1
-        self._drain()
+        if self.options.sample_driven:
+            self._sync_seq = (self._sync_seq + 1) % 65536
+            self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=1))
+            self._await_samples()
+        else:
+            self._drain()
         # Fresh: arrived recently AND sampled recently (a delayed frame arrives on time but old).
         limit = self.options.stale_after_cycles
         age = (self._sync_seq - self._echo) % 256
@@ -225,10 +235,25 @@ class CanBackend(Backend):
                 valid &= ~self._on_board[link.index]
         return Measurement(self._time, l, s, x, valid)
 
+    def _await_samples(self) -> None:
+        """This cycle's samples (echoing the Sync just sent) from every connected muscle, or until
+        ``sample_wait_ms`` has passed (counted as ``late_samples``): bounded whatever the boards do."""
+        want = self._sync_seq % 256
+        deadline = time.perf_counter() + self.options.sample_wait_ms / 1000.0
+        while True:
+            self._drain()
+            if ((self._echo == want) | ~self.connected).all():
+                return
+            if time.perf_counter() >= deadline:
+                self.counters["late_samples"] += 1
+                return
+            time.sleep(0.0002)
+
     def write(self, command: Command) -> None:
         metres = self.calibration.setpoint_m(command.setpoint)
-        self._sync_seq = (self._sync_seq + 1) % 65536
-        self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=1))
+        if not self.options.sample_driven:  # sample-driven: read() sent this cycle's Sync
+            self._sync_seq = (self._sync_seq + 1) % 65536
+            self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=1))
         for board in self.boards:
             signals = {f"Setpoint{s}": 0.0 for s in range(proto.SLOTS_PER_BOARD)}
             for slot in range(proto.SLOTS_PER_BOARD):

@@ -8,6 +8,7 @@ counts: an unknown ID, a wrong length, a value outside the signal's range.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,15 +19,38 @@ import cantools
 DBC_PATH = Path(__file__).resolve().parent.parent / "configs" / "myoarm.dbc"
 SLOTS_PER_BOARD = 4
 
-# Board states (Heartbeat State) and set-point modes, as in the DBC's value tables.
-BOOT, UNCONFIGURED, READY, ARMED, HOLD, FAULT = range(6)
-STATE_NAMES = {BOOT: "BOOT", UNCONFIGURED: "UNCONFIGURED", READY: "READY", ARMED: "ARMED", HOLD: "HOLD", FAULT: "FAULT"}
-MODE_HOLD, MODE_POSITION, MODE_DISPLACEMENT = 0, 1, 2
-# Board commands (Command Command) and fault codes (Fault Code).
+@functools.lru_cache(maxsize=4)
+def _load(path: str) -> cantools.database.Database:
+    return cantools.database.load_file(path)
+
+
+def value_table(kind: str, signal: str, dbc_path: Path = DBC_PATH) -> dict[str, int]:
+    """A signal's value table (the DBC's VAL_ line) as {name: value}: enumerations live in the DBC only."""
+    db = _load(str(dbc_path))
+    message = next(m for m in db.messages if m.name == kind or m.name.startswith(kind + "_"))
+    return {str(name): int(value) for value, name in message.get_signal_by_name(signal).choices.items()}
+
+
+# Board states, set-point modes, commands, fault codes and latched-fault bits, as the DBC's value tables
+# name them (a name that is not there fails at import: the DBC and the code cannot drift apart).
+_STATE = value_table("Heartbeat", "State")
+BOOT, UNCONFIGURED, READY, ARMED, HOLD, FAULT = (_STATE[n] for n in ("BOOT", "UNCONFIGURED", "READY", "ARMED",
+                                                                      "HOLD", "FAULT"))
+STATE_NAMES = {value: name for name, value in _STATE.items()}
+_MODE = value_table("Setpoints", "Mode")
+MODE_HOLD, MODE_POSITION, MODE_DISPLACEMENT = _MODE["HOLD"], _MODE["POSITION"], _MODE["DISPLACEMENT"]
+_CMD = value_table("Command", "Command")
 CMD_TIMEOUT, CMD_PRETENSION, CMD_STATUS_PERIOD, CMD_ARM, CMD_DISARM, CMD_CLEAR_FAULTS, CMD_REBOOT, CMD_HOLD_POSITION = (
-    range(1, 9))
-FAULT_HOST_TIMEOUT, FAULT_ESTOP, FAULT_OVER_TENSION = 1, 2, 3
-LATCHED_HOST_TIMEOUT, LATCHED_ESTOP = 1, 2
+    _CMD[n] for n in ("TIMEOUT", "PRETENSION", "STATUS_PERIOD", "ARM", "DISARM", "CLEAR_FAULTS", "REBOOT",
+                      "HOLD_POSITION"))
+_FAULT = value_table("Fault", "Code")
+FAULT_HOST_TIMEOUT, FAULT_ESTOP, FAULT_OVER_TENSION = _FAULT["HOST_TIMEOUT"], _FAULT["ESTOP"], _FAULT["OVER_TENSION"]
+LATCHED_BITS = value_table("Heartbeat", "LatchedFaults")  # {name: bit}
+LATCHED_HOST_TIMEOUT, LATCHED_ESTOP = LATCHED_BITS["HOST_TIMEOUT"], LATCHED_BITS["ESTOP"]
+
+
+def latched_names(bits: int) -> list[str]:
+    return [name for name, bit in LATCHED_BITS.items() if bits & bit]
 
 
 class FrameError(ValueError):

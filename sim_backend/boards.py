@@ -51,6 +51,7 @@ class BoardFirmware:
     latched: int = 0
     timeout_s: float = DEFAULT_TIMEOUT_S
     status_period_s: float = DEFAULT_STATUS_PERIOD_S
+    sample_on_sync: bool = False  # STATUS_PERIOD 0: sample and report on every Sync
     pretension_m: list[float | None] = field(default_factory=lambda: [None] * proto.SLOTS_PER_BOARD)
     hold_position_m: list[float] = field(default_factory=lambda: [0.0] * proto.SLOTS_PER_BOARD)
     mode: int = proto.MODE_HOLD
@@ -93,6 +94,7 @@ class BoardEmulator:
         self._sync_echo = 0
         self._next_status = 0.0
         self._next_heartbeat = 0.0
+        self._sample_due = False
         self._raw = arm.read()  # the boards' latest sample; sensors are read once per status period
         self._prev_position = self._raw.motor_position_m.copy()
         self.frames_received = 0
@@ -142,6 +144,7 @@ class BoardEmulator:
         self._sync_echo = int(frame.signals["Sequence"]) % 256
         for board in self.boards:
             board.enabled = bool(frame.signals["Enable"])
+        self._sample_due = self.boards[0].sample_on_sync
 
     def _on_setpoints(self, frame: proto.Frame) -> None:
         self._host_seen()
@@ -166,8 +169,10 @@ class BoardEmulator:
             board.pretension_m[slot] = value / 1e6  # < 0: no tendon on this motor, hold its position
         elif command == proto.CMD_HOLD_POSITION and slot < proto.SLOTS_PER_BOARD:
             board.hold_position_m[slot] = value / 1e6
-        elif command == proto.CMD_STATUS_PERIOD and value > 0:
-            board.status_period_s = value / 1e6
+        elif command == proto.CMD_STATUS_PERIOD and value >= 0:
+            board.sample_on_sync = value == 0
+            if value > 0:
+                board.status_period_s = value / 1e6
         elif command == proto.CMD_ARM:
             ok = board.configured and not board.latched and board.state in (proto.READY, proto.ARMED)
             if ok:
@@ -232,7 +237,11 @@ class BoardEmulator:
         self._raw = self.arm.read()
         now = self.arm.time
         period = self.boards[0].status_period_s
-        if now >= self._next_status - 1e-9:
+        if self.boards[0].sample_on_sync:
+            if self._sample_due:  # the sample of the Sync just received, after one tick of physics
+                self._sample_due = False
+                self._send_status(duration_s)
+        elif now >= self._next_status - 1e-9:
             self._next_status = max(self._next_status + period, now + 0.5 * period)
             self._send_status(duration_s)
         if now >= self._next_heartbeat - 1e-9:

@@ -369,8 +369,8 @@ def apply_scenario(config, name: str):
     Sim backends only (a scenario cannot hang a weight on the real robot)."""
     from myod.config import ConfigError, parse_config
 
-    if config.backend.name not in ("sim", "sim-can"):
-        raise ConfigError(f"--scenario: backend {config.backend.name!r} is not a simulator (use sim or sim-can)")
+    if config.backend.name not in ("sim", "sim-can", "sim-motor"):
+        raise ConfigError(f"--scenario: backend {config.backend.name!r} is not a simulator (use sim, sim-can or sim-motor)")
     scenario = load_scenario(name)
     data = config.model_dump()
     data["backend"]["options"]["scenario"] = scenario.physics(name).model_dump()

@@ -232,6 +232,43 @@ def request_flood(seconds: float, per_s: float, kind: str = "params", estops: in
             "final_state": last["state"], "log_lines": lines_during}
 
 
+def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> list[float] | None:
+    """Real time through the two-process path (``myod sim`` over TCP): the age of the newest sensor sample
+    when the command goes out, p50 and p99 in ms, as the driver reports it."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    from myod.config import parse_config
+    from myod.yaml_safe import load_yaml
+
+    repo = Path(__file__).resolve().parent.parent
+    with socket_port() as port:
+        pass
+    sim = subprocess.Popen([sys.executable, "-m", "myod.cli", "sim", "--config", str(repo / sim_config),
+                            "--listen", f"127.0.0.1:{port}"], cwd=repo, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, env=dict(os.environ, PYTHONPATH=str(repo)))
+    try:
+        data = load_yaml((repo / run_config).read_text())
+        data["backend"]["options"]["bus_kwargs"]["port"] = port
+        data["backend"]["options"]["bringup_timeout_s"] = 30.0
+        config = parse_config(data)
+        backend = create_backend(config)
+        loop = ControlLoop(config, backend)
+        loop.run(duration_s=seconds)
+        loop.shutdown()
+        backend.close()
+        health = backend.health()
+        del yaml
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=30)
+    return health.get("sample_age_ms_p50_p99") or health.get("reaction_ms_p50_p99")
+
+
 class socket_port:
     """A free TCP port on 127.0.0.1 (``with socket_port() as port``)."""
 
@@ -280,6 +317,23 @@ def main() -> None:
         c50, c99, l50, l99 = zenoh_path(rate, 2.0 if args.quick else 8.0)
         print(f"  {rate:3d} Hz: publish cost in the loop p50 {c50:5.0f} us  p99 {c99:5.0f} us   "
               f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
+    from drivers.motorboard import motor_board_bus_load
+
+    mb_config = load_config("configs/motorboard-sim.yaml")
+    print("Motor-board profile (the Myorobotics boards' API, host-side position loops)")
+    print(f"  sim-motor lockstep:     {lockstep_rtf(mb_config, seconds / 4, repeats):6.1f}x real time")
+    for rate in (100, 200):
+        one, two = motor_board_bus_load(11, rate), motor_board_bus_load(6, rate)
+        print(f"  {rate:3d} Hz: 11 motors on one bus {100 * one['load']:5.1f} %, split 5 + 6 over two buses "
+              f"<= {100 * two['load']:5.1f} % each   target < 50 % at 200 Hz")
+    age_s = 5.0 if args.quick else 20.0
+    print(f"Sample age in real time, two processes over TCP (myod sim), {age_s:g} s: newest sample -> command")
+    for name, sim_config, run_config in (("myod profile", "configs/sim.yaml", "configs/sim-tcp.yaml"),
+                                         ("motor-board", "configs/motorboard-sim.yaml", "configs/motorboard-tcp.yaml")):
+        ages = two_process_sample_age(sim_config, run_config, age_s)
+        print(f"  {name:13s}: p50 {ages[0]:5.2f} ms  p99 {ages[1]:5.2f} ms"
+              + ("   target p99 <= 2 ms (issue 11, not met: the cycle is not sample-driven)" if name == "myod profile"
+                 else ""))
     flood_s = 3.0 if args.quick else 10.0
     print(f"Operator request flood: myod run (default, real time) and a client sending 1000 parameter sets or resets/s "
           f"for {flood_s:g} s, 5 estops among them   target overruns <= 1 %, estop <= 20 ms")
