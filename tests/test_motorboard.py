@@ -272,3 +272,53 @@ def test_bus_assignment_and_sample_rate_are_checked():
     data["rate_hz"] = 200
     with pytest.raises(ConfigError, match="status_period_s: 0.01 s is longer than the control period"):
         parse_config(data)
+
+
+def test_the_can_backend_drives_motor_boards_on_two_interfaces_in_real_time(tmp_path):
+    """The hardware path (backend can, profile motor-board, extra_buses) against emulated boards on two
+    python-can virtual channels, run in real time by a thread as `myod sim` runs them."""
+    import threading
+
+    from myod.yaml_safe import load_yaml
+    from sim_backend.backend import VirtualArmSetup
+    from sim_backend.sim_motor import build_emulator
+
+    second = ["shoulder_back_med", "shoulder_med", "shoulder_front_med", "biceps", "triceps", "biarticular"]
+    sim_config = load_config(SIM)
+    setup = VirtualArmSetup(sim_config, sim_config.backend_options())
+    names = [f"mb-two-{time.monotonic_ns()}-{i}" for i in range(2)]
+    board_buses = [can.Bus(interface="virtual", channel=n, receive_own_messages=False) for n in names]
+    bus_of = [1 if m in second else 0 for m in sim_config.muscle_names]
+    emulator = build_emulator(sim_config, sim_config.backend_options(), setup, board_buses,
+                              profile_protocol(sim_config, MotorBoardOptions()), bus_of)
+    stop = threading.Event()
+
+    def boards() -> None:
+        while not stop.is_set():
+            emulator.advance(0.001)
+            time.sleep(0.0005)
+
+    data = load_yaml(TCP.read_text())
+    options = data["backend"]["options"]
+    options.update(interface="virtual", channel=names[0], bus_kwargs={},
+                   extra_buses=[{"channel": names[1], "muscles": second}])
+    thread = threading.Thread(target=boards, daemon=True)
+    thread.start()
+    try:
+        config = parse_config(data)
+        backend = create_backend(config)
+        loop = ControlLoop(config, backend)
+        try:
+            loop.run(duration_s=2.0)
+            assert loop.stats.invalid_cycles == 0, backend.health()
+            assert set(backend.health()["buses"]) == set(names)
+            assert np.any(emulator.duty[np.array(bus_of) == 1] != 0) and np.any(emulator.duty[np.array(bus_of) == 0] != 0)
+        finally:
+            backend.close()
+        time.sleep(0.05)
+        assert np.all(emulator.duty == 0.0)  # duty 0 on both buses at close
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        for bus in board_buses:
+            bus.shutdown()
