@@ -240,8 +240,6 @@ def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> 
     import sys
     from pathlib import Path
 
-    import yaml
-
     from myod.config import parse_config
     from myod.yaml_safe import load_yaml
 
@@ -262,7 +260,6 @@ def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> 
         loop.shutdown()
         backend.close()
         health = backend.health()
-        del yaml
     finally:
         sim.terminate()
         sim.communicate(timeout=30)
@@ -325,15 +322,15 @@ def main() -> None:
     for rate in (100, 200):
         one, two = motor_board_bus_load(11, rate), motor_board_bus_load(6, rate)
         print(f"  {rate:3d} Hz: 11 motors on one bus {100 * one['load']:5.1f} %, split 5 + 6 over two buses "
-              f"<= {100 * two['load']:5.1f} % each   target < 50 % at 200 Hz")
+              f"<= {100 * two['load']:5.1f} % each" + ("   target < 50 % at 200 Hz" if rate == 200 else ""))
     age_s = 5.0 if args.quick else 20.0
     print(f"Sample age in real time, two processes over TCP (myod sim), {age_s:g} s: newest sample -> command")
     for name, sim_config, run_config in (("myod profile", "configs/sim.yaml", "configs/sim-tcp.yaml"),
                                          ("motor-board", "configs/motorboard-sim.yaml", "configs/motorboard-tcp.yaml")):
-        ages = two_process_sample_age(sim_config, run_config, age_s)
+        ages = two_process_sample_age(sim_config, run_config, age_s)  # [p50, p99] ms
         print(f"  {name:13s}: p50 {ages[0]:5.2f} ms  p99 {ages[1]:5.2f} ms"
-              + ("   target p99 <= 2 ms (issue 11, not met: the cycle is not sample-driven)" if name == "myod profile"
-                 else ""))
+              + ("   target p99 <= 2 ms (sample-driven: boards sample on Sync)" if name == "myod profile"
+                 else "   (the boards report at their own 10 ms period)"))
     flood_s = 3.0 if args.quick else 10.0
     print(f"Operator request flood: myod run (default, real time) and a client sending 1000 parameter sets or resets/s "
           f"for {flood_s:g} s, 5 estops among them   target overruns <= 1 %, estop <= 20 ms")
