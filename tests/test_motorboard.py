@@ -322,3 +322,28 @@ def test_the_can_backend_drives_motor_boards_on_two_interfaces_in_real_time(tmp_
         thread.join(timeout=5)
         for bus in board_buses:
             bus.shutdown()
+
+
+def test_the_host_loop_never_pays_out_a_tendon_below_the_tension_floor():
+    """These boards cannot hold a tension themselves: the host loop must not lengthen a slack tendon,
+    whatever the set point asks."""
+    from myod.backend import Command
+
+    config = load_config(SIM)
+    backend = create_backend(config)
+    try:
+        backend.read()
+        k = config.muscle_names.index("triceps")
+        setpoint = np.zeros(len(config.muscles))
+        setpoint[k] = 1.0  # as long as the calibration allows: a large lengthening error
+        backend._ticks[k] = 0  # the spring reads slack
+        backend.duty[:] = 0.0
+        backend.write(Command(setpoint))
+        lengthening = backend.duty[k] * backend.mechanics.direction[k]
+        assert lengthening <= 0.0
+        backend._ticks[k] = 750  # 15 mm: at pretension
+        backend.duty[:] = 0.0
+        backend.write(Command(setpoint))
+        assert backend.duty[k] * backend.mechanics.direction[k] > 0.0  # the same request, now allowed
+    finally:
+        backend.close()
