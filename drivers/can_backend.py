@@ -24,7 +24,7 @@ from pydantic import Field
 
 from drivers import protocol as proto
 from drivers.motorboard import ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
-from drivers.protocol import FrameError, Protocol
+from drivers.protocol import Protocol
 from drivers.transport import CanTransport, open_bus
 from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
@@ -302,16 +302,10 @@ class CanBackend(Backend):
         self.transport.send(msg)
 
     def _drain(self) -> None:
-        for msg in self.transport.receive():
-            self._handle(msg)
+        for frame in self.transport.frames(self.protocol):
+            self._handle(frame)
 
-    def _handle(self, msg: can.Message) -> None:
-        try:
-            frame = self.protocol.decode(msg)
-        except FrameError as exc:
-            self.counters[exc.reason] += 1
-            self._warn(exc.reason, "rejected CAN frame: %s", exc)
-            return
+    def _handle(self, frame: proto.Frame) -> None:
         handler = getattr(self, f"_on_{frame.kind.lower()}", None)
         if handler is not None:
             handler(frame)
@@ -415,7 +409,11 @@ def _create(config: Config) -> Backend:
     options: CanOptions = config.backend_options()  # type: ignore[assignment]
     if options.profile == "motor-board":
         return create_motor_board_backend(config, options)
-    backend = CanBackend(config)
+    return started(CanBackend(config))
+
+
+def started(backend):
+    """``backend.start()``, closing the backend (boards disarmed, duty 0) if bring-up fails or is stopped."""
     try:
         backend.start()
     except BaseException:
@@ -445,12 +443,7 @@ def create_motor_board_backend(config: Config, options: CanOptions) -> MotorBoar
                                 stale_after_cycles=options.stale_after_cycles,
                                 bringup_timeout_s=options.bringup_timeout_s,
                                 max_length_excursion=options.max_length_excursion)
-    try:
-        backend.start()
-    except BaseException:
-        backend.close()
-        raise
-    return backend
+    return started(backend)
 
 
 ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True)

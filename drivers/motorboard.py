@@ -25,7 +25,7 @@ from typing import Callable, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from drivers.protocol import FrameError, Protocol
+from drivers.protocol import Protocol
 from drivers.transport import CanTransport
 from myod.backend import Backend, Command, Measurement
 from myod.calibration import Calibration
@@ -370,13 +370,7 @@ class MotorBoardBackend(Backend):
             self._drain_one(transport)
 
     def _drain_one(self, transport: CanTransport) -> None:
-        for msg in transport.receive():
-            try:
-                frame = self.protocol.decode(msg)
-            except FrameError as exc:
-                transport.counters[exc.reason] += 1
-                transport.warn(exc.reason, "rejected CAN frame: %s", exc)
-                continue
+        for frame in transport.frames(self.protocol):
             k = frame.node
             if frame.kind == "MotorStatus":
                 self._omega[k], self._counts[k] = frame.signals["Omega"], frame.signals["Position"]

@@ -149,6 +149,18 @@ class CanTransport:
                 continue
             yield msg
 
+    def frames(self, protocol) -> Iterator:
+        """What ``receive`` yields, decoded by ``protocol`` (a ``drivers.protocol.Protocol``); frames it
+        rejects are counted by reason and logged at a bounded rate, never yielded."""
+        from drivers.protocol import FrameError
+
+        for msg in self.receive():
+            try:
+                yield protocol.decode(msg)
+            except FrameError as exc:
+                self.counters[exc.reason] += 1
+                self.warn(exc.reason, "rejected CAN frame: %s", exc)
+
     def _lose(self, what: str) -> None:
         self.lost = f"robot link lost ({what}): {self._lost_means}"
         log.error("%s", self.lost)

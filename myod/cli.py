@@ -3,8 +3,9 @@
 Exit codes of ``myod run``: 0 stopped as asked (a signal, the end of ``--duration``); 1 the robot did not
 answer at start-up; 2 a configuration error (nothing was armed); 3 the robot link was lost mid-run.
 
-Only the standard library is imported here at first: the signal handlers are in place before the heavy
-imports (numpy, mujoco, zenoh), so a Ctrl-C at any moment of start-up ends quietly.
+Only a few standard modules are imported here at first: the signal handlers are in place before the
+heavy imports (numpy, mujoco, zenoh), so a Ctrl-C at any moment after the interpreter has loaded this
+module ends quietly. (Before that, in the first few tens of milliseconds, it is CPython's own.)
 """
 
 from __future__ import annotations
@@ -16,8 +17,6 @@ import logging
 import signal
 import sys
 import time
-
-from myod import logs
 
 log = logging.getLogger("myod")
 EXIT_OK, EXIT_NO_ROBOT, EXIT_CONFIG, EXIT_LINK_LOST = 0, 1, 2, 3
@@ -532,10 +531,14 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     finally:
         signals.restore()
+        from myod import logs
+
         logs.flush()
 
 
 def _main(argv: list[str] | None) -> int:
+    from myod import logs
+
     args = _parser().parse_args(argv)
     logs.setup(args.log_level)
     from myod.config import ConfigError

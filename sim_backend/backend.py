@@ -111,6 +111,28 @@ class VirtualArmSetup:
         }
 
 
+class EmulatedBoardsMixin:
+    """What the in-process backends with emulated boards share (``sim-can``, ``sim-motor``): the boards,
+    and with them the physics, run in ``advance``; the simulator's ground truth; the boards' buses closed
+    after the driver's. Needs ``self.setup`` (a VirtualArmSetup) and ``self.emulator`` (with ``buses``)."""
+
+    supports_lockstep = True
+
+    def advance(self, period_s: float) -> None:
+        super().advance(period_s)  # type: ignore[misc]
+        self.emulator.advance(period_s)
+
+    def ground_truth(self) -> dict:
+        return self.setup.ground_truth()
+
+    def close(self) -> None:
+        try:
+            super().close()  # type: ignore[misc]
+        finally:
+            for bus in self.emulator.buses:
+                bus.shutdown()
+
+
 class SimBackend(Backend):
     """The virtual arm called directly: no bus in between, the fastest lockstep."""
 

@@ -80,6 +80,7 @@ class BoardEmulator:
         """``bus_ids[i]``: the bus muscle id of the arm's muscle i; ``home_m[i]``: its encoder zero (a rest length)."""
         self.arm = arm
         self.bus = bus
+        self.buses = [bus]
         self.protocol = protocol or Protocol()
         self.home_m = np.asarray(home_m, dtype=float)
         self.faults = FaultInjection()

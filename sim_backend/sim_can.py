@@ -14,7 +14,7 @@ import can
 from drivers.can_backend import CanBackend, DriverOptions
 from myod.backend import BackendEntry
 from myod.config import Config
-from sim_backend.backend import SimOptions, VirtualArmSetup, check as check_sim_muscles
+from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
 from sim_backend.boards import BoardEmulator
 
 _channels = itertools.count()
@@ -24,8 +24,7 @@ class SimCanOptions(SimOptions, DriverOptions):
     """The virtual arm's options and the driver's."""
 
 
-class SimCanBackend(CanBackend):
-    supports_lockstep = True
+class SimCanBackend(EmulatedBoardsMixin, CanBackend):
 
     def __init__(self, config: Config) -> None:
         options: SimCanOptions = config.backend_options()  # type: ignore[assignment]
@@ -46,17 +45,6 @@ class SimCanBackend(CanBackend):
             self.close()
             raise
         self.emulator.publish_status()  # the first cycle reads the start posture, as ``sim`` does
-
-    def advance(self, period_s: float) -> None:
-        super().advance(period_s)
-        self.emulator.advance(period_s)
-
-    def ground_truth(self) -> dict:
-        return self.setup.ground_truth()
-
-    def close(self) -> None:
-        super().close()
-        self.emulator.bus.shutdown()
 
 
 def _check(config: Config) -> None:

@@ -17,7 +17,7 @@ from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, bus_assignm
 from drivers.transport import CanTransport
 from myod.backend import BackendEntry
 from myod.config import Config, ConfigError
-from sim_backend.backend import SimOptions, VirtualArmSetup, check as check_sim_muscles
+from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
 from sim_backend.motorboards import DCMotorOptions, MotorBoardEmulator
 
 _channels = itertools.count()
@@ -42,8 +42,7 @@ def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSe
                               options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of)
 
 
-class SimMotorBackend(MotorBoardBackend):
-    supports_lockstep = True
+class SimMotorBackend(EmulatedBoardsMixin, MotorBoardBackend):
 
     def __init__(self, config: Config) -> None:
         options: SimMotorOptions = config.backend_options()  # type: ignore[assignment]
@@ -73,19 +72,6 @@ class SimMotorBackend(MotorBoardBackend):
         self.emulator.process()
         self.emulator.publish_status()
 
-    def advance(self, period_s: float) -> None:
-        super().advance(period_s)
-        self.emulator.advance(period_s)
-
-    def ground_truth(self) -> dict:
-        return self.setup.ground_truth()
-
-    def close(self) -> None:
-        try:
-            super().close()
-        finally:
-            for bus in self.emulator.buses:
-                bus.shutdown()
 
 
 def _check(config: Config) -> None:

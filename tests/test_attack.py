@@ -245,15 +245,29 @@ def test_sighup_stops_with_the_ramp_and_sigusr1_logs_the_status(tmp_path):
     assert "'ARMED'" not in figures["backend"]  # disarmed at close, as the boards acknowledged
 
 
-@pytest.mark.parametrize("delay_s", [0.05, 0.15, 0.3, 0.6])
+def handlers_installed(pid: int) -> bool:
+    """myod catches SIGHUP once its handlers are in place (CPython alone does not): /proc tells."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            caught = next(int(line.split()[1], 16) for line in status if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught & (1 << (signal.SIGHUP - 1)))
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3, 0.6])
 def test_a_signal_early_in_start_up_prints_no_traceback(delay_s):
+    """From the moment myod's handlers are in place (the first thing main does; before, for a few tens of
+    milliseconds, the interpreter is still loading the module), during the heavy imports, the config, the
+    bring-up: once a KeyboardInterrupt traceback in the first 0.3 s."""
     proc = subprocess.Popen(MYOD + ["run", "--no-zenoh", "--duration", "5"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    assert wait_for(lambda: handlers_installed(proc.pid), timeout=30, step=0.002)
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert "Traceback" not in err and "KeyboardInterrupt" not in err
-    assert proc.returncode in (0, -signal.SIGINT)  # -SIGINT: before Python had its handlers at all
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]
+    assert proc.returncode == 0
 
 
 # -- the simulator's socketcand server ---------------------------------------------------------------------------
