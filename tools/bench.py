@@ -266,6 +266,19 @@ def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> 
     return health.get("sample_age_ms_p50_p99") or health.get("reaction_ms_p50_p99")
 
 
+def guard_take_over_ms() -> float:
+    """``myod sim`` (motor boards), ``myod guard`` and ``myod run``; the daemon killed with SIGKILL: the
+    longest time any emulated motor went without a command frame (the guard's duty 0 ends it)."""
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from test_motorboard import kill_the_daemon
+
+    return float(kill_the_daemon(Path(tempfile.mkdtemp()), with_guard=True, after_s=3.0)["max_command_gap_ms"])
+
+
 class socket_port:
     """A free TCP port on 127.0.0.1 (``with socket_port() as port``)."""
 
@@ -331,6 +344,8 @@ def main() -> None:
         print(f"  {name:13s}: p50 {ages[0]:5.2f} ms  p99 {ages[1]:5.2f} ms"
               + ("   target p99 <= 2 ms (sample-driven: boards sample on Sync)" if name == "myod profile"
                  else "   (the boards report at their own 10 ms period)"))
+    print("myod guard (motor-board profile): kill -9 of the daemon, three processes over TCP   target <= 100 ms")
+    print(f"  longest command silence of any motor: {guard_take_over_ms():.0f} ms (the guard takes over after 50 ms)")
     flood_s = 3.0 if args.quick else 10.0
     print(f"Operator request flood: myod run (default, real time) and a client sending 1000 parameter sets or resets/s "
           f"for {flood_s:g} s, 5 estops among them   target overruns <= 1 %, estop <= 20 ms")
