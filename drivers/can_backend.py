@@ -25,7 +25,7 @@ from pydantic import Field
 from drivers import protocol as proto
 from drivers.motorboard import ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.protocol import Protocol
-from drivers.transport import CanTransport, open_bus
+from drivers.transport import CanTransport, Waiting, open_bus
 from myod.backend import Backend, BackendEntry, Command, Measurement
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
@@ -41,7 +41,8 @@ class DriverOptions(ConfigModel):
                                  description="boards hold at pretension when host frames stop this long")
     stale_after_cycles: int = Field(default=3, ge=1, le=100, description="a muscle's status older than this is "
                                     "invalid (at most host_timeout_ms at the configured rate)")
-    bringup_timeout_s: float = Field(default=3.0, gt=0, le=600, description="how long start-up waits for every board")
+    bringup_timeout_s: float = Field(default=30.0, gt=0, le=600, description="how long start-up waits for every "
+                                     "board (boards powered after the PC), saying once a second which are missing")
     max_length_excursion: float = Field(default=1.5, gt=1, le=3, description="l beyond this (normalised; below -1 counted "
                                         "from -1 - safety.reflex_reach) is implausible")
     can_log: str | None = Field(default=None, description="write all traffic here (python-can writer by "
@@ -131,11 +132,12 @@ class CanBackend(Backend):
         ``pump`` lets time pass while waiting (the embedded simulator advances its boards here).
         """
         self._pump = pump
-        deadline = time.monotonic() + self.options.bringup_timeout_s
+        waiting = Waiting(self.options.bringup_timeout_s)
         while any(b.state is None for b in self.boards.values()):
-            if time.monotonic() > deadline:
-                silent = [b.index for b in self.boards.values() if b.state is None]
-                raise ConnectionError(f"no heartbeat from board(s) {silent} within {self.options.bringup_timeout_s} s")
+            silent = [b.index for b in self.boards.values() if b.state is None]
+            if waiting.expired:
+                raise ConnectionError(f"no heartbeat from board(s) {silent} within {self.options.bringup_timeout_s:g} s")
+            waiting.report(f"the heartbeat of board(s) {silent} on {self.transport.channel_name}")
             self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=0))
             pump()
             self._drain()
@@ -147,9 +149,9 @@ class CanBackend(Backend):
             self.configure(board.index)
         attempts = 0
         while any(b.state != proto.ARMED for b in self.boards.values()):
-            if time.monotonic() > deadline:
+            if waiting.expired:
                 states = {b.index: proto.STATE_NAMES.get(b.state, b.state) for b in self.boards.values()}
-                raise ConnectionError(f"boards did not arm within {self.options.bringup_timeout_s} s: {states}")
+                raise ConnectionError(f"boards did not arm within {self.options.bringup_timeout_s:g} s: {states}")
             if attempts % 20 == 0:  # (re-)send ARM to the boards not armed yet; their Ack confirms
                 for board in self.boards.values():
                     if board.state != proto.ARMED:
@@ -446,4 +448,25 @@ def create_motor_board_backend(config: Config, options: CanOptions) -> MotorBoar
     return started(backend)
 
 
-ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True)
+def describe_bringup(config: Config) -> str:
+    """What start-up will wait for, and how long (``myod check-config`` prints it)."""
+    options: CanOptions = config.backend_options()  # type: ignore[assignment]
+    channels = ", ".join([options.channel] + [b.channel for b in options.extra_buses])
+    if options.profile == "motor-board":
+        from drivers.motorboard import motor_ids
+
+        ids = motor_ids(config, options.motor_board or MotorBoardOptions())
+        what = (f"both status frames of {len(ids)} motor(s) (status IDs "
+                f"{', '.join(f'0x{i.status:03x}' for i in ids)}) on {channels}")
+    else:
+        boards = sorted({proto.board_of(m.id) for m in config.muscles})
+        what = f"the heartbeat of board(s) {boards} on {channels}"
+    server = ""
+    if options.interface == "socketcand":
+        server = (f" (first for the socketcand server at {options.bus_kwargs.get('host', '127.0.0.1')}:"
+                  f"{options.bus_kwargs.get('port', 29536)})")
+    return f"start-up waits up to {options.bringup_timeout_s:g} s{server} for {what}"
+
+
+ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True,
+                     describe_bringup=describe_bringup)

@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from drivers.protocol import Protocol
-from drivers.transport import CanTransport
+from drivers.transport import CanTransport, Waiting
 from myod.backend import Backend, Command, Measurement
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
@@ -205,7 +205,7 @@ class MotorBoardBackend(Backend):
 
     def __init__(self, config: Config, transports: CanTransport | list[CanTransport], options: MotorBoardOptions,
                  calibration: Calibration, *, bus_of: list[int] | None = None, stale_after_cycles: int = 3,
-                 bringup_timeout_s: float = 3.0, max_length_excursion: float = 1.5) -> None:
+                 bringup_timeout_s: float = 30.0, max_length_excursion: float = 1.5) -> None:
         self.transports = transports if isinstance(transports, list) else [transports]
         self.transport = self.transports[0]
         self._bus_of = list(bus_of) if bus_of is not None else [0] * len(config.muscles)
@@ -242,13 +242,16 @@ class MotorBoardBackend(Backend):
     def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
         """Command duty 0 to every motor and wait until each one's two status frames arrive."""
         self._pump = pump
-        deadline = time.monotonic() + self.bringup_timeout_s
+        waiting, next_zero = Waiting(self.bringup_timeout_s), 0.0
         while (self._seen < 0).any():
-            if time.monotonic() > deadline:
-                silent = [self.config.muscle_names[k] for k in np.flatnonzero((self._seen < 0).any(axis=0))]
+            silent = [self.config.muscle_names[k] for k in np.flatnonzero((self._seen < 0).any(axis=0))]
+            if waiting.expired:
                 raise ConnectionError(f"no status from motor board(s) of {', '.join(silent)} within "
                                       f"{self.bringup_timeout_s:g} s (IDs: myod dbc --config FILE)")
-            self._send_duty(np.zeros(len(self.duty)))
+            waiting.report(f"the status of the motor(s) of {', '.join(silent)}")
+            if time.monotonic() >= next_zero:  # duty 0 to every motor, 20 times a second while waiting
+                self._send_duty(np.zeros(len(self.duty)))
+                next_zero = time.monotonic() + 0.05
             pump()
             self._drain()
         self._target_m = self.mechanics.position_m(self._counts)

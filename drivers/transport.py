@@ -58,6 +58,26 @@ def short_error(exc: BaseException) -> str:
     return (text.splitlines() or [type(exc).__name__])[0][:200]
 
 
+class Waiting:
+    """A bounded wait that says, at most once a second, what it still waits for (boards powered after
+    the PC: the journal shows which, and for how long, without a line per attempt)."""
+
+    def __init__(self, timeout_s: float, every_s: float = 1.0) -> None:
+        self.start = time.monotonic()
+        self.timeout_s, self.every_s = timeout_s, every_s
+        self._next = self.start + every_s
+
+    @property
+    def expired(self) -> bool:
+        return time.monotonic() - self.start > self.timeout_s
+
+    def report(self, missing: str) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + self.every_s
+            log.info("waiting for %s (%.0f s of at most %g s)", missing, now - self.start, self.timeout_s)
+
+
 def wait_for_server(host: str, port: int, timeout_s: float) -> None:
     """Wait until a TCP server accepts on host:port: quietly (one line a second), for at most ``timeout_s``.
     Raises ConnectionError naming the address. Signals still reach the caller (no blocking call is long)."""

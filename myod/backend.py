@@ -114,6 +114,7 @@ class BackendEntry:
     factory: Callable[["Config"], Backend]
     check: Callable[["Config"], None] = _no_check
     drives_hardware: bool = False  # a real robot may be at the other end (config warnings say so louder)
+    describe_bringup: Callable[["Config"], str | None] = lambda config: None  # what start-up waits for
 
 
 # name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).

@@ -82,6 +82,8 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
     sim.add_argument("--seed", type=int, help="override the config's seed")
     sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/")
+    sim.add_argument("--power-on-after", type=float, default=0.0, metavar="SECONDS",
+                     help="the boards answer only after this long (boards powered after the PC)")
     return parser
 
 
@@ -357,7 +359,12 @@ def _check_config(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     for warning in config_warnings(config):
         print(f"WARNING: {warning}", file=sys.stderr)
+    from myod.backend import backend_entry
+
+    bringup = backend_entry(config.backend.name).describe_bringup(config)
     connected = sum(m.connected for m in config.muscles)
+    if bringup:
+        print(bringup)
     print(f"{args.config}: ok (robot {config.robot}, backend {config.backend.name}, {len(config.muscles)} muscles, "
           f"{connected} connected, {config.rate_hz:g} Hz)")
     return 0
@@ -503,6 +510,8 @@ def _sim(args: argparse.Namespace) -> int:
         from sim_backend.scenarios import apply_scenario
 
         config = apply_scenario(config, args.scenario)
+    if not 0 <= args.power_on_after <= 600:
+        raise ConfigError(f"--power-on-after: 0 to 600 s (got {args.power_on_after:g})")
     if (args.interface is None) != (args.channel is None):
         raise ConfigError("--interface and --channel: give both or neither")
     host, _, port = args.listen.rpartition(":")
@@ -512,7 +521,7 @@ def _sim(args: argparse.Namespace) -> int:
     try:
         log.info("virtual arm boards on %s", process.where)
         signals.running = True
-        process.run(should_stop=lambda: signals.stop, duration_s=args.duration)
+        process.run(should_stop=lambda: signals.stop, duration_s=args.duration, power_on_after_s=args.power_on_after)
     finally:
         process.close()
     _print_summary({"tip_motion_std_m": process.tip_motion_std_m(), "dislocations": process.setup.arm.dislocations,

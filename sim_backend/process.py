@@ -60,10 +60,20 @@ class SimProcess:
             self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
         self.tips: list[list[float]] = []
 
-    def run(self, should_stop=lambda: False, duration_s: float | None = None) -> None:
-        """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines."""
+    def run(self, should_stop=lambda: False, duration_s: float | None = None, power_on_after_s: float = 0.0) -> None:
+        """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines.
+        ``power_on_after_s``: the bus is there at once, the boards only after this long (powered after the
+        PC): until then nothing answers, and what the host sent meanwhile is lost, as on a real bus."""
         if self.server is not None:
             self.server.start()
+        powered = time.monotonic() + power_on_after_s
+        while time.monotonic() < powered and not should_stop():
+            time.sleep(0.01)
+        if power_on_after_s:
+            log.info("boards powered on after %.1f s", power_on_after_s)
+        for bus in self.emulator.buses:  # frames sent to boards that were off
+            while bus.recv(timeout=0) is not None:
+                pass
         if self.profile == "myod":
             self.emulator.start()
         start = deadline = time.monotonic()

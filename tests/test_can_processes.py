@@ -123,3 +123,33 @@ def test_daemon_and_simulator_over_vcan(tmp_path):
     finally:
         sim.send_signal(signal.SIGTERM)
         sim.communicate(timeout=30)
+
+
+@pytest.mark.parametrize("sim_config, run_config, waiting_for", [
+    ("sim.yaml", "sim-tcp.yaml", "waiting for the heartbeat of board(s) [0, 1, 2]"),
+    ("motorboard-sim.yaml", "motorboard-tcp.yaml", "waiting for the status of the motor(s) of shoulder_front"),
+], ids=["myod-profile", "motor-board"])
+def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_config, waiting_for):
+    """The daemon waits, saying once a second what it waits for, and then runs: no restart needed."""
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    path = tmp_path / "late.yaml"
+    path.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
+                                   f"127.0.0.1:{port}", "--power-on-after", "10"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        run = subprocess.run(MYOD + ["run", "--config", str(path), "--duration", "3", "--no-zenoh"],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=30)
+        sim.kill()
+    assert run.returncode == 0, run.stderr[-3000:]
+    waits = [line for line in run.stderr.splitlines() if waiting_for in line]
+    assert 7 <= len(waits) <= 13, len(waits)  # about one a second for the 10 s, not one per attempt
+    assert "INIT -> RUNNING" in run.stderr
+    figures = summary_of(run.stdout)
+    assert figures["steps"] == "420" and figures["invalid_cycles"] == "0"  # 3 s and the 1.2 s ramp
