@@ -70,6 +70,10 @@ def _parser() -> argparse.ArgumentParser:
     guard.add_argument("--silence-ms", type=float, default=50.0, help="take over after this long without a "
                        "command frame (default: %(default)s)")
     guard.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
+    scan.add_argument("--config", default=str(DEFAULT_CONFIG), help="a can-backend config (default: %(default)s)")
+    scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
+                      "(heartbeats come once a second; default: %(default)s)")
     dbc = sub.add_parser("dbc", help="write the DBC of a config's boards (motor-board profile: for its IDs)")
     dbc.add_argument("--config", required=True)
     dbc.add_argument("--out", metavar="FILE", help="write here (default: standard output)")
@@ -84,6 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/")
     sim.add_argument("--power-on-after", type=float, default=0.0, metavar="SECONDS",
                      help="the boards answer only after this long (boards powered after the PC)")
+    sim.add_argument("--unplug", action="append", default=[], metavar="MUSCLE",
+                     help="this muscle's board sends nothing (its motor board; with myod's profile the whole board)")
     return parser
 
 
@@ -470,6 +476,22 @@ def _guard(args: argparse.Namespace) -> int:
     return EXIT_LINK_LOST if guard.transport.lost else EXIT_OK
 
 
+def _scan(args: argparse.Namespace) -> int:
+    from drivers.scan import scan
+    from myod.config import ConfigError, load_config
+
+    if not 1.2 <= args.listen <= 60:
+        raise ConfigError(f"--listen: 1.2 to 60 s (got {args.listen:g}); heartbeats come once a second")
+    config = load_config(args.config)
+    with signals.interruptible():
+        report = scan(config, args.listen)
+    print("\n".join(report.lines()))
+    if report.missing:
+        print(f"missing: {', '.join(report.missing)}", file=sys.stderr)
+        return EXIT_NO_ROBOT
+    return EXIT_OK
+
+
 def _dbc(args: argparse.Namespace) -> int:
     from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids
     from drivers.protocol import DBC_PATH
@@ -517,7 +539,11 @@ def _sim(args: argparse.Namespace) -> int:
     host, _, port = args.listen.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"--listen: expected HOST:PORT, got {args.listen!r}")
+    unknown = [name for name in args.unplug if name not in config.muscle_names]
+    if unknown:
+        raise ConfigError(f"--unplug: no such muscle {', '.join(unknown)}")
     process = SimProcess(config, listen=(host, int(port)), interface=args.interface, channel=args.channel)
+    process.unplug([config.muscle_names.index(name) for name in args.unplug])
     try:
         log.info("virtual arm boards on %s", process.where)
         signals.running = True
@@ -554,7 +580,7 @@ def _main(argv: list[str] | None) -> int:
 
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
-                    "analyze": _analyze, "guard": _guard, "dbc": _dbc}
+                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

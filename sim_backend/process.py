@@ -59,6 +59,7 @@ class SimProcess:
                 bus_ids[model_index] = muscle.id
             self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
         self.tips: list[list[float]] = []
+        self.config_ids = [m.id for m in config.muscles]
 
     def run(self, should_stop=lambda: False, duration_s: float | None = None, power_on_after_s: float = 0.0) -> None:
         """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines.
@@ -90,6 +91,17 @@ class SimProcess:
             elif delay < -0.1:  # fell far behind (machine stalled): resynchronise, do not burst
                 deadline = time.monotonic()
         log.info("virtual arm stopped after %.1f s", time.monotonic() - start)
+
+    def unplug(self, muscles: list[int]) -> None:
+        """Boards that send nothing (config muscle indices): the motor board of each (motor-board profile),
+        or the board that carries it (myod's profile)."""
+        for k in muscles:
+            if self.profile == "motor-board":
+                self.emulator.unplugged.add(k)
+            else:
+                from drivers.protocol import board_of
+
+                self.emulator.faults.silent_boards.add(board_of(self.config_ids[k]))
 
     def boards_summary(self) -> dict:
         """The emulated boards at the end: each board's state (myod's protocol), or the motors' duties and

@@ -153,3 +153,46 @@ def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_
     assert "INIT -> RUNNING" in run.stderr
     figures = summary_of(run.stdout)
     assert figures["steps"] == "420" and figures["invalid_cycles"] == "0"  # 3 s and the 1.2 s ramp
+
+
+@pytest.mark.parametrize("sim_config, run_config, silent_row", [
+    ("sim.yaml", "sim-tcp.yaml", "board 0"),  # shoulder_lat is on board 0
+    ("motorboard-sim.yaml", "motorboard-tcp.yaml", "shoulder_lat"),
+], ids=["myod-profile", "motor-board"])
+def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim_config, run_config, silent_row):
+    import threading
+
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    path = tmp_path / "scan.yaml"
+    path.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
+                                   f"127.0.0.1:{port}", "--unplug", "shoulder_lat"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stop = threading.Event()
+    try:
+        assert wait_for_port(port)
+        stranger = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
+
+        def chatter() -> None:
+            while not stop.is_set():
+                stranger.send(can.Message(arbitration_id=0x7E5, data=b"\x01", is_extended_id=False))
+                time.sleep(0.1)
+
+        threading.Thread(target=chatter, daemon=True).start()
+        proc = subprocess.run(MYOD + ["scan", "--config", str(path)], capture_output=True, text=True, timeout=60)
+        stop.set()
+        stranger.shutdown()
+    finally:
+        stop.set()
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=30)
+        sim.kill()
+    assert proc.returncode == 1, proc.stderr  # something expected is missing
+    rows = {line.split()[0] + (" " + line.split()[1] if line.split()[0] == "board" else ""): line
+            for line in proc.stdout.splitlines()[1:] if line.startswith("  ") and "unknown" not in line}
+    assert "NO ANSWER" in rows[silent_row]
+    assert "ok" in rows["biceps"].split() and "NO ANSWER" not in rows["biceps"]
+    assert "unknown ID 0x7e5" in proc.stdout
+    assert "missing:" in proc.stderr and silent_row in proc.stderr
