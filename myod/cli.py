@@ -70,6 +70,16 @@ def _parser() -> argparse.ArgumentParser:
     guard.add_argument("--silence-ms", type=float, default=50.0, help="take over after this long without a "
                        "command frame (default: %(default)s)")
     guard.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    jog = sub.add_parser("jog", help="move one tendon through the tension watchdog; the others hold at pretension")
+    jog.add_argument("muscle")
+    where = jog.add_mutually_exclusive_group(required=True)
+    where.add_argument("--by", type=float, metavar="DL", help="to this l, relative to the safe posture l = 0")
+    where.add_argument("--to", type=float, metavar="L", help="to this l (-1 .. 1)")
+    jog.add_argument("--speed", type=float, default=0.5, help="l units per second (default: %(default)s)")
+    jog.add_argument("--hold", type=float, default=2.0, metavar="SECONDS", help="stay there this long, then "
+                     "ramp home (default: %(default)s)")
+    jog.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    jog.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
     scan.add_argument("--config", default=str(DEFAULT_CONFIG), help="a can-backend config (default: %(default)s)")
     scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
@@ -476,6 +486,60 @@ def _guard(args: argparse.Namespace) -> int:
     return EXIT_LINK_LOST if guard.transport.lost else EXIT_OK
 
 
+def _jog(args: argparse.Namespace) -> int:
+    """One tendon moved by hand: the loop of ``myod run`` with a jog in place of DEP (``myod.jog``)."""
+    from types import SimpleNamespace
+
+    from myod.config import ConfigError, config_warnings, load_config
+    from myod.jog import Jog, jog_goal
+
+    config = load_config(args.config)
+    connected = [m.name for m in config.muscles if m.connected]
+    if args.muscle not in connected:
+        raise ConfigError(f"jog: {args.muscle!r} is not a connected muscle; one of {', '.join(connected)}")
+    try:
+        goal = jog_goal(args.by, args.to)
+    except ValueError as exc:
+        raise ConfigError(f"jog: {exc}") from None
+    if not 0.01 <= args.speed <= 5.0 or not 0 <= args.hold <= 600:
+        raise ConfigError("jog: --speed 0.01 .. 5 l units/s, --hold 0 .. 600 s")
+    for warning in config_warnings(config):
+        log.warning("%s", warning)
+    loop = _start_robot(config, None, SimpleNamespace(lockstep=args.lockstep, controller_only=False))
+    jog = loop.source = Jog(connected, args.muscle, goal, args.speed, config.period_s)
+    k = config.muscle_names.index(args.muscle)
+    alpha = config.sensors.alpha
+
+    def show(cycle) -> None:  # noqa: ANN001 - a Cycle, ten lines a second
+        if cycle.index % max(1, round(config.rate_hz / 10)):
+            return
+        m, setpoint = cycle.measurement, cycle.command.setpoint[k]
+        held = abs(setpoint - jog.target[jog.index]) > 0.02 and loop.supervisor.controlling
+        print(f"t {m.time:6.2f} s  {args.muscle} l {m.l[k]:+.3f} (set {setpoint:+.3f})  "
+              f"s {m.s[k]:+.3f}  tension {100 * (m.s[k] + alpha) / alpha:4.0f} % of pretension  "
+              f"{loop.supervisor.state.value}" + ("  held back by the watchdog" if held else ""), flush=True)
+
+    arrived_at = [None]
+
+    def done() -> bool:
+        if jog.arrived and arrived_at[0] is None:
+            arrived_at[0] = loop.stats.robot_time_s
+        return signals.stop or (arrived_at[0] is not None and loop.stats.robot_time_s - arrived_at[0] >= args.hold) \
+            or loop.supervisor.holding
+    try:
+        loop.run(lockstep=args.lockstep, should_stop=done, on_cycle=show)
+        loop.shutdown(lockstep=args.lockstep, on_cycle=show)
+    finally:
+        loop.requests.close("the jog has ended")
+        loop.backend.close()
+    from myod.status import StatusTracker
+
+    _print_summary(_summary(loop, StatusTracker(loop, loop.backend)))
+    if loop.link_lost:
+        return EXIT_LINK_LOST
+    return EXIT_OK
+
+
 def _scan(args: argparse.Namespace) -> int:
     from drivers.scan import scan
     from myod.config import ConfigError, load_config
@@ -580,7 +644,7 @@ def _main(argv: list[str] | None) -> int:
 
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
-                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan}
+                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan, "jog": _jog}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

@@ -110,6 +110,9 @@ class ControlLoop:
         self.requests = RequestQueue()
         self._grace_until = 0
         self.link_lost: str | None = None  # why the robot can no longer be reached; the run ends
+        # An operator tool's set points (connected muscles) in place of the controller's, e.g. myod jog:
+        # called while RUNNING, filtered by the watchdog like the controller's output.
+        self.source: Callable[[np.ndarray, Measurement], np.ndarray] | None = None
         self.first_index = 0  # a resumed run counts its cycles on from the snapshot's
 
     # -- operator commands -------------------------------------------------------------------------
@@ -201,7 +204,7 @@ class ControlLoop:
         valid = bool(measurement.valid[self._connected_idx].all())
         if valid and self.supervisor.controlling:
             try:
-                y = self.controller.step(x)  # rejects non-finite x, changing nothing
+                y = self.controller.step(x) if self.source is None else self.source(x, measurement)
             except ValueError:
                 valid = False
         if valid:

@@ -88,3 +88,43 @@ def test_repeated_library_warnings_are_rate_limited():
     assert all(kept.filter(own) for _ in range(5))  # myod's own lines are never held back
     traced = logging.LogRecord("can.x", logging.ERROR, __file__, 1, "Failed: reset  Traceback (most recent ...", (), None)
     assert kept.filter(traced) and traced.getMessage() == "Failed: reset"
+
+
+def jog(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(MYOD + ["jog", *args, "--lockstep", "--hold", "1"], capture_output=True, text=True,
+                          timeout=120)
+
+
+def jog_lines(stdout: str) -> list[dict]:
+    rows = []
+    for line in stdout.splitlines():
+        if line.startswith("t "):
+            words = line.split()
+            rows.append({"l": float(words[5]), "set": float(words[7].rstrip(")")), "tension": float(words[11]),
+                         "held": "held back" in line})
+    return rows
+
+
+def test_jog_moves_one_tendon_and_comes_home():
+    proc = jog("biceps", "--to", "-0.5")
+    assert proc.returncode == 0, proc.stderr
+    rows = jog_lines(proc.stdout)
+    assert min(r["l"] for r in rows) == pytest.approx(-0.5, abs=0.02)  # got there
+    assert abs(rows[-1]["set"]) < 0.01  # and the shutdown ramp took it home
+    figures = summary_of(proc.stdout)
+    assert figures["dislocations"] == "0" and figures["state"] == "SAFE_HOLD (shutdown)"
+
+
+def test_jog_never_pays_a_tendon_out_below_the_tension_floor():
+    """Paying shoulder_front out to l = 1 would slacken it: the watchdog's release block stops it."""
+    proc = jog("shoulder_front", "--to", "1.0")
+    assert proc.returncode == 0, proc.stderr
+    rows = jog_lines(proc.stdout)
+    assert max(r["set"] for r in rows) < 0.8
+    assert min(r["tension"] for r in rows) >= 40  # the release level is 50 % of pretension
+    assert any(r["held"] for r in rows)
+
+
+def test_jog_refuses_what_it_cannot_do():
+    assert "not a connected muscle" in jog("bicep", "--to", "0.1").stderr
+    assert "outside the calibrated range" in jog("biceps", "--to", "1.5").stderr
