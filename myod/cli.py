@@ -80,6 +80,10 @@ def _parser() -> argparse.ArgumentParser:
                      "ramp home (default: %(default)s)")
     jog.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
     jog.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
+    wiring = sub.add_parser("check-wiring", help="shorten each tendon a little in turn and compare the springs' "
+                            "answer with the virtual arm's: swapped IDs or cables, reversed motors, dead sensors")
+    wiring.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    wiring.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
     scan.add_argument("--config", default=str(DEFAULT_CONFIG), help="a can-backend config (default: %(default)s)")
     scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
@@ -540,6 +544,44 @@ def _jog(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_wiring(args: argparse.Namespace) -> int:
+    from types import SimpleNamespace
+
+    from myod.backend import create_backend
+    from myod.config import load_config, parse_config
+    from myod.loop import ControlLoop
+    from myod.wiring import diagnose, responses
+
+    config = load_config(args.config)
+    model_data = config.model_dump()
+    model_data["backend"] = {"name": "sim", "options": {}}
+    model_config = parse_config(model_data, "the model of this arm")
+    model_backend = create_backend(model_config)
+    try:
+        model_loop = ControlLoop(model_config, model_backend)
+        log.info("the virtual arm's answer to each jog (the model)")
+        expected = responses(model_loop, lockstep=True, should_stop=lambda: signals.stop)
+    finally:
+        model_backend.close()
+    loop = _start_robot(config, None, SimpleNamespace(lockstep=args.lockstep, controller_only=False))
+    try:
+        log.info("the robot's answer to each jog")
+        measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+        loop.shutdown(lockstep=args.lockstep)
+    finally:
+        loop.requests.close("the wiring check has ended")
+        loop.backend.close()
+    findings = diagnose(measured, expected, loop._connected_idx)
+    for finding in findings:
+        print(finding)
+    if signals.stop:
+        print(f"stopped by {signals.signal_name}: not every muscle was checked", file=sys.stderr)
+        return EXIT_OK
+    if not findings:
+        print(f"wiring ok: each of the {len(expected)} muscles answered as its model does")
+    return EXIT_NO_ROBOT if findings else EXIT_OK
+
+
 def _scan(args: argparse.Namespace) -> int:
     from drivers.scan import scan
     from myod.config import ConfigError, load_config
@@ -644,7 +686,7 @@ def _main(argv: list[str] | None) -> int:
 
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
-                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan, "jog": _jog}
+                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan, "jog": _jog, "check-wiring": _check_wiring}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

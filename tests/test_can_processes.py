@@ -196,3 +196,52 @@ def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim
     assert "ok" in rows["biceps"].split() and "NO ANSWER" not in rows["biceps"]
     assert "unknown ID 0x7e5" in proc.stdout
     assert "missing:" in proc.stderr and silent_row in proc.stderr
+
+
+def wiring_check(tmp_path, sim_config: str, run_config: str, mistakes) -> subprocess.CompletedProcess:
+    """myod sim with the true wiring; myod check-wiring with a config that has ``mistakes(config)`` made."""
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    mistakes(config)
+    path = tmp_path / "wiring.yaml"
+    path.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
+                                   f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        return subprocess.run(MYOD + ["check-wiring", "--config", str(path)], capture_output=True, text=True,
+                              timeout=300)
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=30)
+        sim.kill()
+
+
+def swap_ids(config) -> None:
+    for muscle in config["muscles"]:
+        if muscle["name"] in ("biceps", "triceps"):
+            muscle["id"] = {"biceps": 9, "triceps": 8}[muscle["name"]]
+
+
+def test_check_wiring_passes_a_right_config_and_names_swapped_ids(tmp_path):
+    right = wiring_check(tmp_path, "sim.yaml", "sim-tcp.yaml", lambda config: None)
+    assert right.returncode == 0 and "wiring ok" in right.stdout, right.stdout + right.stderr[-2000:]
+    wrong = wiring_check(tmp_path, "sim.yaml", "sim-tcp.yaml", swap_ids)
+    assert wrong.returncode == 1, wrong.stderr[-2000:]
+    assert "biceps and triceps look swapped" in wrong.stdout
+    assert wrong.stdout.count("swapped") == 1 and "wrong way" not in wrong.stdout
+
+
+def test_check_wiring_names_swapped_ids_and_a_reversed_motor_on_motor_boards(tmp_path):
+    def mistakes(config) -> None:
+        board = config["backend"]["options"]["motor_board"]
+        board["ids"] = {"biceps": {"command": 0x110 + 9, "status": 0x120 + 18},
+                        "triceps": {"command": 0x110 + 8, "status": 0x120 + 16}}
+        board["direction"] = {"shoulder_lat": -1}
+
+    proc = wiring_check(tmp_path, "motorboard-sim.yaml", "motorboard-tcp.yaml", mistakes)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "biceps and triceps look swapped" in proc.stdout
+    assert "shoulder_lat: the springs answered the opposite way" in proc.stdout
+    assert "flip the sign of motor_board.direction for shoulder_lat" in proc.stdout

@@ -114,3 +114,31 @@ def test_a_lost_link_ends_the_run_in_fault_even_with_safety_off(direct_data):
     assert loop.stats.steps == steps  # nothing to ramp through a dead link
     backend.close()
 
+
+
+def test_wiring_diagnosis_on_synthetic_patterns_with_a_known_answer():
+    """Random 'model' patterns; the 'robot' is the model (no finding), the model with two muscles swapped
+    (jogs and readings relabelled: the swap is named), or with one pattern negated (a reversed motor)."""
+    from myod.wiring import STEP, Response, diagnose
+
+    rng = np.random.default_rng(7)
+    names = [f"m{i}" for i in range(6)]
+    ds = rng.normal(size=(6, 6))
+    idx = np.arange(6)
+
+    def responses(patterns) -> dict:
+        return {n: Response(dl=np.where(idx == k, STEP, 0.0), ds=patterns[k], s_spread=0.01)
+                for k, n in enumerate(names)}
+
+    model = responses(ds)
+    assert diagnose(responses(ds), model, idx) == []
+    order = np.array([0, 1, 4, 3, 2, 5])  # m2 and m4 swapped
+    found = diagnose(responses(ds[order][:, order]), model, idx)
+    assert len(found) == 1 and "m2 and m4 look swapped" in found[0]
+    reversed_ = ds.copy()
+    reversed_[3] *= -1
+    found = diagnose(responses(reversed_), model, idx)
+    assert len(found) == 1 and "m3: the springs answered the opposite way" in found[0]
+    still = responses(ds)
+    still["m1"] = Response(dl=np.zeros(6), ds=ds[1], s_spread=0.01)
+    assert any("m1: its length reading did not follow" in f for f in diagnose(still, model, idx))
