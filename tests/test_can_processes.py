@@ -3,6 +3,7 @@ TCP (socketcand), and SocketCAN on vcan where the kernel has it."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
@@ -125,28 +126,37 @@ def test_daemon_and_simulator_over_vcan(tmp_path):
         sim.communicate(timeout=30)
 
 
+@contextlib.contextmanager
+def virtual_robot(tmp_path, sim_config: str, run_config: str, sim_args: tuple = (), edit=lambda config: None):
+    """`myod sim` (SIM_CONFIG, true wiring) as a second process on a free port, and the path of RUN_CONFIG
+    pointed at it, with ``edit(config)`` applied (the daemon side's mistakes)."""
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    edit(config)
+    path = tmp_path / f"daemon-{port}.yaml"
+    path.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
+                                   f"127.0.0.1:{port}", *sim_args],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        yield path, port
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        sim.communicate(timeout=30)
+        sim.kill()
+
+
 @pytest.mark.parametrize("sim_config, run_config, waiting_for", [
     ("sim.yaml", "sim-tcp.yaml", "waiting for the heartbeat of board(s) [0, 1, 2]"),
     ("motorboard-sim.yaml", "motorboard-tcp.yaml", "waiting for the status of the motor(s) of shoulder_front"),
 ], ids=["myod-profile", "motor-board"])
 def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_config, waiting_for):
     """The daemon waits, saying once a second what it waits for, and then runs: no restart needed."""
-    port = free_port()
-    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
-    config["backend"]["options"]["bus_kwargs"]["port"] = port
-    path = tmp_path / "late.yaml"
-    path.write_text(yaml.safe_dump(config))
-    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
-                                   f"127.0.0.1:{port}", "--power-on-after", "10"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert wait_for_port(port)
+    with virtual_robot(tmp_path, sim_config, run_config, ("--power-on-after", "10")) as (path, port):
         run = subprocess.run(MYOD + ["run", "--config", str(path), "--duration", "3", "--no-zenoh"],
                              capture_output=True, text=True, timeout=120)
-    finally:
-        sim.send_signal(signal.SIGTERM)
-        sim.communicate(timeout=30)
-        sim.kill()
     assert run.returncode == 0, run.stderr[-3000:]
     waits = [line for line in run.stderr.splitlines() if waiting_for in line]
     assert 7 <= len(waits) <= 13, len(waits)  # about one a second for the 10 s, not one per attempt
@@ -162,17 +172,8 @@ def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_
 def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim_config, run_config, silent_row):
     import threading
 
-    port = free_port()
-    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
-    config["backend"]["options"]["bus_kwargs"]["port"] = port
-    path = tmp_path / "scan.yaml"
-    path.write_text(yaml.safe_dump(config))
-    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
-                                   f"127.0.0.1:{port}", "--unplug", "shoulder_lat"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
-    try:
-        assert wait_for_port(port)
+    with virtual_robot(tmp_path, sim_config, run_config, ("--unplug", "shoulder_lat")) as (path, port):
         stranger = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
 
         def chatter() -> None:
@@ -181,14 +182,11 @@ def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim
                 time.sleep(0.1)
 
         threading.Thread(target=chatter, daemon=True).start()
-        proc = subprocess.run(MYOD + ["scan", "--config", str(path)], capture_output=True, text=True, timeout=60)
-        stop.set()
-        stranger.shutdown()
-    finally:
-        stop.set()
-        sim.send_signal(signal.SIGTERM)
-        sim.communicate(timeout=30)
-        sim.kill()
+        try:
+            proc = subprocess.run(MYOD + ["scan", "--config", str(path)], capture_output=True, text=True, timeout=60)
+        finally:
+            stop.set()
+            stranger.shutdown()
     assert proc.returncode == 1, proc.stderr  # something expected is missing
     rows = {line.split()[0] + (" " + line.split()[1] if line.split()[0] == "board" else ""): line
             for line in proc.stdout.splitlines()[1:] if line.startswith("  ") and "unknown" not in line}
@@ -200,22 +198,9 @@ def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim
 
 def wiring_check(tmp_path, sim_config: str, run_config: str, mistakes) -> subprocess.CompletedProcess:
     """myod sim with the true wiring; myod check-wiring with a config that has ``mistakes(config)`` made."""
-    port = free_port()
-    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
-    config["backend"]["options"]["bus_kwargs"]["port"] = port
-    mistakes(config)
-    path = tmp_path / "wiring.yaml"
-    path.write_text(yaml.safe_dump(config))
-    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
-                                   f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert wait_for_port(port)
+    with virtual_robot(tmp_path, sim_config, run_config, edit=mistakes) as (path, port):
         return subprocess.run(MYOD + ["check-wiring", "--config", str(path)], capture_output=True, text=True,
                               timeout=300)
-    finally:
-        sim.send_signal(signal.SIGTERM)
-        sim.communicate(timeout=30)
-        sim.kill()
 
 
 def swap_ids(config) -> None:
