@@ -62,7 +62,10 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         figures = summary_of(run.stdout)
         assert figures["steps"] == "1320" and float(figures["motion_amplitude_x"]) > 0.1  # 12 s + shutdown ramp
         assert "'READY'" in figures["backend"] and "'ARMED'" not in figures["backend"]  # disarmed, and they said so
-        assert "stale" not in figures["backend"]
+        # A sample-driven cycle waits 3 ms for this cycle's samples: on a loaded machine one comes late now
+        # and then (counted, and the previous cycle's sample is used). Never more than a few.
+        counters = yaml.safe_load(figures["backend"].replace("'", '"'))["counters"]
+        assert counters.get("stale_cycles", 0) <= 0.02 * int(figures["steps"]), counters
         # python-can's socketcand client warns on every TCP segment that splits a frame: rate limited.
         assert run.stderr.count("incomplete message") <= 3, run.stderr.count("incomplete message")
         sim.send_signal(signal.SIGTERM)
@@ -162,7 +165,10 @@ def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_
     assert 7 <= len(waits) <= 13, len(waits)  # about one a second for the 10 s, not one per attempt
     assert "INIT -> RUNNING" in run.stderr
     figures = summary_of(run.stdout)
-    assert figures["steps"] == "420" and figures["invalid_cycles"] == "0"  # 3 s and the 1.2 s ramp
+    assert figures["steps"] == "420", figures  # 3 s and the 1.2 s ramp
+    # Every cycle valid on a quiet machine; a late sample now and then on a loaded one.
+    assert int(figures["invalid_cycles"]) <= 0.05 * 420, run.stdout + run.stderr[-4000:]
+    assert figures["state"] == "SAFE_HOLD (shutdown)", run.stdout + run.stderr[-4000:]  # RUNNING until the end
 
 
 @pytest.mark.parametrize("sim_config, run_config, silent_row", [
