@@ -1,5 +1,5 @@
 # myod default configuration: the MuJoCo virtual arm in the daemon's process.
-# Every key is described in the README's configuration reference.
+# Every key is described in docs/configuration.md.
 robot: arm
 rate_hz: 100          # control rate (Hz)
 seed: 0               # seeds the virtual arm's start pose and sensor noise

@@ -101,7 +101,7 @@ class Sensors(_Section):
 
 
 class SafetyConfig(_Section):
-    """Thresholds of the tension watchdog and the trips to SAFE_HOLD (README: Safety)."""
+    """Thresholds of the tension watchdog and the trips to SAFE_HOLD (docs/safety.md)."""
 
     enabled: bool = Field(default=True, description="false: no reflexes, no trips (tests only!)")
     slack_tension_fraction: float = Field(default=0.25, gt=0, lt=1,

@@ -1,7 +1,7 @@
 """DEP, the differential extrinsic plasticity controller of Der & Martius.
 
 A fixed function of the recent sensor history, no goal, no training. Pure numpy, no I/O: the controller
-never knows where x came from. Equations: REFERENCE.md section 1; one step is
+never knows where x came from (docs/controller.md). One step is
 
     xdot_t = x_t - x_{t-1}                                   (zero on the first step)
     C     += (M xdot_t xdot_{t-theta}^T / (|xdot_{t-theta}|^2 + r) - C) / tau   (once xdot_{t-theta} exists)

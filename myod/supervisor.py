@@ -1,6 +1,6 @@
 """The safety state machine: what state the daemon is in, why, and which operator commands it takes.
 
-Transitions (README: Safety):
+Transitions (docs/safety.md):
 
     INIT --first cycle--> RUNNING <--hold/resume--> PAUSED
     RUNNING, PAUSED --watchdog trip--> SAFE_HOLD          (the reason stays until clear_fault)

@@ -31,7 +31,7 @@ class MotorModel:
     """What makes the virtual motors behave like real geared motors.
 
     The first-order lag lives in the MJCF (actuator timeconst, 50 ms); the rest is applied here. Without
-    lag and speed limit a 100 Hz DEP loop locks into a Nyquist chatter (REFERENCE.md 1).
+    lag and speed limit a 100 Hz DEP loop locks into a Nyquist chatter: the command alternates every cycle.
     """
 
     speed_limit_m_s: float = 0.2

@@ -7,7 +7,7 @@ same one, starting from C = 0; a scenario may only switch on the periodicity ter
 with it, kappa (the delay term adds a second feedback path of the same strength: half the kappa).
 
 Everything here is physics and happens inside ``VirtualArm.advance``, as a function of simulated time, so
-a lockstep run with a seed reproduces bit for bit. Modelling facts: REFERENCE.md 4.
+a lockstep run with a seed reproduces bit for bit. The models and their numbers: docs/experiments.md.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class Pendulum(_Model):
 
 class Bottle(_Model):
     """A cylindrical bottle rigidly held at the tip, its water as a fixed part plus one slosh mass on two
-    slide joints with k = m_s w^2 (the first sloshing mode; REFERENCE.md 4)."""
+    slide joints with k = m_s w^2 (the first sloshing mode of a cylinder of liquid)."""
 
     type: Literal["bottle"]
     orientation: Literal["horizontal", "vertical"]
