@@ -492,10 +492,8 @@ def _guard(args: argparse.Namespace) -> int:
 
 def _jog(args: argparse.Namespace) -> int:
     """One tendon moved by hand: the loop of ``myod run`` with a jog in place of DEP (``myod.jog``)."""
-    from types import SimpleNamespace
-
     from myod.config import ConfigError, config_warnings, load_config
-    from myod.jog import Jog, jog_goal
+    from myod.jog import jog_goal
 
     config = load_config(args.config)
     connected = [m.name for m in config.muscles if m.connected]
@@ -509,7 +507,13 @@ def _jog(args: argparse.Namespace) -> int:
         raise ConfigError("jog: --speed 0.01 .. 5 l units/s, --hold 0 .. 600 s")
     for warning in config_warnings(config):
         log.warning("%s", warning)
-    loop = _start_robot(config, None, SimpleNamespace(lockstep=args.lockstep, controller_only=False))
+    with _operator_tool(config, args.lockstep, "the jog has ended") as loop:
+        return _jog_on(loop, config, args, connected, goal)
+
+
+def _jog_on(loop, config, args, connected: list[str], goal: float) -> int:
+    from myod.jog import Jog
+
     jog = loop.source = Jog(connected, args.muscle, goal, args.speed, config.period_s)
     k = config.muscle_names.index(args.muscle)
     alpha = config.sensors.alpha
@@ -530,23 +534,30 @@ def _jog(args: argparse.Namespace) -> int:
             arrived_at[0] = loop.stats.robot_time_s
         return signals.stop or (arrived_at[0] is not None and loop.stats.robot_time_s - arrived_at[0] >= args.hold) \
             or loop.supervisor.holding
-    try:
-        loop.run(lockstep=args.lockstep, should_stop=done, on_cycle=show)
-        loop.shutdown(lockstep=args.lockstep, on_cycle=show)
-    finally:
-        loop.requests.close("the jog has ended")
-        loop.backend.close()
+    loop.run(lockstep=args.lockstep, should_stop=done, on_cycle=show)
+    loop.shutdown(lockstep=args.lockstep, on_cycle=show)
+    return EXIT_LINK_LOST if loop.link_lost else EXIT_OK
+
+
+@contextlib.contextmanager
+def _operator_tool(config, lockstep: bool, ended: str, summary: bool = True):
+    """The robot brought up for a tool that drives it through the loop and watchdog (jog, check-wiring);
+    afterwards waiting requests are refused, the backend closed (boards hold), the summary printed."""
+    from types import SimpleNamespace
+
     from myod.status import StatusTracker
 
-    _print_summary(_summary(loop, StatusTracker(loop, loop.backend)))
-    if loop.link_lost:
-        return EXIT_LINK_LOST
-    return EXIT_OK
+    loop = _start_robot(config, None, SimpleNamespace(lockstep=lockstep, controller_only=False))
+    try:
+        yield loop
+    finally:
+        loop.requests.close(ended)
+        loop.backend.close()
+    if summary:
+        _print_summary(_summary(loop, StatusTracker(loop, loop.backend)))
 
 
 def _check_wiring(args: argparse.Namespace) -> int:
-    from types import SimpleNamespace
-
     from myod.backend import create_backend
     from myod.config import load_config, parse_config
     from myod.loop import ControlLoop
@@ -563,14 +574,10 @@ def _check_wiring(args: argparse.Namespace) -> int:
         expected = responses(model_loop, lockstep=True, should_stop=lambda: signals.stop)
     finally:
         model_backend.close()
-    loop = _start_robot(config, None, SimpleNamespace(lockstep=args.lockstep, controller_only=False))
-    try:
+    with _operator_tool(config, args.lockstep, "the wiring check has ended", summary=False) as loop:
         log.info("the robot's answer to each jog")
         measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
         loop.shutdown(lockstep=args.lockstep)
-    finally:
-        loop.requests.close("the wiring check has ended")
-        loop.backend.close()
     findings = diagnose(measured, expected, loop._connected_idx)
     for finding in findings:
         print(finding)
