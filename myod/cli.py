@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -84,6 +85,17 @@ def _parser() -> argparse.ArgumentParser:
                             "answer with the virtual arm's: swapped IDs or cables, reversed motors, dead sensors")
     wiring.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
     wiring.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
+    calibrate = sub.add_parser("calibrate", help="find each muscle's zero (the arm on its stand) and usable range "
+                               "(the arm free), one muscle at a time through the watchdog; write a calibration file")
+    calibrate.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    calibrate.add_argument("--write", required=True, metavar="FILE", help="the calibration file to write (entries of "
+                           "muscles not calibrated now are kept); reference it from the config as calibration_file")
+    calibrate.add_argument("--muscles", help="comma-separated names (default: every connected muscle)")
+    calibrate.add_argument("--travel", type=float, default=0.02, metavar="METRES", help="the most a motor may move "
+                           "from where it starts (zero search) and from its zero (range sweeps) (default: %(default)s)")
+    calibrate.add_argument("--stand-until", type=float, metavar="SECONDS", help="the virtual arm in this process: "
+                           "it is on its stand until this robot time (its stand_s); default: ask, and wait for Enter")
+    calibrate.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
     scan.add_argument("--config", default=str(DEFAULT_CONFIG), help="a can-backend config (default: %(default)s)")
     scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
@@ -102,6 +114,9 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/")
     sim.add_argument("--power-on-after", type=float, default=0.0, metavar="SECONDS",
                      help="the boards answer only after this long (boards powered after the PC)")
+    sim.add_argument("--stand", type=float, default=None, metavar="SECONDS",
+                     help="the arm rests on its calibration stand for this long, or until SIGUSR1 takes it off "
+                          "(backend option stand_s)")
     sim.add_argument("--unplug", action="append", default=[], metavar="MUSCLE",
                      help="this muscle's board sends nothing (its motor board; with myod's profile the whole board)")
     return parser
@@ -589,6 +604,142 @@ def _check_wiring(args: argparse.Namespace) -> int:
     return EXIT_NO_ROBOT if findings else EXIT_OK
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    """``myod.calibrate`` on the robot brought up with wide provisional ranges; a before/after table, the
+    file written only when every chosen muscle was measured."""
+    from myod.calibrate import Calibrator, Limits, provisional
+    from myod.config import ConfigError, load_config
+
+    config = load_config(args.config, calibration_may_be_missing=True)
+    connected = [m.name for m in config.muscles if m.connected]
+    chosen = connected if not args.muscles else [n.strip() for n in args.muscles.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in connected]
+    if unknown or not chosen:
+        raise ConfigError(f"--muscles: not connected muscles: {', '.join(unknown) or '(none given)'}; "
+                          f"one or more of {', '.join(connected)}")
+    if not 0.002 <= args.travel <= 0.2:
+        raise ConfigError(f"--travel: 0.002 to 0.2 m (got {args.travel:g})")
+    if args.stand_until is None:
+        _ask("Put the arm on its stand (held in its neutral posture, hanging), then press Enter")
+    with _operator_tool(provisional(config, args.travel), args.lockstep, "the calibration has ended",
+                        summary=False) as loop:
+        if args.stand_until is not None and not loop.backend.supports_lockstep:
+            raise ConfigError("--stand-until: only for the virtual arm in this process, whose clock is the loop's; "
+                              "with boards on a bus, answer the prompts (myod sim: SIGUSR1 takes the arm off)")
+        if args.stand_until is not None and loop.stats.robot_time_s >= args.stand_until:
+            raise ConfigError(f"--stand-until: robot time is already {loop.stats.robot_time_s:.1f} s")
+        calibrator = Calibrator(loop, Limits.from_config(config, args.travel), chosen, lockstep=args.lockstep,
+                                should_stop=lambda: signals.stop, report=lambda text: print(text, flush=True))
+        problem = calibrator.run(_stand_timer(args.stand_until) if args.stand_until is not None else _ask_release)
+        loop.shutdown(lockstep=args.lockstep)
+    found = calibrator.calibration_of(config)
+    _calibration_table(config, found, calibrator)
+    if problem:
+        print(f"calibration incomplete ({problem}): {args.write} not written", file=sys.stderr)
+    else:
+        _write_calibration(args.write, config, found, calibrator, args)
+    _print_summary({"complete": problem is None, **calibrator.measurements_mm()})
+    if problem:
+        return EXIT_LINK_LOST if loop.link_lost else 1
+    return EXIT_OK
+
+
+def _stand_timer(stand_until: float):
+    """The arm leaves its stand at robot time ``stand_until`` (the virtual arm's stand_s)."""
+    def wait(calibrator) -> str | None:  # noqa: ANN001
+        now = calibrator.loop.stats.robot_time_s
+        if now >= stand_until:
+            return f"the zeros took until robot time {now:.1f} s, past --stand-until {stand_until:g}: not trusted"
+        calibrator.hold(stand_until - now)
+        return None
+    return wait
+
+
+def _ask_release(calibrator) -> str | None:  # noqa: ANN001
+    """Ask the operator to take the arm off its stand, holding every tendon at its zero meanwhile."""
+    import threading
+
+    answer: list[str] = []
+    print("Take the arm off its stand, then press Enter", end=": ", flush=True)
+    reader = threading.Thread(target=lambda: answer.append(sys.stdin.readline()), daemon=True)
+    reader.start()
+    while reader.is_alive() and calibrator.hold(0.5):
+        pass
+    print(flush=True)
+    return "standard input closed before the arm was taken off its stand" if answer == [""] else None
+
+
+def _ask(prompt: str) -> None:
+    """A question answered with Enter; standard input closed is no answer."""
+    print(prompt, end=": ", flush=True)
+    with signals.interruptible():
+        answer = sys.stdin.readline()
+    if not answer:
+        from myod.config import ConfigError
+
+        raise ConfigError("calibrate: standard input is closed, so nobody can confirm the stand; for the virtual "
+                          "arm in this process use --stand-until")
+
+
+def _calibration_table(config, found: dict, calibrator) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="calibration (mm): before -> after")
+    for column in ("muscle", "zero before", "zero after", "half range before", "half range after", "pays out",
+                   "shortens", "notes"):
+        table.add_column(column, justify="left" if column in ("muscle", "notes") else "right")
+    for muscle in config.muscles:
+        result = calibrator.results.get(muscle.name)
+        if result is None:
+            continue
+        c, new = muscle.calibration, found.get(muscle.name)
+
+        def mm(value) -> str:  # noqa: ANN001
+            return "-" if value is None else f"{1000 * value:+.2f}"
+        table.add_row(muscle.name,
+                      mm(None if c is None else 0.5 * (c.length_min_m + c.length_max_m)),
+                      mm(result.zero_m if new else None),
+                      mm(None if c is None else 0.5 * (c.length_max_m - c.length_min_m)),
+                      mm(None if new is None else 0.5 * (new["length_max_m"] - new["length_min_m"])),
+                      mm(result.reach_out_m if new else None), mm(result.reach_in_m if new else None),
+                      "; ".join(result.notes))
+    Console(width=140).print(table)
+
+
+def _write_calibration(path: str, config, found: dict, calibrator, args) -> None:
+    """The calibration file: entries of muscles not calibrated now are kept; a header says how it was made."""
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    from myod.config import read_calibration_file
+
+    target = Path(path)
+    entries = {name: c.model_dump() for name, c in read_calibration_file(target).items()} if target.exists() else {}
+    entries.update(found)
+    limits = calibrator.limits
+    lines = [f"# myod calibrate, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
+             "# zero: where the spring showed pretension with the arm on its stand; half range: the smaller of",
+             f"# the reaches to the release level (s = {limits.low_s:+.3f}) and to s = {limits.high_s:+.3f}, at most "
+             f"{1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
+             "# spring_max_m is the spring's full scale from its data sheet (kept as configured).",
+             "muscles:"]
+    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if
+                                                                        n not in config.muscle_names]:
+        e = entries[name]
+        lines.append(f"  {name}: {{length_min_m: {e['length_min_m']:.6f}, length_max_m: {e['length_max_m']:.6f}, "
+                     f"spring_max_m: {e['spring_max_m']}}}")
+    target.write_text("\n".join(lines) + "\n")
+    read_calibration_file(target)  # what was written reads back
+    print(f"wrote {target} ({len(found)} muscles calibrated now, {len(entries)} in the file)")
+    config_path = Path(args.config)
+    if config.calibration_file is None or \
+            (config_path.parent / config.calibration_file).resolve() != target.resolve():
+        print(f"to use it, add to {config_path}:  calibration_file: "
+              f"{os.path.relpath(target.resolve(), config_path.parent.resolve())}"
+              "  (and remove the muscles' own calibration: entries)")
+
+
 def _scan(args: argparse.Namespace) -> int:
     from drivers.scan import scan
     from myod.config import ConfigError, load_config
@@ -645,6 +796,10 @@ def _sim(args: argparse.Namespace) -> int:
         from sim_backend.scenarios import apply_scenario
 
         config = apply_scenario(config, args.scenario)
+    if args.stand is not None:
+        data = config.model_dump()
+        data["backend"]["options"]["stand_s"] = args.stand
+        config = parse_config(data, "--stand")
     if not 0 <= args.power_on_after <= 600:
         raise ConfigError(f"--power-on-after: 0 to 600 s (got {args.power_on_after:g})")
     if (args.interface is None) != (args.channel is None):
@@ -660,12 +815,21 @@ def _sim(args: argparse.Namespace) -> int:
     try:
         log.info("virtual arm boards on %s", process.where)
         signals.running = True
-        process.run(should_stop=lambda: signals.stop, duration_s=args.duration, power_on_after_s=args.power_on_after)
+        process.run(should_stop=lambda: _sim_signals(process), duration_s=args.duration,
+                    power_on_after_s=args.power_on_after)
     finally:
         process.close()
     _print_summary({"tip_motion_std_m": process.tip_motion_std_m(), "dislocations": process.setup.arm.dislocations,
                     **process.boards_summary()})
     return 0
+
+
+def _sim_signals(process) -> bool:  # noqa: ANN001
+    """For ``myod sim``, each tick: SIGUSR1 takes the arm off its stand; True when a stop signal came."""
+    if signals.status_requested:
+        signals.status_requested = False
+        process.take_off_stand()
+    return signals.stop
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -693,7 +857,8 @@ def _main(argv: list[str] | None) -> int:
 
     try:
         commands = {"run": _run, "sim": _sim, "tui": _tui, "check-config": _check_config, "record": _record,
-                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan, "jog": _jog, "check-wiring": _check_wiring}
+                    "analyze": _analyze, "guard": _guard, "dbc": _dbc, "scan": _scan, "jog": _jog, "check-wiring": _check_wiring,
+                    "calibrate": _calibrate}
         return commands[args.command](args)
     except ConnectionError as exc:
         print(f"myod: cannot reach the robot: {exc}", file=sys.stderr)

@@ -191,6 +191,8 @@ class Config(_Section):
     safety: SafetyConfig = SafetyConfig()
     zenoh: ZenohConfig = ZenohConfig()
     process: ProcessConfig = ProcessConfig()
+    calibration_file: str | None = Field(default=None, description="the muscles' calibration as written by myod "
+                                         "calibrate, a path relative to this config")
     muscles: list[Muscle] = Field(min_length=1)
 
     @model_validator(mode="after")
@@ -312,9 +314,57 @@ def parse_yaml(raw: bytes | str, source: str) -> Any:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-def load_config(path: str | Path | None = None) -> Config:
+def load_config(path: str | Path | None = None, *, calibration_may_be_missing: bool = False) -> Config:
+    """``calibration_may_be_missing``: a ``calibration_file`` not written yet is no error (myod calibrate)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    return parse_config(read_yaml_file(path), str(path))
+    return parse_config(with_calibration_file(read_yaml_file(path), path, calibration_may_be_missing), str(path))
+
+
+class CalibrationFile(ConfigModel):
+    """What ``myod calibrate --write`` writes: the calibration of each muscle, by name."""
+
+    muscles: dict[str, MuscleCalibration]
+
+
+def calibration_file_path(config_path: Path, name: str) -> Path:
+    return config_path.parent / name
+
+
+def read_calibration_file(path: Path) -> dict[str, MuscleCalibration]:
+    try:
+        return CalibrationFile.model_validate(read_yaml_file(path, "calibration file")).muscles
+    except ValidationError as exc:
+        raise ConfigError("\n".join(f"{path}: {line}" for line in describe_errors(exc).splitlines())) from None
+
+
+def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = False) -> Any:
+    """The config document with each muscle's calibration taken from its ``calibration_file``.
+
+    A separate file, not the config rewritten: a machine-written file never touches the user's comments
+    and layout, and one arm's calibration can be kept, compared and re-made on its own."""
+    if not isinstance(data, dict) or data.get("calibration_file") is None:
+        return data
+    name = data["calibration_file"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"calibration_file: expected a file name (got {_quote(name)})")
+    path = calibration_file_path(config_path, name)
+    if may_be_missing and not path.exists():
+        return data
+    found = read_calibration_file(path)
+    muscles = data.get("muscles")
+    if not isinstance(muscles, list):
+        return data  # the config's own validation names the problem
+    named = {m.get("name"): k for k, m in enumerate(muscles) if isinstance(m, dict)}
+    problems = [f"calibration_file: {path} calibrates {name!r}, which is not a muscle of this config"
+                for name in found if name not in named]
+    problems += [f"muscles[{named[name]}].calibration: also in calibration_file {path}; keep one of the two"
+                 for name in found if name in named and "calibration" in muscles[named[name]]]
+    if problems:
+        raise ConfigError("\n".join(problems))
+    data = dict(data)
+    data["muscles"] = [m | {"calibration": found[m["name"]].model_dump()}
+                       if isinstance(m, dict) and m.get("name") in found else m for m in muscles]
+    return data
 
 
 def config_warnings(config: Config) -> list[str]:

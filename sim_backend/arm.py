@@ -131,6 +131,8 @@ class VirtualArm:
         self._state = np.empty(mujoco.mj_stateSize(self.model, self._state_spec))
         self.dislocations = 0
         self.dislocated = False
+        self.stand_until_s = 0.0  # the arm rests on its calibration stand (held in stand_qpos) until then
+        self.stand_qpos: np.ndarray | None = None
         self.reset(seed)
 
     # -- state -------------------------------------------------------------------------------------
@@ -196,6 +198,9 @@ class VirtualArm:
         if self.scenario is not None:
             self.scenario.before_advance(self.data.time)
         mujoco.mj_step(self.model, self.data, nstep)
+        if self.on_stand:
+            self.data.qpos[:] = self.stand_qpos
+            self.data.qvel[:] = 0.0
         # mj_step leaves positions, tendon lengths and sensors as they were before its last integration;
         # the sensors must read the state now (and a restored snapshot must read the very same values).
         mujoco.mj_forward(self.model, self.data)
@@ -210,6 +215,16 @@ class VirtualArm:
             log.warning("shoulder dislocated: humeral head %.1f mm from the socket (t = %.2f s)",
                         1000 * float(np.sqrt(head @ head)), self.time)
         self.dislocated = out
+
+    def put_on_stand(self, duration_s: float) -> None:
+        """Hold the arm in its present pose for ``duration_s`` from now, as a calibration stand (or a
+        technician's hand) holds the real arm while its tendons are zeroed; it is released then."""
+        self.stand_qpos = self.data.qpos.copy()
+        self.stand_until_s = self.time + duration_s
+
+    @property
+    def on_stand(self) -> bool:
+        return self.stand_qpos is not None and self.data.time < self.stand_until_s
 
     # -- measurements ------------------------------------------------------------------------------
     @property

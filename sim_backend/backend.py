@@ -37,6 +37,11 @@ class SimOptions(ConfigModel):
     mechanical_half_range_m: float = Field(default=0.04, gt=0, le=0.1, description="motors' travel either side of the "
                                            "neutral rest length (boards may use it all to hold tension)")
     initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
+    encoder_zero_spread_m: float = Field(default=0.0, ge=0, le=0.02, description="each motor's encoder counts from "
+                                         "a zero up to this far (seeded) from its neutral rest length, as a board "
+                                         "powered up anywhere would; 0: from the neutral rest length")
+    stand_s: float = Field(default=0.0, ge=0, le=3600, description="the arm rests on its calibration stand, held "
+                           "in the neutral posture, for this long after start (myod calibrate); no tilt then")
     scenario: ScenarioPhysics | None = Field(default=None, description="set by myod run --scenario NAME")
 
 
@@ -55,9 +60,10 @@ class VirtualArmSetup:
     """The virtual arm built from a config: muscles, calibration, start posture. Shared by ``sim`` and
     ``sim-can``.
 
-    Motor positions are measured from an encoder zero at each muscle's neutral rest length (where the arm
-    settles under gravity with every tendon at pretension), as a homed board would report them. The
-    default calibration is l = +-1 at +-``motor_half_range_m`` from there.
+    Motor positions are measured from an encoder zero (``encoder_zero_m``): each muscle's neutral rest
+    length (where the arm settles under gravity with every tendon at pretension), as a homed board would
+    report them, or a seeded distance from it (``encoder_zero_spread_m``). The default calibration is
+    l = +-1 at +-``motor_half_range_m`` from the neutral rest length.
     """
 
     def __init__(self, config: Config, options: SimOptions) -> None:
@@ -77,7 +83,10 @@ class VirtualArmSetup:
         spans = self.arm.joints_spanned()
         half = np.array([options.two_joint_half_range_m if len(spans[i]) > 1 else options.motor_half_range_m
                          for i in self.order])
-        low, high = -half, half.copy()
+        rng = np.random.default_rng([config.seed, 0xE2C])  # a stream of its own: pose and noise stay as they were
+        offset = rng.uniform(-1.0, 1.0, n) * options.encoder_zero_spread_m  # model order
+        neutral = -offset[self.order]  # the neutral rest length, counted from the encoder zero
+        low, high = neutral - half, neutral + half
         spring_max = np.full(n, options.spring_max_m)
         for k, muscle in enumerate(config.muscles):
             if muscle.calibration is not None:
@@ -89,12 +98,17 @@ class VirtualArmSetup:
         pretension = np.empty(n)
         pretension[self.order] = alpha * spring_max
         self.home_m = self.arm.settle_neutral(pretension_m=pretension)
+        self.encoder_zero_m = self.home_m + offset
         model_low, model_high = np.empty(n), np.empty(n)
         model_low[self.order], model_high[self.order] = low, high
-        travel = max(options.mechanical_half_range_m, float(np.abs(np.concatenate([low, high])).max()))
+        travel = max(options.mechanical_half_range_m,
+                     float(np.abs(np.concatenate([model_low, model_high]) + np.tile(offset, 2)).max()))
         self.arm.set_motor_range(self.home_m - travel, self.home_m + travel)
-        self.arm.place_motors(self.home_m + 0.5 * (model_low + model_high))
-        self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
+        self.arm.place_motors(self.encoder_zero_m + 0.5 * (model_low + model_high))
+        if options.stand_s > 0:
+            self.arm.put_on_stand(options.stand_s)
+        else:
+            self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
 
     def ground_truth(self) -> dict:
         truth = self.arm.ground_truth()
@@ -144,7 +158,7 @@ class SimBackend(Backend):
         self.arm, self.calibration, order = self.setup.arm, self.setup.calibration, self.setup.order
         self._same_order = bool(np.array_equal(order, np.arange(len(order))))
         self._order, self._to_config = order, np.argsort(order)  # config -> model, model -> config
-        self._home = np.vstack([self.setup.home_m, np.zeros(len(order))])  # encoder zero; springs from 0
+        self._home = np.vstack([self.setup.encoder_zero_m, np.zeros(len(order))])  # springs read from 0
         self._valid = np.ones(len(order), dtype=bool)
 
     def read(self) -> Measurement:
@@ -159,7 +173,7 @@ class SimBackend(Backend):
         target = self.calibration.setpoint_m(command.setpoint)
         if not self._same_order:
             target = target[self._to_config]
-        self.arm.command(target + self.setup.home_m)
+        self.arm.command(target + self.setup.encoder_zero_m)
 
     def advance(self, period_s: float) -> None:
         self.arm.advance(period_s)

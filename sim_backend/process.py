@@ -57,7 +57,7 @@ class SimProcess:
             bus_ids = [0] * len(self.setup.arm.muscles)
             for muscle, model_index in zip(config.muscles, self.setup.order):
                 bus_ids[model_index] = muscle.id
-            self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.home_m, seed=config.seed)
+            self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.encoder_zero_m, seed=config.seed)
         self.tips: list[list[float]] = []
         self.config_ids = [m.id for m in config.muscles]
 
@@ -91,6 +91,15 @@ class SimProcess:
             elif delay < -0.1:  # fell far behind (machine stalled): resynchronise, do not burst
                 deadline = time.monotonic()
         log.info("virtual arm stopped after %.1f s", time.monotonic() - start)
+
+    def take_off_stand(self) -> None:
+        """The arm leaves its calibration stand now (``myod sim``: SIGUSR1)."""
+        arm = self.setup.arm
+        if arm.on_stand:
+            arm.stand_until_s = arm.time
+            log.info("the arm is taken off its stand at t = %.2f s", arm.time)
+        else:
+            log.info("SIGUSR1: the arm is not on its stand")
 
     def unplug(self, muscles: list[int]) -> None:
         """Boards that send nothing (config muscle indices): the motor board of each (motor-board profile),

@@ -36,7 +36,7 @@ class SimCanBackend(EmulatedBoardsMixin, CanBackend):
         bus_ids = [0] * len(arm.muscles)
         for muscle, model_index in zip(config.muscles, self.setup.order):
             bus_ids[model_index] = muscle.id
-        self.emulator = BoardEmulator(arm, board_bus, bus_ids, self.setup.home_m, seed=config.seed)
+        self.emulator = BoardEmulator(arm, board_bus, bus_ids, self.setup.encoder_zero_m, seed=config.seed)
         super().__init__(config, bus=host_bus, options=options, calibration=self.setup.calibration)
         self.emulator.start()
         try:

@@ -38,7 +38,7 @@ def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSe
     from drivers.motorboard import Mechanics
 
     mb = options.motor_board
-    return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.home_m, Mechanics(mb, config.muscle_names),
+    return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.encoder_zero_m, Mechanics(mb, config.muscle_names),
                               options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of)
 
 

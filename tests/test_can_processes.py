@@ -130,9 +130,11 @@ def test_daemon_and_simulator_over_vcan(tmp_path):
 
 
 @contextlib.contextmanager
-def virtual_robot(tmp_path, sim_config: str, run_config: str, sim_args: tuple = (), edit=lambda config: None):
-    """`myod sim` (SIM_CONFIG, true wiring) as a second process on a free port, and the path of RUN_CONFIG
-    pointed at it, with ``edit(config)`` applied (the daemon side's mistakes)."""
+def virtual_robot(tmp_path, sim_config: str, run_config: str, sim_args: tuple = (), edit=lambda config: None,
+                  sim_output: list | None = None, sim_process: list | None = None):
+    """`myod sim` (SIM_CONFIG, true wiring; a name in configs/ or a path) as a second process on a free port,
+    and the path of RUN_CONFIG pointed at it, with ``edit(config)`` applied (the daemon side's mistakes).
+    ``sim_process`` gets the simulator's Popen; ``sim_output`` its standard output when it has ended."""
     port = free_port()
     config = yaml.safe_load((REPO / "configs" / run_config).read_text())
     config["backend"]["options"]["bus_kwargs"]["port"] = port
@@ -142,13 +144,17 @@ def virtual_robot(tmp_path, sim_config: str, run_config: str, sim_args: tuple = 
     sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
                                    f"127.0.0.1:{port}", *sim_args],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if sim_process is not None:
+        sim_process.append(sim)
     try:
         assert wait_for_port(port)
         yield path, port
     finally:
         sim.send_signal(signal.SIGTERM)
-        sim.communicate(timeout=30)
+        out, _ = sim.communicate(timeout=30)
         sim.kill()
+        if sim_output is not None:
+            sim_output.append(out)
 
 
 @pytest.mark.parametrize("sim_config, run_config, waiting_for", [

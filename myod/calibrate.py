@@ -1,0 +1,277 @@
+"""``myod calibrate``: find each muscle's zero and usable range, the way a careful technician would.
+
+Two phases, one muscle at a time, the others holding where they are; every set point goes through the
+loop and tension watchdog of ``myod run`` (``ControlLoop.source``), so a tendon is never paid out below
+the tension floor nor shortened above over-tension, and Ctrl-C ramps to hold.
+
+1. **Zero**, with the arm on its stand (held in its neutral posture): take up the tendon slowly until its
+   spring shows the pretension; that rest length is the zero, l = 0. On the stand the pose cannot move,
+   so each zero is independent of the order and of the others' (still wrong) zeros.
+2. **Range**, with the arm off the stand and every tendon at its zero: pay the tendon out until its
+   tension falls to the watchdog's release level (where it would stop paying out), and shorten it until the
+   tension reaches just below over-tension, each bounded by the maximum travel. l = +-1 lies symmetric about
+   the zero (l = 0 is the safe posture), so the half range is the smaller reach: moved alone, a muscle stays
+   between the tension limits over all of [-1, 1].
+
+The spring's full scale (``spring_max_m``) is the sensor's, from its data sheet: without a known force it
+cannot be measured, so it is kept as configured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from myod.calibration import Calibration
+from myod.config import Config, Muscle, MuscleCalibration
+from myod.loop import ControlLoop
+
+SPEED_M_S = 0.005  # the fastest a set point moves while seeking
+GAIN_PER_S = 3.0  # seek: metres/s of set-point speed per metre of spring elongation error
+SETTLED_S = 0.6  # a seek has ended when set point and spring have been steady this long
+SEEK_TIMEOUT_S = 20.0
+REST_S = 10.0  # off the stand, the arm comes to rest before the sweeps
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Where the sweeps stop, in the normalised spring reading s, and the maximum travel."""
+
+    low_s: float  # paying out stops here: the watchdog's release level
+    high_s: float  # shortening stops here: 10 % of pretension below over-tension
+    travel_m: float
+    min_half_range_m: float
+
+    @classmethod
+    def from_config(cls, config: Config, travel_m: float) -> "Limits":
+        """The low limit is the watchdog's release level; the least half range is half the travel: a
+        muscle that hangs almost slack at rest (the arm's weight on the others) still needs room for DEP
+        and for the reflex, which shortens at most ``reflex_reach`` half ranges beyond l = -1."""
+        alpha, safety = config.sensors.alpha, config.safety
+        return cls(low_s=alpha * (min(1.0, 2 * safety.slack_tension_fraction) - 1.0),
+                   high_s=safety.over_tension_s - 0.1 * alpha, travel_m=travel_m, min_half_range_m=0.5 * travel_m)
+
+
+def provisional(config: Config, travel_m: float) -> Config:
+    """The config with wide length ranges, centred where the config has them (or at the encoder zero):
+    wide enough to reach a zero up to ``travel_m`` away and sweep ``travel_m`` beyond it."""
+    muscles = []
+    for muscle in config.muscles:
+        c = muscle.calibration
+        centre = 0.0 if c is None else 0.5 * (c.length_min_m + c.length_max_m)
+        wide = MuscleCalibration(length_min_m=centre - 2 * travel_m, length_max_m=centre + 2 * travel_m,
+                                 spring_max_m=spring_max_of(config, muscle))
+        muscles.append(muscle.model_copy(update={"calibration": wide}))
+    return config.model_copy(update={"muscles": muscles})
+
+
+def spring_max_of(config: Config, muscle: Muscle) -> float:
+    """The spring's full scale: the muscle's own, else the backend's default (the virtual arm's)."""
+    if muscle.calibration is not None:
+        return muscle.calibration.spring_max_m
+    return float(getattr(config.backend_options(), "spring_max_m", 0.05))
+
+
+class Seek:
+    """Set points for the connected muscles: the others at ``setpoint_m``, muscle ``k`` moving (at most
+    SPEED_M_S, never beyond ``travel_m`` from where it starts) until its spring shows ``target_s``; with
+    ``target_s`` None straight to ``goal_m``. Which way to seek is chosen at the first sample."""
+
+    def __init__(self, cal: Calibration, idx: np.ndarray, setpoint_m: np.ndarray, k: int, *,
+                 target_s: float | None = None, travel_m: float = 0.0, goal_m: float | None = None,
+                 period_s: float) -> None:
+        self.cal, self.idx, self.k, self.target_s = cal, idx, k, target_s
+        self.setpoint_m = setpoint_m.copy()
+        self.start_m = float(setpoint_m[k])
+        self.travel_m, self.goal_m = travel_m, goal_m
+        self.bound_m: float | None = goal_m
+        self.step_m = SPEED_M_S * period_s
+        self.history: list[tuple[float, float, float, float]] = []  # (time, set point m, motor position m, s)
+        self.at_bound = False
+
+    def __call__(self, x: np.ndarray, measurement) -> np.ndarray:  # noqa: ANN001
+        i = self.idx[self.k]
+        s = float(measurement.s[i])
+        here = self.setpoint_m[self.k]
+        if self.target_s is None:
+            step = float(np.clip(self.goal_m - here, -self.step_m, self.step_m))
+        else:
+            error_m = (s - self.target_s) * self.cal.spring_max_m[i]  # too tight: pay out
+            if self.bound_m is None:
+                self.bound_m = self.start_m + np.copysign(self.travel_m, error_m)
+            step = float(np.clip(GAIN_PER_S * error_m * self.step_m / SPEED_M_S, -self.step_m, self.step_m))
+            self.at_bound = abs(here - self.bound_m) < 1e-9 and abs(error_m) > 0.0005
+        low, high = sorted((self.start_m, self.bound_m))
+        self.setpoint_m[self.k] = float(np.clip(here + step, low, high))
+        position = float(self.cal.centre_m[i] + measurement.l[i] * self.cal.half_range_m[i])
+        self.history.append((measurement.time, self.setpoint_m[self.k], position, s))
+        return (self.setpoint_m - self.cal.centre_m[self.idx]) / self.cal.half_range_m[self.idx]
+
+    def _recent(self, seconds: float) -> list[tuple[float, float, float, float]]:
+        end = self.history[-1][0]
+        return [h for h in self.history if h[0] >= end - seconds]
+
+    def settled(self, seconds: float = SETTLED_S) -> bool:
+        """Steady for ``seconds``: the set point moved less than 0.1 mm (the seek has converged; the motor
+        itself may dither about it), and s sits at its target (or the set point at its bound; or, going to
+        a goal, the set point there)."""
+        if not self.history or self.history[-1][0] - self.history[0][0] < seconds:
+            return False
+        recent = self._recent(seconds)
+        if float(np.ptp([h[1] for h in recent])) >= 1e-4:
+            return False
+        if self.target_s is None:
+            return abs(self.setpoint_m[self.k] - self.goal_m) < 1e-9
+        tolerance = 0.0003 / self.cal.spring_max_m[self.idx[self.k]]
+        return self.at_bound or abs(float(np.mean([h[3] for h in recent])) - self.target_s) < tolerance
+
+    @property
+    def result_m(self) -> float:
+        """Where the motor settled: its measured position, the mean over the last SETTLED_S."""
+        return float(np.mean([h[2] for h in self._recent(SETTLED_S)]))
+
+
+@dataclass
+class MuscleResult:
+    name: str
+    zero_m: float = float("nan")
+    reach_out_m: float = float("nan")  # paid out from the zero until the release level (or the travel)
+    reach_in_m: float = float("nan")  # shortened from the zero until below over-tension (or the travel)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def measured(self) -> bool:
+        return bool(np.isfinite([self.zero_m, self.reach_out_m, self.reach_in_m]).all())
+
+    def half_range_m(self, limits: Limits) -> float:
+        return max(min(self.reach_out_m, self.reach_in_m, limits.travel_m), limits.min_half_range_m)
+
+
+class Calibrator:
+    """Runs the two phases on a loop brought up with the ``provisional`` config."""
+
+    def __init__(self, loop: ControlLoop, limits: Limits, muscles: list[str], *, lockstep: bool,
+                 should_stop=lambda: False, report=print) -> None:  # noqa: ANN001
+        self.loop, self.limits, self.lockstep = loop, limits, lockstep
+        self.should_stop, self.report = should_stop, report
+        self.cal: Calibration = loop.backend.calibration
+        self.idx = loop._connected_idx
+        self.names = [loop.config.muscle_names[i] for i in self.idx]
+        self.chosen = [self.names.index(n) for n in muscles]
+        self.zero_m = self.cal.centre_m[self.idx].copy()  # the zeros as far as known: the others hold here
+        self.setpoint_m = self.zero_m.copy()  # where each set point is now
+        self.results = {self.names[k]: MuscleResult(self.names[k]) for k in self.chosen}
+
+    @property
+    def stopped(self) -> bool:
+        return self.should_stop() or self.loop.supervisor.holding or self.loop.link_lost is not None
+
+    def run(self, wait_for_release: Callable[["Calibrator"], str | None]) -> str | None:
+        """Both phases; ``wait_for_release`` holds until the arm is off its stand (or says why it cannot).
+        None when every chosen muscle was measured, else why not."""
+        self.report("phase 1, the arm on its stand: each tendon taken up to pretension (its zero)")
+        self.zeros()
+        if not self.stopped:
+            problem = wait_for_release(self)
+            if problem:
+                return problem
+            self.report(f"phase 2, the arm free: at rest for {REST_S:g} s, then each tendon paid out to the "
+                        "release level and shortened to the tension limit (its range)")
+            if self.hold(REST_S):
+                self.ranges()
+        if self.loop.link_lost is not None:
+            return self.loop.link_lost
+        if self.loop.supervisor.holding:
+            return f"{self.loop.supervisor.state.value}: {self.loop.supervisor.reason}"
+        if self.should_stop():
+            return "stopped by the operator"
+        missing = [name for name, result in self.results.items() if not result.measured]
+        return f"not measured: {', '.join(missing)}" if missing else None
+
+    def zeros(self) -> None:
+        """Phase 1 (the arm on its stand): each chosen tendon to pretension, the others holding."""
+        for k in self.chosen:
+            seek = self._seek(k, target_s=0.0, travel_m=self.limits.travel_m)
+            if seek is None:
+                return
+            result = self.results[self.names[k]]
+            if seek.at_bound:
+                result.notes.append(f"no pretension within {1000 * self.limits.travel_m:g} mm of travel")
+                continue
+            self.zero_m[k] = result.zero_m = seek.result_m
+            self.report(f"{self.names[k]:>20}: zero at {1000 * result.zero_m:+8.2f} mm")
+            if self._seek(k, goal_m=result.zero_m, settle_s=0.2) is None:
+                return
+
+    def ranges(self) -> None:
+        """Phase 2 (the arm free, every tendon at its zero): each chosen tendon paid out to the release
+        level and shortened to just below over-tension, back to its zero after each."""
+        for k in self.chosen:
+            result = self.results[self.names[k]]
+            if not np.isfinite(result.zero_m):
+                continue
+            zero, travel = result.zero_m, self.limits.travel_m
+            out = self._seek(k, target_s=self.limits.low_s, travel_m=travel)
+            if out is None or self._seek(k, goal_m=zero, settle_s=0.5) is None:
+                return
+            inward = self._seek(k, target_s=self.limits.high_s, travel_m=travel)
+            if inward is None or self._seek(k, goal_m=zero, settle_s=0.5) is None:
+                return
+            result.reach_out_m = max(0.0, out.result_m - zero)
+            result.reach_in_m = max(0.0, zero - inward.result_m)
+            if min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m:
+                result.notes.append(f"half range raised to the least, {1000 * self.limits.min_half_range_m:g} mm")
+            self.report(f"{self.names[k]:>20}: pays out {1000 * result.reach_out_m:6.2f} mm to the release level"
+                        f"{' (travel)' if out.at_bound else ''}, shortens {1000 * result.reach_in_m:6.2f} mm "
+                        f"{'(travel)' if inward.at_bound else 'to the tension limit'}")
+
+    def hold(self, seconds: float) -> bool:
+        """Every tendon at its zero for ``seconds`` (the arm settles); False if the run was stopped."""
+        if not self.chosen:
+            return True
+        seek = Seek(self.cal, self.idx, self.zero_m, self.chosen[0], goal_m=float(self.zero_m[self.chosen[0]]),
+                    period_s=self.loop.period_s)
+        return self._run(seek, lambda: False, seconds)
+
+    def _seek(self, k: int, *, target_s: float | None = None, travel_m: float = 0.0, goal_m: float | None = None,
+              settle_s: float = SETTLED_S) -> Seek | None:
+        """One seek of muscle k, the others at their zeros; the Seek, or None if the run was stopped."""
+        self.setpoint_m[:] = np.where(np.arange(len(self.idx)) == k, self.setpoint_m, self.zero_m)
+        seek = Seek(self.cal, self.idx, self.setpoint_m, k, target_s=target_s, travel_m=travel_m, goal_m=goal_m,
+                    period_s=self.loop.period_s)
+        if not self._run(seek, lambda: seek.settled(settle_s), SEEK_TIMEOUT_S):
+            return None
+        if not seek.settled(settle_s):
+            self.results[self.names[k]].notes.append(f"a seek did not settle within {SEEK_TIMEOUT_S:g} s")
+        self.setpoint_m[:] = seek.setpoint_m
+        return seek
+
+    def _run(self, source, done, limit_s: float) -> bool:  # noqa: ANN001
+        self.loop.source = source
+        start = self.loop.stats.robot_time_s
+        self.loop.run(lockstep=self.lockstep, should_stop=lambda: self.stopped or done()
+                      or self.loop.stats.robot_time_s - start >= limit_s)
+        return not self.stopped
+
+    def measurements_mm(self) -> dict[str, dict[str, float | None]]:
+        """What was measured, in mm by muscle (None: not measured), as the summary prints it."""
+        def mm(value: float) -> float | None:
+            return round(1000 * value, 3) if np.isfinite(value) else None
+        return {what: {name: mm(getattr(result, attribute)) for name, result in self.results.items()}
+                for what, attribute in (("zero_mm", "zero_m"), ("pays_out_mm", "reach_out_m"),
+                                        ("shortens_mm", "reach_in_m"))}
+
+    def calibration_of(self, config: Config) -> dict[str, dict[str, float]]:
+        """The new calibration of every measured muscle, as the config reads it."""
+        found = {}
+        for muscle in config.muscles:
+            result = self.results.get(muscle.name)
+            if result is None or not result.measured:
+                continue
+            half = result.half_range_m(self.limits)
+            found[muscle.name] = {"length_min_m": round(result.zero_m - half, 6),
+                                  "length_max_m": round(result.zero_m + half, 6),
+                                  "spring_max_m": spring_max_of(config, muscle)}
+        return found

@@ -1,0 +1,229 @@
+"""``myod calibrate`` against the virtual arm's known answer (``sim_backend.truth``, computed from its
+physics directly), with both board profiles, in one process and as two processes.
+
+The virtual arm's encoders count from a seeded zero up to 8 mm away from the neutral rest length, and the
+config's calibration is deliberately wrong (its centres up to 6 mm off that, its ranges asymmetric), so
+neither a calibration that keeps the config's numbers nor one that returns the encoder zero can pass.
+"""
+
+from __future__ import annotations
+
+import ast
+import codecs
+import copy
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import MYOD, REPO, summary_of
+from myod.calibrate import Limits
+from myod.config import parse_config, read_calibration_file
+from sim_backend.truth import true_calibration
+from test_can_processes import virtual_robot
+
+TRAVEL_M = 0.02
+SPREAD_M = 0.008
+STAND_S = 40.0
+
+
+def with_encoder_spread(data: dict, stand_s: float = STAND_S) -> dict:
+    """The virtual arm of ``data`` with encoders zeroed anywhere and (for calibrating) on its stand."""
+    data = copy.deepcopy(data)
+    data["backend"]["options"].update(encoder_zero_spread_m=SPREAD_M, stand_s=stand_s)
+    data["zenoh"] = {"enabled": False}
+    return data
+
+
+def wrong_calibration(data: dict, seed: int = 3) -> dict:
+    """Every muscle's calibration wrong: the centre up to 6 mm from the encoder zero, the range -20 .. +10 mm."""
+    data = copy.deepcopy({k: v for k, v in data.items() if not k.startswith("x-")})
+    data.pop("calibration_file", None)
+    rng = np.random.default_rng(seed)
+    for muscle in data["muscles"]:
+        centre = float(rng.uniform(-0.006, 0.006))
+        muscle["calibration"] = {"length_min_m": centre - 0.02, "length_max_m": centre + 0.01, "spring_max_m": 0.05}
+    return data
+
+
+def miscalibrate(config: dict) -> None:
+    """In place: ``wrong_calibration``, for ``virtual_robot``'s edit."""
+    wrong = wrong_calibration(config)
+    config.clear()
+    config.update(wrong)
+
+
+def using_file(data: dict, name: str) -> dict:
+    """``data`` with the muscles' calibration taken from the calibration file ``name`` only."""
+    data = copy.deepcopy(data)
+    for muscle in data["muscles"]:
+        muscle.pop("calibration", None)
+    data["calibration_file"] = name
+    data["backend"]["options"].pop("stand_s", None)
+    return data
+
+
+def write(path, data: dict):
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def known_answer(sim_data: dict) -> dict[str, dict[str, float]]:
+    config = parse_config(sim_data)
+    limits = Limits.from_config(config, TRAVEL_M)
+    truth = true_calibration(config, limits.low_s, limits.high_s, TRAVEL_M)
+    for values in truth.values():
+        values["half_range_m"] = max(min(values["reach_out_m"], values["reach_in_m"], TRAVEL_M),
+                                     limits.min_half_range_m)
+    return truth
+
+
+def check_against_truth(written, summary: dict, truth: dict, wrong: dict) -> None:
+    """Zero and half range within 5 % of the true half range for every muscle; each measured reach within
+    5 % (or 0.5 mm, five quanta of the spring sensor: the near-slack biarticular
+    pays out about 1 mm) of its true value; and the wrong config was wrong."""
+    found = read_calibration_file(written)
+    assert sorted(found) == sorted(truth)
+    reaches = {what: ast.literal_eval(summary[what]) for what in ("pays_out_mm", "shortens_mm")}
+    errors = []
+    for name, true in truth.items():
+        c = found[name]
+        zero, half = 0.5 * (c.length_min_m + c.length_max_m), 0.5 * (c.length_max_m - c.length_min_m)
+        if abs(zero - true["zero_m"]) > 0.05 * true["half_range_m"]:
+            errors.append(f"{name} zero {zero * 1000:+.2f} mm, true {true['zero_m'] * 1000:+.2f}")
+        if abs(half - true["half_range_m"]) > 0.05 * true["half_range_m"]:
+            errors.append(f"{name} half range {half * 1000:.2f} mm, true {true['half_range_m'] * 1000:.2f}")
+        for what, key in (("pays_out_mm", "reach_out_m"), ("shortens_mm", "reach_in_m")):
+            if abs(reaches[what][name] / 1000 - true[key]) > max(0.05 * true[key], 0.0005):
+                errors.append(f"{name} {what} {reaches[what][name]:.2f}, true {true[key] * 1000:.2f}")
+    assert not errors, errors
+    off = [abs(0.5 * (m["calibration"]["length_min_m"] + m["calibration"]["length_max_m"]) - truth[m["name"]]["zero_m"])
+           for m in wrong["muscles"]]
+    assert max(off) > 0.005  # the test is not vacuous: the config's zeros were far off
+
+
+@pytest.mark.parametrize("config_name", ["sim.yaml", "motorboard-sim.yaml"], ids=["myod-profile", "motor-board"])
+def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_path, config_name):
+    sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / config_name).read_text()))
+    wrong = wrong_calibration(sim_data)
+    config = write(tmp_path / "arm.yaml", wrong)
+    proc = subprocess.run(MYOD + ["calibrate", "--config", str(config), "--write", str(tmp_path / "arm.cal.yaml"),
+                                  "--stand-until", str(STAND_S), "--lockstep"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = summary_of(proc.stdout)
+    assert summary["complete"] == "True"
+    check_against_truth(tmp_path / "arm.cal.yaml", summary, known_answer(sim_data), wrong)
+    assert "calibration_file: arm.cal.yaml" in proc.stdout  # how to use it
+
+    calibrated = write(tmp_path / "calibrated.yaml", using_file(wrong, "arm.cal.yaml"))
+    run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--lockstep"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    figures = summary_of(run.stdout)
+    assert figures["dislocations"] == "0"
+    assert figures["state"] == "SAFE_HOLD (shutdown)", run.stderr[-3000:]  # no trip in the 60 s
+    assert float(figures["motion_amplitude_x"]) > 0.1  # and the arm did move
+
+
+class Prompts:
+    """A process's standard output read as it comes (prompts end without a newline)."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc, self.text = proc, ""
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        decoder = codecs.getincrementaldecoder("utf-8")()  # a character may be split between two reads
+        while chunk := os.read(self.proc.stdout.fileno(), 4096):
+            self.text += decoder.decode(chunk)
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while text not in self.text and time.monotonic() < deadline and self.proc.poll() is None:
+            time.sleep(0.05)
+        return text in self.text
+
+    def finish(self, timeout: float) -> str:
+        self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return self.text
+
+
+@pytest.mark.parametrize("sim_config, run_config", [("sim.yaml", "sim-tcp.yaml"),
+                                                   ("motorboard-sim.yaml", "motorboard-tcp.yaml")],
+                         ids=["myod-profile", "motor-board"])
+def test_calibrate_over_two_processes_then_run_60_s(tmp_path, sim_config, run_config):
+    """As an operator does it: answer the prompts, taking the arm off its stand in between (SIGUSR1 to
+    `myod sim`)."""
+    sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / sim_config).read_text()), stand_s=0.0)
+    sim_path = write(tmp_path / "virtual-arm.yaml", sim_data)
+    sim_output: list[str] = []
+    sim_process: list[subprocess.Popen] = []
+    with virtual_robot(tmp_path, str(sim_path), run_config, ("--stand", "3600"), edit=miscalibrate,
+                       sim_output=sim_output, sim_process=sim_process) as (path, _):
+        wrong = yaml.safe_load(path.read_text())
+        proc = subprocess.Popen(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "arm.cal.yaml")],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        prompts = Prompts(proc)
+        try:
+            assert prompts.wait_for("Put the arm on its stand", 60)
+            proc.stdin.write(b"\n")
+            proc.stdin.flush()
+            assert prompts.wait_for("Take the arm off its stand", 300), prompts.text
+            sim_process[0].send_signal(signal.SIGUSR1)
+            proc.stdin.write(b"\n")
+            proc.stdin.flush()
+            out = prompts.finish(timeout=600)
+        finally:
+            proc.kill()
+        err = proc.stderr.read().decode()
+        assert proc.returncode == 0, out[-3000:] + err[-3000:]
+        summary = summary_of(out)
+        calibrated = write(tmp_path / "calibrated.yaml", using_file(wrong, "arm.cal.yaml"))
+        run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--no-zenoh"],
+                             capture_output=True, text=True, timeout=300)
+    check_against_truth(tmp_path / "arm.cal.yaml", summary, known_answer(sim_data), wrong)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert summary_of(run.stdout)["state"] == "SAFE_HOLD (shutdown)", run.stderr[-3000:]
+    assert summary_of(sim_output[0])["dislocations"] == "0"
+
+
+def test_ctrl_c_ramps_to_hold_and_writes_nothing(tmp_path):
+    sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()), stand_s=1000.0)
+    config = write(tmp_path / "arm.yaml", wrong_calibration(sim_data))
+    proc = subprocess.Popen(MYOD + ["calibrate", "--config", str(config), "--write", str(tmp_path / "arm.cal.yaml"),
+                                    "--stand-until", "1000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    while len([line for line in lines if "zero at" in line]) < 2:  # two zeros found, the third being sought
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()[-3000:]
+        lines.append(line)
+    proc.send_signal(signal.SIGINT)
+    stopped = time.monotonic()
+    out, err = proc.communicate(timeout=60)
+    assert time.monotonic() - stopped < 10
+    assert proc.returncode == 1
+    assert "calibration incomplete (stopped by the operator)" in err
+    assert "SAFE_HOLD: shutdown" in err  # the ramp to hold ran
+    assert not (tmp_path / "arm.cal.yaml").exists()
+    assert summary_of(out)["complete"] == "False"
+
+
+def test_calibrate_refuses_what_it_cannot_do(tmp_path):
+    config = write(tmp_path / "arm.yaml", with_encoder_spread(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())))
+
+    def calibrate(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(MYOD + ["calibrate", "--config", str(config), "--write", str(tmp_path / "c.yaml"), *args],
+                              capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+
+    assert "--muscles: not connected muscles: bicep" in calibrate("--muscles", "bicep", "--stand-until", "9").stderr
+    assert "--travel: 0.002 to 0.2 m" in calibrate("--travel", "1", "--stand-until", "9").stderr
+    assert "standard input is closed" in calibrate().stderr  # nobody to answer, no --stand-until
+    assert not (tmp_path / "c.yaml").exists()
