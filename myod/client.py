@@ -109,3 +109,7 @@ class MyodClient:
     def command(self, robot: str, action: str) -> dict:
         """estop, hold, resume, reset or clear_fault; MyodError if refused."""
         return self._get(f"myod/{robot}/cmd", json.dumps({"action": action}))
+
+    def jog(self, robot: str, muscle: str, to: float) -> dict:
+        """While PAUSED: move one muscle's set point to ``to`` (l), through the watchdog; MyodError if refused."""
+        return self._get(f"myod/{robot}/cmd", json.dumps({"action": "jog", "muscle": muscle, "to": to}))

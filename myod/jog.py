@@ -13,6 +13,8 @@ import numpy as np
 
 from myod.backend import Measurement
 
+JOG_SPEED_PER_S = 0.5  # l units per second: how fast a jog moves a set point unless told otherwise
+
 
 class Jog:
     """Set points for the connected muscles: one muscle towards ``goal``, the others at 0."""
@@ -40,3 +42,13 @@ def jog_goal(by: float | None, to: float | None) -> float:
     if goal is None or not -1.0 <= goal <= 1.0:
         raise ValueError(f"the goal l = {goal} is outside the calibrated range [-1, 1]")
     return goal
+
+
+def jog_request(muscle: object, to: object, connected: list[str]) -> tuple[str, float]:
+    """A jog asked for from outside (Zenoh): a connected muscle's name and a goal l in [-1, 1];
+    ValueError saying what is wrong."""
+    if not isinstance(muscle, str) or muscle not in connected:
+        raise ValueError(f"jog: muscle must be one of {', '.join(connected)}")
+    if isinstance(to, bool) or not isinstance(to, (int, float)) or not -1.0 <= float(to) <= 1.0:
+        raise ValueError("jog: to must be a number in [-1, 1] (l, the calibrated range)")
+    return muscle, float(to)

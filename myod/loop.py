@@ -22,9 +22,10 @@ from myod.backend import Backend, Command, Measurement
 from myod.config import Config
 from myod.dep import DEP
 from myod.events import Event, EventLog
+from myod.jog import JOG_SPEED_PER_S, jog_request
 from myod.numeric import clip
 from myod.requests import RequestQueue
-from myod.supervisor import ACTIONS, CommandRejected, Supervisor
+from myod.supervisor import ACTIONS, CommandRejected, State, Supervisor
 from myod.watchdog import Watchdog
 
 
@@ -114,6 +115,9 @@ class ControlLoop:
         # called while RUNNING, filtered by the watchdog like the controller's output.
         self.source: Callable[[np.ndarray, Measurement], np.ndarray] | None = None
         self.first_index = 0  # a resumed run counts its cycles on from the snapshot's
+        # While PAUSED, set points an operator jogs towards ({muscle index: l}); cleared on leaving PAUSED.
+        self._jog_goals: dict[int, float] = {}
+        self._jog_step = JOG_SPEED_PER_S * self.period_s
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
@@ -129,6 +133,18 @@ class ControlLoop:
         """From any thread: validated now (ParamError, nothing queued), applied together at the start of
         a coming cycle; the future holds the new parameter set."""
         return self.requests.submit("params", params.validate(changes))
+
+    def submit_jog(self, muscle: object, to: object) -> Future:
+        """From any thread: while PAUSED, move one muscle's set point towards ``to`` (l) at
+        JOG_SPEED_PER_S, through the watchdog; checked now (CommandRejected, nothing queued)."""
+        connected = [self.config.muscle_names[i] for i in self._connected_idx]
+        try:
+            name, goal = jog_request(muscle, to, connected)
+        except ValueError as exc:
+            future: Future = Future()
+            future.set_exception(CommandRejected(str(exc)))
+            return future
+        return self.requests.submit("jog", {name: goal})
 
     def params(self) -> dict[str, float]:
         dep = self.controller
@@ -175,10 +191,23 @@ class ControlLoop:
         if estops:
             self._answer(estops, lambda: self._carry_out("estop"))
         for group in groups:
-            if group.params is not None:
+            if group.action == "params":
                 self._answer(group.futures, lambda: self.apply_params(group.params))
+            elif group.action == "jog":
+                self._answer(group.futures, lambda: self._jog(group.params))
             else:
                 self._answer(group.futures, lambda: self._carry_out(group.action))
+
+    def _jog(self, goals: dict[str, float]) -> str:
+        state = self.supervisor.state
+        if self.supervisor.stopping or state is not State.PAUSED:
+            raise CommandRejected(f"jog: only while PAUSED (state {state.value}"
+                                  f"{', shutting down' if self.supervisor.stopping else ''}); hold first")
+        names = self.config.muscle_names
+        self._jog_goals.update({names.index(name): goal for name, goal in goals.items()})
+        text = ", ".join(f"{name} to l = {goal:+.2f}" for name, goal in goals.items())
+        self.events.add(Event(self.stats.robot_time_s, "jog", f"jog {text}"))
+        return f"jogging {text}"
 
     @staticmethod
     def _answer(futures: list[Future], work: Callable[[], object]) -> None:
@@ -249,10 +278,15 @@ class ControlLoop:
     def _target(self, y: np.ndarray | None) -> np.ndarray:
         """What the set points should aim at this cycle, by state."""
         last = self.watchdog.last
+        if self._jog_goals and self.supervisor.state is not State.PAUSED:
+            self._jog_goals.clear()
         if y is not None:
             last[self._connected_idx] = y
         elif self.supervisor.holding:  # ramp to the safe posture, l = 0
             last -= clip(last, -self._hold_step, self._hold_step)
+        else:  # PAUSED: where it was, or towards what an operator jogged it to
+            for i, goal in self._jog_goals.items():
+                last[i] += min(max(goal - last[i], -self._jog_step), self._jog_step)
         return last
 
     def _invalid(self, measurement: Measurement, now: float) -> None:

@@ -204,12 +204,16 @@ class ZenohInterface:
     def _on_cmd(self, query: zenoh.Query) -> None:
         request = request_json(query)
         if not isinstance(request, dict) or not isinstance(request.get("action"), str):
-            query.reply_err(error_payload('expected {"action": "estop" | "hold" | "resume" | "reset" | "clear_fault"}'))
+            query.reply_err(error_payload('expected {"action": "estop" | "hold" | "resume" | "reset" | "clear_fault" '
+                                          '| "jog", ...}'))
             return
         if self.config.zenoh.read_only and request["action"] != "estop":
             query.reply_err(error_payload("commands are read-only on this daemon (zenoh.read_only); estop is always accepted"))
             return
-        future = self.loop.submit(request["action"])
+        if request["action"] == "jog":  # {"action": "jog", "muscle": NAME, "to": L}: while PAUSED
+            future = self.loop.submit_jog(request.get("muscle"), request.get("to"))
+        else:
+            future = self.loop.submit(request["action"])
         return self._reply_when_done(query, future, lambda message: {
             "schema": CMD_SCHEMA, "ok": True, "message": message, "state": self.loop.supervisor.state.value})
 

@@ -142,3 +142,52 @@ def test_wiring_diagnosis_on_synthetic_patterns_with_a_known_answer():
     still = responses(ds)
     still["m1"] = Response(dl=np.zeros(6), ds=ds[1], s_spread=0.01)
     assert any("m1: its length reading did not follow" in f for f in diagnose(still, model, idx))
+
+
+def run_for(loop, seconds: float) -> list:
+    cycles: list = []
+    loop.run(duration_s=seconds, lockstep=True, on_cycle=cycles.append)
+    return cycles
+
+
+def test_jog_while_paused_moves_one_set_point_through_the_watchdog(loop):
+    """The TUI's jog: only while PAUSED, one muscle towards its goal at 0.5 l/s, the others where they
+    were held, never paid out below the tension floor; leaving PAUSED ends it."""
+    names = loop.config.muscle_names
+    biceps, front = names.index("biceps"), names.index("shoulder_front")
+    run_for(loop, 2.0)
+    with pytest.raises(CommandRejected, match="only while PAUSED"):
+        refused = loop.submit_jog("biceps", -0.3)
+        loop.step()
+        refused.result(timeout=0)
+    loop.submit("hold")
+    loop.step()
+    held = loop.watchdog.last
+    for muscle, to, why in (("bicep", -0.3, "muscle must be one of"), ("biceps", 1.5, r"in \[-1, 1\]"),
+                            ("biceps", "x", "a number"), (["biceps"], 0.1, "muscle must be one of"),
+                            ("biceps", True, "a number")):
+        with pytest.raises(CommandRejected, match=why):
+            loop.submit_jog(muscle, to).result(timeout=0)  # refused at once, nothing queued
+    goal = held[biceps] - 0.3
+    reply = loop.submit_jog("biceps", goal)
+    cycles = run_for(loop, 0.3)
+    assert "jogging biceps" in reply.result(timeout=0)
+    assert abs(cycles[-1].command.setpoint[biceps] - held[biceps]) == pytest.approx(0.5 * 0.29, abs=0.011)
+    run_for(loop, 1.0)
+    now = loop.watchdog.last
+    assert now[biceps] == pytest.approx(goal, abs=1e-9)
+    others = np.arange(len(names)) != biceps
+    assert np.array_equal(now[others], held[others])  # the others held where they were
+    # Paying shoulder_front out to l = 1 would slacken it: the release block stops the jog short.
+    loop.submit_jog("shoulder_front", 1.0)
+    cycles = run_for(loop, 4.0)
+    assert max(c.command.setpoint[front] for c in cycles) < 0.8
+    assert min(c.measurement.s[front] for c in cycles) >= -0.5 * loop.config.sensors.alpha - 0.03
+    assert loop.supervisor.state == State.PAUSED
+    loop.submit("resume")
+    loop.step()
+    loop.submit("hold")
+    loop.step()
+    before = loop.watchdog.last
+    run_for(loop, 0.5)
+    assert np.array_equal(loop.watchdog.last, before)  # resuming ended the jogs: paused again, nothing moves

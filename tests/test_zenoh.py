@@ -151,3 +151,53 @@ def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
         asyncio.run(scenario())
     finally:
         stop(proc)
+
+
+def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
+    """h holds, n selects a muscle, j shortens it by 0.05 a press (the daemon moves it through the
+    watchdog), the others stay; jogging while RUNNING is refused with a word why."""
+    from rich.console import Console
+
+    from myod.tui.app import MyodTui
+    from myod.tui.render import muscles_table
+
+    port = free_port()
+    proc = start_daemon(tmp_path, port)
+
+    async def scenario() -> None:
+        app = MyodTui(connect=f"tcp/127.0.0.1:{port}")
+        async with app.run_test(size=(140, 45)) as pilot:
+            async def until(predicate, timeout=20.0):
+                deadline = time.monotonic() + timeout
+                while time.monotonic() < deadline:
+                    if predicate():
+                        return True
+                    await pilot.pause(0.1)
+                return False
+
+            assert await until(lambda: app.state is not None and app.state["state"] == "RUNNING")
+            await pilot.press("j")
+            assert "only while PAUSED" in app.message
+            await pilot.press("h")
+            assert await until(lambda: app.state["state"] == "PAUSED")
+            biceps = app.state["muscles"].index("biceps")
+            await pilot.press(*["n"] * biceps)
+            assert app.selected == biceps
+            console = Console(width=100, record=True)
+            console.print(muscles_table(app.state, app.selected))
+            assert "> biceps" in console.export_text()  # the selection is shown
+            await pilot.pause(0.5)
+            held = list(app.state["setpoint"])
+            await pilot.press(*["j"] * 4)
+            goal = round(held[biceps] - 0.2, 4)
+            assert await until(lambda: abs(app.state["setpoint"][biceps] - goal) < 0.011), (app.message, goal)
+            others = [v for i, v in enumerate(app.state["setpoint"]) if i != biceps]
+            assert others == [v for i, v in enumerate(held) if i != biceps]
+            assert "ok" in app.message and "jog biceps" in app.message
+            await pilot.press("r")
+            assert await until(lambda: app.state["state"] == "RUNNING")
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        stop(proc)

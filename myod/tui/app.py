@@ -1,4 +1,4 @@
-"""The textual app: watch a robot, tune kappa and tau, stop it.
+"""The textual app: watch a robot, tune kappa and tau, stop it, jog a muscle while paused.
 
 Zenoh callbacks only store the newest messages; a 20 Hz timer redraws from them (constant redraws
 would slow everything down). Requests to the daemon run in worker threads, so the UI never waits.
@@ -20,6 +20,7 @@ from myod.tui.render import heat_map, muscles_table, state_line
 
 FINE = {"kappa": 0.01, "tau": 1.0}
 COARSE = {"kappa": 0.1, "tau": 10.0}
+JOG_STEP = 0.05  # l units per key press
 
 
 class MyodTui(App):
@@ -47,6 +48,10 @@ class MyodTui(App):
         Binding("h", "command('hold')", "hold"),
         Binding("r", "command('resume')", "resume"),
         Binding("c", "command('clear_fault')", "clear fault"),
+        Binding("n", "select(1)", "muscle"),
+        Binding("N", "select(-1)", "muscle back", show=False),
+        Binding("j", "jog(-1)", "jog shorter"),
+        Binding("J", "jog(1)", "jog longer"),
         Binding("escape", "cancel_entry", show=False),
         Binding("q", "quit", "quit"),
     ]
@@ -62,6 +67,8 @@ class MyodTui(App):
         self.events: deque[dict] = deque()
         self.message = ""
         self._entry_param: str | None = None
+        self.selected = 0  # the muscle the jog keys move (index in the state's muscles)
+        self._jog_goals: dict[str, float] = {}  # what was asked for while PAUSED, so key presses add up
         self._lock = threading.Lock()
 
     def compose(self) -> ComposeResult:
@@ -113,7 +120,9 @@ class MyodTui(App):
         self.query_one("#robots", Static).update(
             f"robots alive: {', '.join(alive) or 'none'}   showing: {robot}   ({self.connect})")
         self.query_one("#state", Static).update(state_line(self.state, robot in self.alive))
-        self.query_one("#muscles", Static).update(muscles_table(self.state))
+        if self.state is not None and self.state["state"] != "PAUSED":
+            self._jog_goals.clear()
+        self.query_one("#muscles", Static).update(muscles_table(self.state, self.selected))
         self.query_one("#heat", Static).update(heat_map(self.controller))
         self.query_one("#message", Static).update(self.message)
         log = self.query_one("#events", RichLog)
@@ -152,6 +161,24 @@ class MyodTui(App):
 
     def action_command(self, action: str) -> None:
         self._request(action, lambda: self.client.command(self.robot, action))
+
+    def action_select(self, direction: int) -> None:
+        if self.state is not None:
+            self.selected = (self.selected + direction) % len(self.state["muscles"])
+
+    def action_jog(self, direction: int) -> None:
+        """The selected muscle JOG_STEP shorter or longer, while PAUSED (the daemon checks too)."""
+        state = self.state
+        if state is None or state["state"] != "PAUSED":
+            self.message = "[red]jog: only while PAUSED (h to hold first)[/red]"
+            return
+        name = state["muscles"][self.selected]
+        if not state["connected"][self.selected]:
+            self.message = f"[red]jog: {name} is not connected[/red]"
+            return
+        start = self._jog_goals.get(name, state["setpoint"][self.selected])
+        goal = self._jog_goals[name] = round(min(1.0, max(-1.0, start + direction * JOG_STEP)), 4)
+        self._request(f"jog {name} to {goal:+.2f}", lambda: self.client.jog(self.robot, name, goal))
 
     def action_type_value(self, name: str) -> None:
         entry = self.query_one("#entry", Input)

@@ -23,7 +23,8 @@ def bar(value: float | None, low: float, high: float, width: int = BAR_WIDTH) ->
     return Text("".join(cells), style="cyan")
 
 
-def muscles_table(state: dict | None) -> Table:
+def muscles_table(state: dict | None, selected: int | None = None) -> Table:
+    """One row a muscle; ``selected`` (the one the jog keys move) is marked."""
     table = Table(title="muscles", title_justify="left", expand=True, pad_edge=False, box=None)
     for column in ("muscle", "x", "y", "s (tension)", ""):
         table.add_column(column, no_wrap=True)
@@ -40,7 +41,8 @@ def muscles_table(state: dict | None) -> Table:
         if not state["connected"][i]:
             marks = "[dim]disconnected[/dim]"
         s = state["s"][i]
-        table.add_row(name, bar(state["x"][i], -2.0, 2.0), bar(state["y"][i], -1.0, 1.0),
+        label = Text(f"> {name}", style="bold reverse") if i == selected else Text(f"  {name}")
+        table.add_row(label, bar(state["x"][i], -2.0, 2.0), bar(state["y"][i], -1.0, 1.0),
                       Text.assemble(bar(s, alpha_floor, 1.0), f" {s:+.2f}"), marks)
     return table
 
