@@ -198,3 +198,47 @@ def test_safety_off_on_hardware_is_said_loudly(tmp_path):
                           text=True, timeout=60)
     assert proc.returncode == 0
     assert "WARNING" in proc.stderr and "safety.enabled: false" in proc.stderr and "DRIVES HARDWARE" in proc.stderr
+
+
+def write_yaml(path, data) -> str:
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(path)
+
+
+GOOD = {"length_min_m": -0.01, "length_max_m": 0.012, "spring_max_m": 0.05}
+
+
+def test_a_calibration_file_calibrates_the_muscles_it_names(tmp_path, default_data):
+    (tmp_path / "cal").mkdir()
+    write_yaml(tmp_path / "cal" / "arm.cal.yaml", {"muscles": {"biceps": GOOD}})
+    config = load_config(write_yaml(tmp_path / "arm.yaml", {**default_data, "calibration_file": "cal/arm.cal.yaml"}))
+    by_name = {m.name: m for m in config.muscles}
+    assert by_name["biceps"].calibration.length_max_m == 0.012  # relative to the config's folder
+    assert by_name["triceps"].calibration is None
+
+
+@pytest.mark.parametrize("calibration, inline, expected", [
+    ({"muscles": {"bicep": GOOD}}, False, "calibrates 'bicep', which is not a muscle of this config"),
+    ({"muscles": {"biceps": GOOD}}, True, "muscles[8].calibration: also in calibration_file"),
+    ({"muscles": {"biceps": {**GOOD, "length_max_m": -0.02}}}, False,
+     "arm.cal.yaml: muscles.biceps: length_min_m must be smaller than length_max_m"),
+    ({"muscles": {"biceps": {**GOOD, "spring_max_m": "0.05"}}}, False, "arm.cal.yaml: muscles.biceps.spring_max_m"),
+    ({"muscle": {}}, False, "arm.cal.yaml: muscle: unknown key"),
+    (None, False, "arm.cal.yaml: cannot read calibration file"),
+], ids=["unknown-muscle", "also-inline", "inverted", "string-number", "unknown-key", "missing"])
+def test_a_bad_calibration_file_is_refused_naming_file_and_key(tmp_path, default_data, capsys, calibration, inline,
+                                                              expected):
+    if calibration is not None:
+        write_yaml(tmp_path / "arm.cal.yaml", calibration)
+    data = {**default_data, "calibration_file": "arm.cal.yaml"}
+    if inline:
+        data["muscles"][8]["calibration"] = GOOD
+    assert main(["check-config", write_yaml(tmp_path / "arm.yaml", data)]) == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_calibrate_may_start_before_its_file_exists(tmp_path, default_data):
+    path = write_yaml(tmp_path / "arm.yaml", {**default_data, "calibration_file": "arm.cal.yaml"})
+    with pytest.raises(ConfigError, match="cannot read calibration file"):
+        load_config(path)
+    assert load_config(path, calibration_may_be_missing=True).calibration_file == "arm.cal.yaml"
