@@ -154,8 +154,8 @@ def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
 
 
 def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
-    """h holds, n selects a muscle, j shortens it by 0.05 a press (the daemon moves it through the
-    watchdog), the others stay; jogging while RUNNING is refused with a word why."""
+    """h holds, n selects a muscle, j / J shorten / lengthen it by 0.05 a press (the daemon moves it
+    through the watchdog), the others stay; jogging while RUNNING is refused with a word why."""
     from rich.console import Console
 
     from myod.tui.app import MyodTui
@@ -188,8 +188,9 @@ def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
             assert "> biceps" in console.export_text()  # the selection is shown
             await pilot.pause(0.5)
             held = list(app.state["setpoint"])
-            await pilot.press(*["j"] * 4)
-            goal = round(held[biceps] - 0.2, 4)
+            key, step = ("j", -0.05) if held[biceps] > 0 else ("J", 0.05)  # away from the nearer end of [-1, 1]
+            await pilot.press(*[key] * 4)
+            goal = round(held[biceps] + 4 * step, 4)
             assert await until(lambda: abs(app.state["setpoint"][biceps] - goal) < 0.011), (app.message, goal)
             others = [v for i, v in enumerate(app.state["setpoint"]) if i != biceps]
             assert others == [v for i, v in enumerate(held) if i != biceps]
