@@ -109,6 +109,18 @@ def test_read_only_daemon_refuses_changes_but_takes_estop(tmp_path):
         stop(proc)
 
 
+def waiter(pilot):
+    """``await until(predicate, timeout)``: the TUI keeps running while a test waits for what it shows."""
+    async def until(predicate, timeout=20.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            await pilot.pause(0.1)
+        return False
+    return until
+
+
 def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
     from myod.tui.app import MyodTui
 
@@ -119,14 +131,7 @@ def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
         nonlocal proc
         app = MyodTui(connect=f"tcp/127.0.0.1:{port}")
         async with app.run_test(size=(140, 45)) as pilot:
-            async def until(predicate, timeout=20.0):
-                deadline = time.monotonic() + timeout
-                while time.monotonic() < deadline:
-                    if predicate():
-                        return True
-                    await pilot.pause(0.1)
-                return False
-
+            until = waiter(pilot)
             assert await until(lambda: app.state is not None), "no state reached the TUI"
             assert "arm" in app.alive
             await pilot.press("plus")
@@ -167,14 +172,7 @@ def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
     async def scenario() -> None:
         app = MyodTui(connect=f"tcp/127.0.0.1:{port}")
         async with app.run_test(size=(140, 45)) as pilot:
-            async def until(predicate, timeout=20.0):
-                deadline = time.monotonic() + timeout
-                while time.monotonic() < deadline:
-                    if predicate():
-                        return True
-                    await pilot.pause(0.1)
-                return False
-
+            until = waiter(pilot)
             assert await until(lambda: app.state is not None and app.state["state"] == "RUNNING")
             await pilot.press("j")
             assert "only while PAUSED" in app.message
