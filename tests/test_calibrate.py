@@ -189,9 +189,11 @@ def test_calibrate_over_two_processes_then_run_60_s(tmp_path, sim_config, run_co
         calibrated = write(tmp_path / "calibrated.yaml", using_file(wrong, "arm.cal.yaml"))
         run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--no-zenoh"],
                              capture_output=True, text=True, timeout=300)
-    # Known, not yet understood: over TCP the motor boards' host-side position loops (2.7 ms p50 sample age)
-    # let the triceps pay out to the travel limit, 20 mm, where the known answer (and the same boards in one
-    # process, in real time or lockstep) says 14.1 mm. Its zero is right; only its range is not checked.
+    # Known: paying the triceps out, the arm snaps into another rest pose (the elbow gives, the triceps is
+    # taut again) at about 14 mm, within a few tenths of a mm of where the known answer puts the release
+    # level (14.1 mm). In one process the sweep gets there first; over TCP, with the motor boards' host-side
+    # position loops acting on samples 2.7 ms old, it reached s = -0.146 of -0.150 and then the arm snapped,
+    # so the sweep runs on to the travel limit. The triceps' zero is checked; its range is not.
     known = ("triceps half range", "triceps pays_out") if "motorboard" in sim_config else ()
     check_against_truth(tmp_path / "arm.cal.yaml", summary, known_answer(sim_data), wrong, known)
     assert run.returncode == 0, run.stderr[-3000:]
