@@ -35,11 +35,16 @@ class Jog:
         return abs(self.target[self.index] - self.goal) < 1e-9
 
 
+def in_range(goal: float) -> bool:
+    """A jog's goal must lie in the calibrated range, l in [-1, 1] (beyond -1 only the reflex goes)."""
+    return -1.0 <= goal <= 1.0
+
+
 def jog_goal(by: float | None, to: float | None) -> float:
     """The goal in l units from --by (from the safe posture, l = 0) or --to, inside the calibrated range
     [-1, 1]; ValueError if not."""
     goal = by if by is not None else to
-    if goal is None or not -1.0 <= goal <= 1.0:
+    if goal is None or not in_range(goal):
         raise ValueError(f"the goal l = {goal} is outside the calibrated range [-1, 1]")
     return goal
 
@@ -49,6 +54,6 @@ def jog_request(muscle: object, to: object, connected: list[str]) -> tuple[str, 
     ValueError saying what is wrong."""
     if not isinstance(muscle, str) or muscle not in connected:
         raise ValueError(f"jog: muscle must be one of {', '.join(connected)}")
-    if isinstance(to, bool) or not isinstance(to, (int, float)) or not -1.0 <= float(to) <= 1.0:
+    if isinstance(to, bool) or not isinstance(to, (int, float)) or not in_range(float(to)):
         raise ValueError("jog: to must be a number in [-1, 1] (l, the calibrated range)")
     return muscle, float(to)
