@@ -39,6 +39,10 @@ class FaultInjection:
     corrupt_probability: float = 0.0
     delay_periods: int = 0
     silent_boards: set[int] = field(default_factory=set)
+    # A broken encoder or firmware: status signals reported for a muscle ID instead of the measured ones,
+    # e.g. {0: {"Position": 300.0}}; an ID no config muscle has is sent too (a board with a motor the
+    # config does not know).
+    status_override: dict[int, dict[str, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -271,11 +275,18 @@ class BoardEmulator:
                 if i is None:
                     continue
                 board.sequence[slot] = (board.sequence[slot] + 1) % 256
-                msg = self.protocol.encode(
-                    "Status", proto.SLOTS_PER_BOARD * board.index + slot, checked=False, Position=position[i],
-                    Spring=spring[i], Velocity=velocity[i], Sequence=board.sequence[slot],
-                    SyncEcho=self._sync_echo, Faults=0)
-                self._send(board, msg, status=True)
+                node = proto.SLOTS_PER_BOARD * board.index + slot
+                signals = {"Position": position[i], "Spring": spring[i], "Velocity": velocity[i],
+                           "Sequence": board.sequence[slot], "SyncEcho": self._sync_echo, "Faults": 0}
+                signals.update(self.faults.status_override.get(node, {}))
+                self._send(board, self.protocol.encode("Status", node, checked=False, **signals), status=True)
+            for slot in range(proto.SLOTS_PER_BOARD):
+                node = proto.SLOTS_PER_BOARD * board.index + slot
+                if board.muscles[slot] is None and node in self.faults.status_override and \
+                        node < self.protocol.n_muscles:
+                    signals = {"Position": 0.0, "Spring": 15.0, "Velocity": 0, "Sequence": 0,
+                               "SyncEcho": self._sync_echo, "Faults": 0} | self.faults.status_override[node]
+                    self._send(board, self.protocol.encode("Status", node, checked=False, **signals), status=True)
             if self._status_count % AUX_EVERY == 0:
                 tension = np.abs(self.arm.data.actuator_force)
                 current = sum(float(tension[i]) for i in board.muscles if i is not None) * 100.0  # 0.1 A per N

@@ -268,3 +268,71 @@ def test_only_errors_of_a_gone_link_count_as_link_loss():
     full = can.CanOperationError("Transmit buffer full")
     full.__cause__ = OSError(errno.ENOBUFS, "No buffer space available")
     assert not link_failure(full) and not link_failure(OSError(errno.ENETDOWN, "Network is down"))
+
+
+# -- what the driver must not believe ------------------------------------------------------------------
+def position_mm(backend, k, where):
+    """The Status Position (mm) of muscle k at normalised length ``where``."""
+    c = backend.calibration
+    return round((c.centre_m[k] + where * c.half_range_m[k]) * 1000.0, 3)
+
+
+@pytest.mark.parametrize("beyond", [1.0, -1.0])
+def test_an_implausible_motor_position_makes_its_muscle_invalid(rig, beyond):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    margin = backend.options.max_length_excursion - 1.0
+    end = 1.0 if beyond > 0 else -1.0 - backend.calibration.reach  # the set-point envelope
+    # The control: a wrong position just inside the margin cannot be told from a real one.
+    emulator.faults.status_override = {0: {"Position": position_mm(backend, 0, end + beyond * 0.8 * margin)}}
+    cycles = [loop.step() for _ in range(3)]
+    assert cycles[-1].measurement.valid.all() and cycles[-1].y is not None
+    emulator.faults.status_override = {0: {"Position": position_mm(backend, 0, end + beyond * 1.2 * margin)}}
+    cycles = [loop.step() for _ in range(3)]
+    assert not cycles[-1].measurement.valid[0] and cycles[-1].measurement.valid[1:].all()
+    assert cycles[-1].y is None  # never handed to the controller
+    run(loop, 0.2)
+    assert loop.supervisor.state.value == "SAFE_HOLD" and "shoulder_front" in loop.supervisor.reason
+
+
+def test_status_frames_of_a_muscle_the_config_lacks_are_counted_and_ignored(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    assert 11 not in [m.id for m in loop.config.muscles]
+    emulator.faults.status_override = {11: {"Position": 100.0, "Spring": 300.0}}
+    before = backend.health()["counters"].get("unknown_muscle", 0)
+    cycles = []
+    loop.run(duration_s=0.5, lockstep=True, on_cycle=cycles.append)
+    assert backend.health()["counters"]["unknown_muscle"] - before >= 45  # one per status period
+    assert all(c.measurement.valid.all() and c.y is not None for c in cycles)
+    assert loop.supervisor.state.value == "RUNNING"
+
+
+def test_an_out_of_range_status_is_counted_and_never_used(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.faults.status_override = {0: {"Spring": -100.0}}  # a sensor that cannot read below -5 mm
+    before = backend.health()["counters"].get("out_of_range", 0)
+    cycles = [loop.step() for _ in range(6)]  # the first still reads what was sent before
+    assert backend.health()["counters"]["out_of_range"] - before >= 4
+    assert all(c.measurement.s[0] == cycles[0].measurement.s[0] for c in cycles)  # the last good reading, ...
+    assert not cycles[-1].measurement.valid[0] and cycles[-1].y is None  # ... and soon stale
+
+
+def test_boards_holding_on_their_own_keep_every_tendon_above_slack_when_the_arm_is_pushed(rig):
+    loop, backend, emulator = rig
+    run(loop, 2.0)
+    for _ in range(30):  # the host stops talking: the boards hold
+        emulator.advance(0.01)
+    assert all(b.state == proto.HOLD for b in emulator.boards)
+    pretension = backend.calibration.alpha * backend.calibration.spring_max_m
+    lowest = np.full(11, np.inf)
+    for push in range(3):  # someone pushes the held arm about (a jump in pose: it takes the boards a moment)
+        emulator.arm.perturb_pose(0.35)
+        for k in range(100):
+            emulator.advance(0.01)
+            if k >= 30:
+                lowest = np.minimum(lowest, emulator.arm.spring_elongation())
+    # Taut throughout, once the boards had a moment (0.3 s) to react; slack tendons with a hold that only
+    # goes back to the hold posture.
+    assert np.all(lowest > 0.1 * pretension), lowest

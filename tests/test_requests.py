@@ -10,6 +10,7 @@ from conftest import make_config
 from myod.backend import create_backend
 from myod.events import State
 from myod.loop import ControlLoop
+from myod.params import ParamError
 from myod.requests import MAX_GROUPS_PER_CYCLE, Busy, RequestQueue
 from myod.supervisor import CommandRejected
 
@@ -80,6 +81,20 @@ def test_the_loop_carries_out_estop_first_and_merged_params_once(loop):
     assert loop.events.counts["params"] == 1  # one change, one event, one log line
     with pytest.raises(CommandRejected, match="unknown action"):
         loop.submit("x" * 10_000).result(timeout=0)
+
+
+@pytest.mark.parametrize("changes", [{"kappa": 0.9, "tau": 0}, {"tau": 10, "kappa": float("nan")},
+                                     {"r": 0.01, "zeta": 1}, {"bias": 0.5, "kappa": "big"}])
+def test_a_change_with_one_bad_value_changes_nothing(loop, changes):
+    loop.run(duration_s=0.1, lockstep=True)
+    before = loop.params()
+    with pytest.raises(ParamError):  # refused at once, from any thread ...
+        loop.submit_params(changes)
+    loop.run(duration_s=0.05, lockstep=True)
+    with pytest.raises(ParamError):  # ... and by the loop itself
+        loop.apply_params(changes)
+    loop.run(duration_s=0.05, lockstep=True)
+    assert loop.params() == before and "params" not in loop.events.counts
 
 
 def test_after_shutdown_nothing_but_a_refusal(loop):

@@ -72,7 +72,9 @@ def test_persistent_slack_trips_safe_hold(direct_data):
 
 
 def test_a_single_slack_tendon_gets_the_reflex_and_the_run_goes_on(direct_data):
-    loop, backend = rig(direct_data, **LOOSE)
+    """One muscle's output stuck at "pay out" (l = +1 leaves its spring below the slack level): the
+    reflex takes that tendon up each time, and DEP goes on driving the rest of the arm."""
+    loop, backend = rig(direct_data)
     real_step = loop.controller.step
 
     def one_hostile(x):
@@ -83,8 +85,17 @@ def test_a_single_slack_tendon_gets_the_reflex_and_the_run_goes_on(direct_data):
     loop.controller.step = one_hostile
     reflexes = []
     loop.events.listeners.append(lambda e: reflexes.append(e) if e.kind == "reflex" else None)
-    loop.run(duration_s=5.0, lockstep=True)
-    assert reflexes and reflexes[0].muscle == "shoulder_front"
+    trace = []
+    loop.run(duration_s=10.0, lockstep=True,
+             on_cycle=lambda c: trace.append((c.measurement.s[0], c.command.setpoint[0], c.y is not None)))
+    s, setpoint, controlled = map(np.array, zip(*trace))
+    assert loop.supervisor.state == State.RUNNING, loop.supervisor.reason
+    assert controlled.all()  # DEP drove every cycle: the run went on
+    assert reflexes and {e.muscle for e in reflexes} >= {"shoulder_front"}
+    slack = s < loop.watchdog.slack_level
+    assert slack.any() and slack.mean() < 0.05  # it did go slack, and was taken up each time
+    for k in np.flatnonzero(slack[1:] & ~slack[:-1]) + 1:  # each time it goes slack: shortened at once
+        assert setpoint[k + 5] < setpoint[k], k
     assert dislocations(backend) == 0
 
 
@@ -221,3 +232,142 @@ def test_only_the_reflex_may_shorten_beyond_the_controllers_range(direct_data):
         command, _ = watchdog.filter(np.full(n, -5.0), at_limit)  # the controller asks for far too much
     assert command.setpoint[1:].min() == -1.0
     assert command.setpoint[0] == pytest.approx(-1.5)
+
+
+# -- each trip and the ramp, as the operator sees them ------------------------------------------------
+def break_motors(backend, muscles):
+    """These motors run out to their end of travel whatever they are told (behind the watchdog's back)."""
+    command, broken = backend.arm.command, np.isin(np.arange(11), muscles)
+    backend.arm.command = lambda target: command(np.where(broken, np.inf, target))
+
+
+def test_one_tendon_slack_for_slack_fault_s_despite_the_reflex_trips_safe_hold(direct_data):
+    loop, backend = rig(direct_data, **LOOSE)
+    loop.source = lambda x, m: np.zeros(len(x))  # every other tendon at its zero (DEP on this calibration
+    loop.run(duration_s=0.5, lockstep=True)      # slackens several itself: the test below)
+    break_motors(backend, [0])
+    states = []
+    loop.run(duration_s=4.0, lockstep=True, on_cycle=lambda c: states.append(loop.supervisor.state))
+    assert loop.supervisor.state == State.SAFE_HOLD
+    assert loop.supervisor.reason == "shoulder_front slack for 3 s despite the reflex"
+    held = states.index(State.SAFE_HOLD) * loop.period_s
+    assert 3.0 <= held <= 3.5  # after slack_fault_s of slack (its debounce and the reflex come first)
+    assert loop.events.counts["reflex"] >= 1 and dislocations(backend) == 0
+
+
+def test_a_trip_while_paused_still_holds_the_safe_posture(direct_data):
+    loop, backend = rig(direct_data, **LOOSE)
+    loop.run(duration_s=0.5, lockstep=True)
+    loop.command("hold")  # the controller is frozen, but the tendons are still watched
+    break_motors(backend, [0, 2, 4])
+    loop.run(duration_s=1.0, lockstep=True)
+    assert loop.supervisor.state == State.SAFE_HOLD and "slack at once" in loop.supervisor.reason
+    with pytest.raises(CommandRejected, match="clear_fault first"):
+        loop.command("resume")
+
+
+def without_data(read, muscles=slice(None)):
+    def broken():
+        m = read()
+        m.valid[muscles] = False
+        return m
+    return broken
+
+
+def test_long_loss_of_all_sensor_data_ends_in_fault(direct_data):
+    loop, backend = rig(direct_data)
+    loop.run(duration_s=0.5, lockstep=True)
+    limit = loop.config.safety.invalid_cycles_fault
+    backend.read = without_data(backend.read)
+    states = [loop.step() and loop.supervisor.state for _ in range(10 * limit + 5)]
+    assert states[limit - 2] == State.RUNNING and states[limit - 1] == State.SAFE_HOLD  # first: hold
+    assert states[10 * limit - 2] == State.SAFE_HOLD and states[10 * limit - 1] == State.FAULT  # then: fault
+    assert loop.supervisor.reason == f"no valid sensor data from any muscle for {10 * limit} cycles"
+
+
+def test_long_loss_of_one_muscle_holds_but_is_no_fault(direct_data):
+    """The control: one board silent is a SAFE_HOLD (the rest of the robot still answers), not a FAULT."""
+    loop, backend = rig(direct_data)
+    loop.run(duration_s=0.5, lockstep=True)
+    backend.read = without_data(backend.read, 4)
+    loop.run(duration_s=20 * loop.config.safety.invalid_cycles_fault * loop.period_s, lockstep=True)
+    assert loop.supervisor.state == State.SAFE_HOLD
+    assert loop.supervisor.reason.startswith("no valid sensor data from shoulder_back for")
+
+
+@pytest.mark.parametrize("stop", ["estop", "shutdown"])
+def test_the_safe_posture_is_reached_in_hold_ramp_s(direct_data, stop):
+    loop, backend = rig(direct_data, **{"safety.hold_ramp_s": 0.8})
+    loop.source = lambda x, m: np.where(np.arange(len(x)) % 2, 1.0, -1.0)  # both ends of the range
+    loop.run(duration_s=1.0, lockstep=True)
+    start = np.abs(loop.watchdog.last)
+    assert np.sum(start >= 1.0) >= 5
+    setpoints = []
+    # On the way the tension rules still come first: the reflex may take a tendon up, and a tendon losing
+    # tension is not paid out further; those muscles leave the ramp's check.
+    overridden = np.zeros(11, dtype=bool)
+
+    def record(cycle):
+        overridden[:] |= loop.watchdog.reflex | loop.watchdog.low_tension
+        setpoints.append(np.where(overridden, 0.0, np.abs(cycle.command.setpoint)))
+
+    if stop == "estop":
+        loop.command("estop")
+        loop.run(duration_s=1.0, lockstep=True, on_cycle=record)
+    else:
+        loop.shutdown(lockstep=True, on_cycle=record)
+    step = loop.period_s / 0.8
+    inside = start <= 1.0  # beyond -1 only the reflex holds a set point, and lets go where it is taut
+    for k, setpoint in enumerate(setpoints):  # straight home at the configured speed, never slower
+        assert np.all(setpoint[inside] <= np.maximum(start - (k + 1) * step, 0.0)[inside] + 1e-9), k
+    home = np.ceil(start / step - 1e-9).astype(int) - 1  # the last cycle of the ramp for each
+    for i in np.flatnonzero(inside & (start > 0.5) & ~overridden):
+        assert setpoints[home[i]][i] < 1e-9 and setpoints[home[i] - 2][i] > 0.0, i
+    assert overridden.sum() <= 4 and np.abs(loop.watchdog.last[inside]).max() < 1e-9  # every one home at the end
+
+
+def test_a_resumed_run_continues_exactly_like_the_uninterrupted_one(direct_data):
+    """Snapshot in the middle of a reflex (a released tendon): the resumed loop, restored from the JSON
+    of the snapshot, sends the same commands and trips at the same cycle as the run it was taken from."""
+    import json
+
+    def hostile_loop():
+        loop, backend = rig(direct_data, **LOOSE)
+        real_step = loop.controller.step
+
+        def one_released(x):
+            y = real_step(x)
+            y[0] = 1.0
+            return y
+
+        loop.controller.step = one_released
+        return loop, backend
+
+    loop, backend = hostile_loop()
+    loop.run(duration_s=1.0, lockstep=True)
+    cycle = loop.step()
+    while not (loop.watchdog.reflex.any() and loop.watchdog.slack_time.any()):
+        cycle = loop.step()
+    snapshot = json.loads(json.dumps(loop.snapshot(cycle)))
+    resumed, _ = hostile_loop()
+    resumed.restore(snapshot)
+    for _ in range(300):
+        a, b = loop.step(), resumed.step()
+        assert a.index == b.index and np.array_equal(a.command.setpoint, b.command.setpoint), a.index
+        assert loop.supervisor.state == resumed.supervisor.state
+    assert loop.watchdog.state() == resumed.watchdog.state()
+
+
+def test_an_over_tension_tendon_is_never_shortened_further_on_the_arm(direct_data):
+    """The level is set low enough that shortening one muscle against the others reaches it."""
+    level = 0.15
+    loop, backend = rig(direct_data, **{"safety.over_tension_s": level})
+    loop.source = lambda x, m: np.r_[-1.0, np.zeros(len(x) - 1)]  # shorten shoulder_front, hold the rest
+    trace = []
+    loop.run(duration_s=3.0, lockstep=True,
+             on_cycle=lambda c: trace.append((c.measurement.s[0], c.command.setpoint[0])))
+    s, setpoint = map(np.array, zip(*trace))
+    over = s[1:] > level
+    assert over.any() and loop.events.counts["over_tension"] >= 1  # reached
+    assert np.all(setpoint[1:][over] >= setpoint[:-1][over])  # and never one step shorter while over
+    assert setpoint[-1] > -1.0 and s.max() < level + 0.1  # stopped near the level, not at the command

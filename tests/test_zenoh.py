@@ -58,8 +58,10 @@ def test_invalid_params_are_rejected_and_change_nothing(daemon, payload, message
     port, proc, session = daemon
     ok, reply = get(session, "myod/arm/params", payload)
     assert not ok and message in reply["error"]
-    ok, reply = get(session, "myod/arm/params")
-    assert reply["params"]["kappa"]["value"] == 0.4 and reply["params"]["tau"]["value"] == 40
+    # A valid change is answered only once the loop has applied it, in a cycle after anything the rejected
+    # one could have queued: what the reply then shows is what the loop runs with.
+    ok, reply = get(session, "myod/arm/params", json.dumps({"r": 1.0e-3}))
+    assert ok and reply["params"]["kappa"]["value"] == 0.4 and reply["params"]["tau"]["value"] == 40
 
 
 def test_commands_and_events(daemon):

@@ -1,0 +1,166 @@
+"""The tension watchdog alone, on synthetic measurements whose answer is known: each promise of
+docs/safety.md as a user relies on it (what the tendon is told), cycle by cycle.
+
+The motor is taken to follow its set point exactly (l = the last command), so every difference between
+what the controller asked for and what went out is the watchdog's doing.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import make_config
+from myod.backend import Measurement
+from myod.events import EventLog
+from myod.watchdog import Watchdog
+
+N = 11
+
+
+@pytest.fixture
+def config(direct_data):
+    return make_config(direct_data)
+
+
+def watchdog_for(config):
+    return Watchdog(config, EventLog())
+
+
+def measured(watchdog, s, *, l=None, valid=None, time=0.0) -> Measurement:
+    """Tension s per muscle (scalar or array); l defaults to the last command (the motor followed)."""
+    s = np.broadcast_to(np.asarray(s, float), (N,)).copy()
+    l = watchdog.last if l is None else np.asarray(l, float)
+    valid = np.ones(N, dtype=bool) if valid is None else valid
+    return Measurement(time, l, s, l + s, valid)
+
+
+def run(watchdog, target, s, cycles, t0=0.0):
+    """``cycles`` cycles at constant target and tension; the commands and every cycle's trips."""
+    commands, trips = [], []
+    for k in range(cycles):
+        command, tripped = watchdog.filter(np.broadcast_to(target, (N,)).astype(float),
+                                           measured(watchdog, s, time=t0 + k * watchdog.dt))
+        commands.append(command.setpoint)
+        trips.append(tripped)
+    return np.array(commands), trips
+
+
+def test_set_points_never_move_faster_than_the_rate_limit(config):
+    watchdog = watchdog_for(config)
+    step = config.safety.setpoint_rate_per_s * config.period_s
+    rng = np.random.default_rng(1)
+    previous = watchdog.last
+    for _ in range(300):  # a wild controller, taut tendons
+        command, trips = watchdog.filter(rng.uniform(-3, 3, N), measured(watchdog, 0.0))
+        assert np.abs(command.setpoint - previous).max() <= step * (1 + 1e-9)
+        assert trips == []
+        previous = command.setpoint
+    # ... and it does get where it is told, at exactly that speed.
+    commands, _ = run(watchdog_for(config), 1.0, 0.0, 10)
+    assert np.allclose(commands[:, 0], np.minimum(1.0, step * np.arange(1, 11)))
+
+
+def test_an_over_tension_tendon_is_never_shortened_further(config):
+    watchdog = watchdog_for(config)
+    level = config.safety.over_tension_s
+    s = np.zeros(N)
+    s[0] = level + 0.05  # shoulder_front pulled hard, e.g. by a hand on the arm
+    commands, _ = run(watchdog, -1.0, s, 50)  # the controller shortens everything
+    assert np.all(commands[:, 0] == 0.0)  # not one step shorter
+    assert commands[-1, 1:].max() == -1.0  # the others are shortened
+    assert watchdog.events.counts.get("over_tension") == 1
+    paid_out, _ = run(watchdog, 1.0, s, 5)  # paying out is always allowed
+    assert np.all(np.diff(np.r_[0.0, paid_out[:, 0]]) > 0)
+    s[0] = level - 0.05  # below the level again: shortening goes on
+    again, _ = run(watchdog, -1.0, s, 5)
+    assert again[-1, 0] < paid_out[-1, 0]
+
+
+def test_a_slack_tendon_gets_the_reflex_then_trips_after_slack_fault_s(config):
+    safety, alpha = config.safety, config.sensors.alpha
+    watchdog = watchdog_for(config)
+    s = np.zeros(N)
+    s[0] = -alpha  # no tension at all, whatever the motor does
+    commands, trips = run(watchdog, 0.0, s, int(1.5 * safety.slack_fault_s / config.period_s))
+    # The reflex shortens at its rate, after the debounce, down to its floor below l = -1.
+    reflex_step = safety.reflex_rate_per_s * config.period_s
+    debounce = int(np.ceil(safety.slack_debounce_s / config.period_s))
+    assert np.all(commands[:debounce - 1, 0] == 0.0)
+    assert np.diff(commands[debounce + 1:debounce + 20, 0]) == pytest.approx(-reflex_step)
+    assert commands[-1, 0] == pytest.approx(-1.0 - safety.reflex_reach)
+    assert np.all(commands[:, 1:] == 0.0)  # the others are not touched
+    # One tendon slack for slack_fault_s despite the reflex trips SAFE_HOLD, naming it; not earlier.
+    first = next(k for k, t in enumerate(trips) if t)
+    assert first == pytest.approx(safety.slack_fault_s / config.period_s, abs=1.5)
+    assert trips[first] == [f"shoulder_front slack for {safety.slack_fault_s:g} s despite the reflex"]
+    assert all(trips[k] for k in range(first, len(trips)))  # and keeps saying so
+
+
+def test_several_slack_tendons_at_once_trip_after_their_debounce(config):
+    safety, alpha = config.safety, config.sensors.alpha
+    count, lasting = safety.slack_muscles_fault, safety.slack_muscles_fault_s
+    s = np.zeros(N)
+    s[:count - 1] = -alpha  # one fewer than the limit: reflexes, no trip (until slack_fault_s)
+    _, trips = run(watchdog_for(config), 0.0, s, int(1.0 / config.period_s))
+    assert not any(trips)
+    s[:count] = -alpha
+    _, trips = run(watchdog_for(config), 0.0, s, int(1.0 / config.period_s))
+    first = next(k for k, t in enumerate(trips) if t)
+    assert first == pytest.approx(lasting / config.period_s, abs=1.5)
+    assert trips[first][0].startswith(f"{count} tendons slack at once: shoulder_front")
+
+
+def test_a_tendon_losing_tension_is_never_paid_out_further(config):
+    safety, alpha = config.safety, config.sensors.alpha
+    watchdog = watchdog_for(config)
+    release = alpha * (2 * safety.slack_tension_fraction - 1)  # below this: losing tension
+    s = np.zeros(N)
+    s[0] = release - 0.01  # taut, but not by much
+    commands, trips = run(watchdog, 1.0, s, 30)  # the controller pays everything out
+    assert np.all(commands[:, 0] == 0.0) and commands[-1, 1] == 1.0
+    assert not any(trips) and watchdog.reflex_count == 0  # not slack: no reflex
+    # Hysteresis: just above the level it stays blocked; well above it, it may pay out again.
+    s[0] = release + 0.05 * alpha
+    commands, _ = run(watchdog, 1.0, s, 3)
+    assert np.all(commands[:, 0] == 0.0)
+    s[0] = release + 0.2 * alpha
+    commands, _ = run(watchdog, 1.0, s, 3)
+    assert commands[-1, 0] > 0.0
+
+
+def test_invalid_readings_neither_start_nor_stop_a_reflex(config):
+    alpha = config.sensors.alpha
+    watchdog = watchdog_for(config)
+    s = np.full(N, -alpha)
+    valid = np.zeros(N, dtype=bool)  # nothing trustworthy: no reflex on garbage
+    for k in range(20):
+        watchdog.filter(np.zeros(N), measured(watchdog, s, valid=valid, time=k * 0.01))
+    assert watchdog.reflex_count == 0 and not watchdog.slack_time.any()
+
+
+def test_restored_state_continues_exactly_like_the_uninterrupted_watchdog(config):
+    """What ``myod run --resume`` relies on: slack timers, reflexes and the blocks carry over."""
+    alpha = config.sensors.alpha
+    release = alpha * (2 * config.safety.slack_tension_fraction - 1)
+    s = np.zeros(N)
+    s[0] = -alpha  # mid-reflex, its slack timer running
+    s[1] = release + 0.05 * alpha  # inside the low-tension hysteresis band (blocked only if it was)
+    s[2] = config.safety.over_tension_s + 0.1
+    s_before = s.copy()
+    s_before[1] = release - 0.01
+    target = np.r_[0.0, 1.0, -1.0, np.full(N - 3, 0.5)]
+
+    uninterrupted = watchdog_for(config)
+    run(uninterrupted, target, s_before, 150)
+    saved = json.loads(json.dumps(uninterrupted.state()))  # as a snapshot file carries it
+    resumed = watchdog_for(config)
+    resumed.restore(saved)
+    expected, expected_trips = run(uninterrupted, target, s, 250, t0=1.5)
+    got, got_trips = run(resumed, target, s, 250, t0=1.5)
+    assert np.array_equal(got, expected) and got_trips == expected_trips
+    assert any(expected_trips)  # the slack timer carried over: the trip comes at the same cycle
+    assert resumed.reflex_count == uninterrupted.reflex_count
+    assert "over_tension" not in resumed.events.counts  # already known before the snapshot: not news
