@@ -9,7 +9,8 @@ Every cycle, after the controller and before anything goes out, per muscle:
   overriding the controller, until the tension is back above twice that fraction;
 - low tension: a tendon below twice that fraction of pretension may not be paid out further (so no
   command makes a tendon slack in the first place);
-- over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further;
+- over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further (its set
+  point stops where the motor is, not where it was last told to go);
 - trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once
   for ``slack_muscles_fault_s``.
 
@@ -120,8 +121,8 @@ class Watchdog:
             self._event(m, "over_tension", f"{self.names[i]} over-tension (s = {s[i]:+.3f}): no further shortening",
                         i, logging.WARNING)
         self.over_tension = over
-        if over.any():
-            setpoint[over] = np.maximum(setpoint[over], self._last[over])
+        if over.any():  # stop where the motor is: a set point already ahead of it would go on shortening
+            setpoint[over] = np.maximum(setpoint[over], np.maximum(self._last, m.l)[over])
         trips = []
         persistent = np.flatnonzero(self.slack_time >= self.safety.slack_fault_s)
         if len(persistent):

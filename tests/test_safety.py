@@ -359,15 +359,17 @@ def test_a_resumed_run_continues_exactly_like_the_uninterrupted_one(direct_data)
 
 
 def test_an_over_tension_tendon_is_never_shortened_further_on_the_arm(direct_data):
-    """The level is set low enough that shortening one muscle against the others reaches it."""
-    level = 0.15
+    """Shortening shoulder_back alone by its whole range (12 mm) against the others raises its spring to
+    s = 0.29 on this arm: with the level set below that, the block must stop it there. (The shipped
+    level, 0.6, is 45 mm of spring: only an outside force, a hand or a load, gets a tendon there.)"""
+    level, back = 0.15, 4
     loop, backend = rig(direct_data, **{"safety.over_tension_s": level})
-    loop.source = lambda x, m: np.r_[-1.0, np.zeros(len(x) - 1)]  # shorten shoulder_front, hold the rest
+    loop.source = lambda x, m: np.where(np.arange(len(x)) == back, -1.0, 0.0)  # shorten it, hold the rest
     trace = []
     loop.run(duration_s=3.0, lockstep=True,
-             on_cycle=lambda c: trace.append((c.measurement.s[0], c.command.setpoint[0])))
+             on_cycle=lambda c: trace.append((c.measurement.s[back], c.command.setpoint[back])))
     s, setpoint = map(np.array, zip(*trace))
     over = s[1:] > level
     assert over.any() and loop.events.counts["over_tension"] >= 1  # reached
     assert np.all(setpoint[1:][over] >= setpoint[:-1][over])  # and never one step shorter while over
-    assert setpoint[-1] > -1.0 and s.max() < level + 0.1  # stopped near the level, not at the command
+    assert setpoint[-1] > -1.0 and s.max() < 0.25  # stopped near the level, not at the command

@@ -79,6 +79,16 @@ def test_an_over_tension_tendon_is_never_shortened_further(config):
     assert again[-1, 0] < paid_out[-1, 0]
 
 
+def test_over_tension_stops_the_motor_where_it_is_not_where_it_was_told_to_go(config):
+    watchdog = watchdog_for(config)
+    run(watchdog, -1.0, 0.0, 10)  # set points at -1 already ...
+    s = np.zeros(N)
+    s[0] = config.safety.over_tension_s + 0.05
+    command, _ = watchdog.filter(np.full(N, -1.0), measured(watchdog, s, l=np.full(N, -0.4)))  # ... motors at -0.4
+    assert command.setpoint[0] == -0.4  # held where the motor is: it shortens no further
+    assert command.setpoint[1] == -1.0  # the others go on
+
+
 def test_a_slack_tendon_gets_the_reflex_then_trips_after_slack_fault_s(config):
     safety, alpha = config.safety, config.sensors.alpha
     watchdog = watchdog_for(config)
