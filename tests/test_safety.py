@@ -1,5 +1,9 @@
-"""The fault-injection matrix: for each fault the reaction, the event, and no dislocation with the
-watchdog on; and proof that the hostile sequence does dislocate the shoulder with the watchdog off."""
+"""The fault-injection matrix: for each fault the reaction, the event, and the safe posture it ends in;
+and proof that the hostile sequence does dislocate the shoulder with the watchdog off.
+
+On the default calibration (+-12 mm of travel against 15 mm of pretension) no command can slacken a
+tendon, so "no dislocation" cannot fail there: those tests check the posture the arm is held in instead,
+and the dislocation checks run on calibrations loose enough to fail (LOOSE, WIDE), each with its control."""
 
 from __future__ import annotations
 
@@ -29,6 +33,11 @@ def release_everything(loop):
 
 def dislocations(backend) -> int:
     return backend.ground_truth()["dislocations"]
+
+
+def held_home(loop) -> bool:
+    """The safe posture reached: every set point at l = 0 (each tendon at pretension in the neutral pose)."""
+    return bool(np.abs(loop.watchdog.last).max() < 1e-9)
 
 
 # The hostile test needs a calibration under which releasing a motor really slackens its tendon:
@@ -96,7 +105,6 @@ def test_a_single_slack_tendon_gets_the_reflex_and_the_run_goes_on(direct_data):
     assert slack.any() and slack.mean() < 0.05  # it did go slack, and was taken up each time
     for k in np.flatnonzero(slack[1:] & ~slack[:-1]) + 1:  # each time it goes slack: shortened at once
         assert setpoint[k + 5] < setpoint[k], k
-    assert dislocations(backend) == 0
 
 
 def test_nan_sensors_hold_then_trip(direct_data):
@@ -113,7 +121,7 @@ def test_nan_sensors_hold_then_trip(direct_data):
     loop.run(duration_s=0.5, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD
     assert "no valid sensor data from shoulder_back" in loop.supervisor.reason
-    assert loop.stats.invalid_cycles >= 10 and dislocations(backend) == 0
+    assert loop.stats.invalid_cycles >= 10
     backend.read = read
     assert loop.command("clear_fault").startswith("cleared") and loop.command("resume") == "running"
     assert loop.step().y is not None
@@ -163,7 +171,7 @@ def test_silent_board_trips_safe_hold(can_rig):
     emulator.faults.silent_boards = {0}
     loop.run(duration_s=3.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "shoulder_front" in loop.supervisor.reason
-    assert dislocations(backend) == 0
+    assert held_home(loop)
 
 
 def test_board_reboot_trips_safe_hold_naming_the_board(can_rig):
@@ -172,7 +180,7 @@ def test_board_reboot_trips_safe_hold_naming_the_board(can_rig):
     loop.run(duration_s=2.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD
     assert "board 1 rebooted" in loop.supervisor.reason and loop.events.counts["backend"] >= 1
-    assert dislocations(backend) == 0
+    assert held_home(loop)
     loop.command("clear_fault")  # re-arms the board
     loop.run(duration_s=0.2, lockstep=True)
     loop.command("resume")
@@ -186,7 +194,7 @@ def test_corrupt_frames_are_survived(can_rig):
     loop.run(duration_s=5.0, lockstep=True)
     counters = backend.health()["counters"]
     assert counters["out_of_range"] + counters["wrong_length"] + counters["unknown_id"] > 100
-    assert loop.supervisor.state == State.RUNNING and dislocations(backend) == 0
+    assert loop.supervisor.state == State.RUNNING and loop.stats.motion_amplitude > 0.1  # DEP drove on
 
 
 def test_bus_off_trips_safe_hold(can_rig):
@@ -194,7 +202,7 @@ def test_bus_off_trips_safe_hold(can_rig):
     emulator.bus.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
     loop.run(duration_s=1.5, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "bus-off" in loop.supervisor.reason
-    assert dislocations(backend) == 0
+    assert held_home(loop)
 
 
 def test_estop_reaches_the_boards(can_rig):
@@ -202,18 +210,28 @@ def test_estop_reaches_the_boards(can_rig):
     loop.command("estop")
     loop.run(duration_s=1.5, lockstep=True)
     assert all(b.latched for b in emulator.boards) and loop.supervisor.state == State.ESTOP
-    assert np.all(emulator.arm.spring_elongation() > 0.004) and dislocations(backend) == 0
+    assert np.all(emulator.arm.spring_elongation() > 0.004) and held_home(loop)
     loop.command("clear_fault")
     loop.run(duration_s=0.3, lockstep=True)
     assert backend.faults() == [] and not any(b.latched for b in emulator.boards)
 
 
+# +-20 mm of travel against 15 mm of pretension: paying a tendon out can slacken it, so the watchdog has
+# work to do (on the default +-12 mm it never has: the same run with the watchdog off has no slack either).
+WIDE = {"backend.options.motor_half_range_m": 0.02}
+
+
 def test_ten_minutes_of_the_free_arm_without_a_dislocation(direct_data):
-    loop, backend = rig(direct_data)
+    loop, backend = rig(direct_data, **WIDE)
     loop.run(duration_s=600.0, lockstep=True)
     assert loop.supervisor.state == State.RUNNING, loop.supervisor.reason
-    assert dislocations(backend) == 0
-    assert loop.stats.slack_fraction < 0.05
+    assert dislocations(backend) == 0 and loop.stats.motion_amplitude > 0.3  # DEP drove it all along
+    # The control, the same ten minutes with the watchdog off: three times the cycles with a slack tendon
+    # (7.1 % against 2.3 %). This head never dislocates in that time either (its joint is held by a spring).
+    control, _ = rig(direct_data, **WIDE, **{"safety.enabled": False})
+    control.run(duration_s=600.0, lockstep=True)
+    assert loop.stats.slack_fraction < 0.04 and control.stats.slack_fraction > 0.05
+    assert loop.events.counts["reflex"] > 100
 
 
 def test_only_the_reflex_may_shorten_beyond_the_controllers_range(direct_data):
