@@ -12,7 +12,7 @@ Only RUNNING steps the controller. In SAFE_HOLD, ESTOP and FAULT the set points 
 posture (l = 0: every tendon at pretension in the neutral pose) with the tension reflex still active.
 
 Shutdown is a latch, not a state an operator can leave: once the daemon is stopping it holds (SAFE_HOLD,
-or the ESTOP or FAULT it was already in) until it exits, and the only command it still takes is estop.
+or the SAFE_HOLD, ESTOP or FAULT it was already in, with its reason) until it exits, and the only command it still takes is estop.
 """
 
 from __future__ import annotations
@@ -64,11 +64,12 @@ class Supervisor:
             self._enter(State.FAULT, reason, now, logging.ERROR)
 
     def shutdown(self, now: float) -> None:
-        """The daemon is stopping: latch, and hold (an E-stop stays an E-stop, a FAULT keeps its reason)."""
+        """The daemon is stopping: latch, and hold (an E-stop stays an E-stop; a FAULT or a trip's SAFE_HOLD
+        keeps its reason, which the summary then shows)."""
         if self.stopping:
             return
         self.stopping = True
-        if self.state not in (State.ESTOP, State.FAULT):
+        if self.state not in (State.SAFE_HOLD, State.ESTOP, State.FAULT):
             self._enter(State.SAFE_HOLD, "shutdown", now)
 
     def command(self, action: str, now: float) -> str:

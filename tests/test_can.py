@@ -336,3 +336,68 @@ def test_boards_holding_on_their_own_keep_every_tendon_above_slack_when_the_arm_
     # Taut throughout, once the boards had a moment (0.3 s) to react; slack tendons with a hold that only
     # goes back to the hold posture.
     assert np.all(lowest > 0.1 * pretension), lowest
+
+
+def test_the_reflex_may_shorten_beyond_the_calibrated_range_through_the_boards(rig):
+    """Set points down to -1 - safety.reflex_reach reach the boards as such: the motors' travel beyond
+    l = -1 is the reflex's room, and a driver clipping at -1 would take it away."""
+    loop, backend, emulator = rig
+    run(loop, 0.2)
+    reach = loop.config.safety.reflex_reach
+    setpoint = np.zeros(11)
+    setpoint[0] = -1.0 - reach
+    backend.write(Command(setpoint))
+    emulator.process()
+    c = backend.calibration
+    expected_mm = (c.centre_m[0] - (1.0 + reach) * c.half_range_m[0]) * 1000.0
+    assert emulator.boards[0].setpoint_m[0] * 1000.0 == pytest.approx(expected_mm, abs=0.01)
+
+
+def test_a_board_fault_frame_is_acted_on_at_once(rig):
+    """A board that latches a fault says so in a Fault frame: the driver reports the board as held from
+    that frame on, not a heartbeat (up to a second) later."""
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    board = emulator.boards[1]
+    emulator._latch(board, proto.FAULT_HOST_TIMEOUT, proto.LATCHED_HOST_TIMEOUT)  # as its firmware would
+    backend.read()
+    assert backend.health()["counters"]["board_fault_1"] == 1
+    assert any(fault.startswith("board 1 HOLD") for fault in backend.faults()), backend.faults()
+    loop.step()
+    assert loop.supervisor.state.value == "SAFE_HOLD" and "board 1" in loop.supervisor.reason
+
+
+def test_the_robots_calibration_keeps_the_reflexs_room_below_the_range():
+    """What the hardware driver builds from the config's per-muscle calibration (sim-tcp.yaml: the
+    virtual arm's as a real arm's would be written)."""
+    from drivers.can_backend import calibration_from_config
+    from myod.config import load_config
+    from conftest import REPO
+
+    config = load_config(REPO / "configs" / "sim-tcp.yaml")
+    calibration = calibration_from_config(config)
+    reach = config.safety.reflex_reach
+    m = config.muscles[0].calibration
+    half = 0.5 * (m.length_max_m - m.length_min_m)
+    assert calibration.setpoint_m(np.full(11, -1.0 - reach))[0] == pytest.approx(m.length_min_m - reach * half)
+    assert calibration.setpoint_m(np.full(11, -9.0))[0] == pytest.approx(m.length_min_m - reach * half)
+
+
+def test_sample_driven_reads_wait_a_bounded_time_and_use_only_fresh_samples(default_data):
+    """``sample_driven``: read() sends the Sync and waits up to sample_wait_ms for the samples it asked
+    for. In lockstep the emulated boards sample only during the physics step after it, so every read
+    waits its bound, is counted late, and goes on with the previous cycle's samples (fresh by their Sync
+    echo): bounded whatever the boards do, and never a stale sample."""
+    config = make_config(default_data, **{"backend.options.sample_driven": True})
+    backend = create_backend(config)
+    try:
+        loop = ControlLoop(config, backend)
+        cycles = []
+        loop.run(duration_s=0.5, lockstep=True, on_cycle=cycles.append)
+        assert backend.health()["counters"]["late_samples"] == 50
+        assert loop.stats.invalid_cycles == 0 and all(c.y is not None for c in cycles[1:])
+        backend.emulator.faults.silent_boards = {2}
+        loop.run(duration_s=0.1, lockstep=True, on_cycle=cycles.append)
+        assert not cycles[-1].measurement.valid[8:].any() and cycles[-1].measurement.valid[:8].all()
+    finally:
+        backend.close()

@@ -207,3 +207,28 @@ def test_state_and_restore_continue_bit_for_bit(period):
         assert np.array_equal(original.step(x), copy.step(x))
     with pytest.raises(ValueError, match="shape"):
         DEP(3, 3, kappa=1, tau=5).restore(original.state())
+
+
+def test_a_live_bias_change_shifts_the_output_and_zero_removes_it():
+    dep = DEP(2, 2, kappa=1.0, tau=2.0)
+    dep.set_bias(0.5)
+    assert np.allclose(dep.step(np.zeros(2)), math.tanh(0.5))
+    dep.set_bias(0.0)
+    assert np.array_equal(dep.step(np.zeros(2)), np.zeros(2))
+    with pytest.raises(ValueError, match="bias must be finite"):
+        dep.set_bias(float("inf"))
+    assert np.array_equal(dep.bias, np.zeros(2))
+
+
+@pytest.mark.parametrize("broken, message", [
+    (lambda s: s | {"C": [[0.0] * 3] * 2}, "shape"), (lambda s: s | {"Cd": [[0.0] * 3] * 2}, "shape"),
+    (lambda s: s | {"xdots": s["xdots"] * 4}, "longer history"), (lambda s: s | {"xs": s["xs"] * 4}, "longer history"),
+])
+def test_a_state_of_another_controller_is_refused_and_changes_nothing(broken, message):
+    dep = DEP(2, 2, kappa=1.0, tau=2.0)
+    for x in ([0.0, 0.0], [1.0, 0.0], [1.0, 1.0]):
+        dep.step(np.array(x))
+    before = dep.state()
+    with pytest.raises(ValueError, match=message):
+        dep.restore(broken(dep.state()))
+    assert dep.state() == before

@@ -124,3 +124,32 @@ def test_lockstep_refused_for_backends_that_cannot(direct_data):
     backend.supports_lockstep = False
     with pytest.raises(RuntimeError, match="lockstep"):
         ControlLoop(config, backend).run(duration_s=1.0, lockstep=True)
+
+
+def test_shutdown_in_real_time_takes_the_ramp_s_time_on_the_clock(direct_data):
+    """Without lockstep the ramp home is paced by the clock (a load can only make it slower)."""
+    config = make_config(direct_data, **{"safety.hold_ramp_s": 0.3})
+    loop = ControlLoop(config, create_backend(config))
+    loop.run(duration_s=0.2, lockstep=True)
+    start = time.monotonic()
+    loop.shutdown()
+    assert time.monotonic() - start >= 0.3 + 0.2 - 0.02 and loop.supervisor.stopping
+
+
+@pytest.mark.parametrize("robot", [True, False])
+def test_a_resume_restores_the_robot_only_when_asked(direct_data, robot):
+    """On the real robot no snapshot can set the physical state: ``robot=False`` leaves it alone."""
+    config = make_config(direct_data)
+    loop, backend = lockstep(config, 1.0)
+    snapshot = loop.snapshot(loop.step())
+    other = ControlLoop(config, create_backend(config))
+    other.run(duration_s=0.3, lockstep=True)
+    before = other.backend.snapshot()
+    other.restore(snapshot, robot=robot)
+    assert (other.backend.snapshot() == snapshot["robot"]) is robot
+    assert (other.backend.snapshot() == before) is not robot
+    assert other.controller.state() == snapshot["controller"] and other.first_index == snapshot["cycle"] + 1
+    nothing = dict(snapshot, robot=None)  # a snapshot taken without the robot's state: controller only
+    third = ControlLoop(config, create_backend(config))
+    third.restore(nothing)
+    assert third.controller.state() == snapshot["controller"]

@@ -192,6 +192,7 @@ def kill_the_daemon(tmp_path, with_guard: bool, after_s: float = 10.0) -> dict:
     return summary_of(out)
 
 
+@pytest.mark.slow
 def test_kill_9_with_the_guard_stops_every_motor(tmp_path):
     """Behaviour, not speed: the guard takes over and keeps every motor at duty 0 (how fast it does, 54 ms
     on a quiet machine against a 100 ms target, is measured by tools/bench.py)."""
@@ -203,6 +204,7 @@ def test_kill_9_with_the_guard_stops_every_motor(tmp_path):
     assert float(figures["min_spring_mm_last_10s"]) > 0.0  # every tendon stayed taut
 
 
+@pytest.mark.slow
 def test_kill_9_without_the_guard_leaves_the_motors_running(tmp_path):
     """The counterfactual: what the guard is for."""
     figures = kill_the_daemon(tmp_path, with_guard=False)
@@ -349,3 +351,62 @@ def test_the_host_loop_never_pays_out_a_tendon_below_the_tension_floor():
         assert backend.duty[k] * backend.mechanics.direction[k] > 0.0  # the same request, now allowed
     finally:
         backend.close()
+
+
+def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent():
+    """The guard in this process on a virtual bus, with a stand-in daemon and a stand-in board: nothing
+    from it while commands flow; duty 0 to every motor, repeated, once they stop; quiet again when they
+    come back. (The same against real processes and kill -9: the two slow tests above.)"""
+    import can
+
+    from drivers.guard import Guard
+    from drivers.transport import CanTransport
+
+    config = load_config(TCP)
+    protocol = profile_protocol(config, config.backend_options().motor_board or MotorBoardOptions())
+    channel = f"guard-{time.monotonic_ns()}"
+    daemon, board = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    guard = Guard(config, CanTransport(can.Bus(interface="virtual", channel=channel)), silence_s=0.05, repeat_s=0.01)
+
+    def from_guard() -> list:
+        frames = []
+        while (msg := board.recv(timeout=0)) is not None:
+            frame = protocol.decode(msg)
+            if frame.kind == "MotorCommand" and frame.signals["DutyCycle"] != 0.25:  # not the daemon's
+                frames.append(frame)
+        return frames
+
+    def command_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            for k in range(len(config.muscles)):
+                daemon.send(protocol.encode("MotorCommand", k, DutyCycle=0.25, Unused=0.0))
+            guard.poll()
+            time.sleep(0.005)
+
+    def silent_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            guard.poll()
+            time.sleep(0.002)
+
+    try:
+        command_for(0.3)
+        assert from_guard() == [] and not guard.stopping_motors and guard.episodes == 0
+        silent_for(0.3)
+        zeros = from_guard()
+        assert guard.stopping_motors and guard.episodes == 1
+        assert {f.node for f in zeros} == set(range(len(config.muscles)))  # every motor ...
+        assert all(f.signals["DutyCycle"] == 0.0 for f in zeros)  # ... duty 0, nothing else
+        assert len(zeros) >= 3 * len(config.muscles)  # and again, not once
+        command_for(0.2)
+        from_guard()  # what it sent before it saw the daemon again
+        command_for(0.2)
+        assert from_guard() == [] and not guard.stopping_motors and guard.episodes == 1
+        silent_for(0.2)
+        assert guard.episodes == 2
+        guard.run(should_stop=lambda: guard.zero_frames > 100, tick=lambda: None)  # until it has sent enough
+        assert guard.zero_frames > 100
+    finally:
+        for bus in (daemon, board, guard.transport.bus):
+            bus.shutdown()

@@ -206,3 +206,51 @@ def test_jog_while_paused_moves_one_set_point_through_the_watchdog(loop):
     before = loop.watchdog.last
     run_for(loop, 0.5)
     assert np.array_equal(loop.watchdog.last, before)  # resuming ended the jogs: paused again, nothing moves
+
+
+@pytest.mark.parametrize("to, ok", [(-1.0, True), (1.0, True), (-1.0001, False), (1.0001, False), (-2.0, False),
+                                    (float("nan"), False)])
+def test_a_jog_goal_must_lie_in_the_calibrated_range(loop, to, ok):
+    """Beyond l = -1 only the reflex may go; the ends themselves may be jogged to."""
+    if ok:
+        assert loop.submit_jog("biceps", to) is not None
+    else:
+        with pytest.raises(CommandRejected, match=r"in \[-1, 1\]"):
+            loop.submit_jog("biceps", to).result(timeout=0)
+
+
+@pytest.mark.parametrize("changes", [[("kappa", 0.5)], "kappa=0.5", {}, None])
+def test_a_change_that_is_not_a_mapping_of_parameters_is_refused(loop, changes):
+    with pytest.raises(ParamError, match="expected a JSON object of parameters"):
+        loop.submit_params(changes)
+
+
+def test_the_bounds_themselves_are_accepted():
+    from myod.params import BOUNDS, validate
+
+    for name, bound in BOUNDS.items():
+        assert validate({name: bound.low}) == {name: bound.low}
+        assert validate({name: bound.high}) == {name: bound.high}
+        with pytest.raises(ParamError, match="is outside"):
+            validate({name: bound.high * 1.0001 + 1e-9})
+
+
+def test_myod_jog_moves_one_muscle_at_its_speed_and_holds_the_others_home(loop):
+    """``myod jog``'s set-point source in the loop: one muscle to its goal at the given speed, every other
+    muscle at the safe posture (l = 0), arrived when it is there."""
+    from myod.jog import Jog, jog_goal
+
+    names = loop.config.muscle_names
+    goal = jog_goal(None, -0.4)
+    jog = loop.source = Jog(names, "biceps", goal, 0.8, loop.period_s)
+    cycles = run_for(loop, 0.25)
+    biceps = names.index("biceps")
+    assert cycles[-1].command.setpoint[biceps] == pytest.approx(-0.8 * 0.25, abs=1e-9) and not jog.arrived
+    run_for(loop, 0.5)
+    assert jog.arrived and loop.watchdog.last[biceps] == pytest.approx(goal)
+    others = np.arange(len(names)) != biceps
+    assert np.abs(loop.watchdog.last[others]).max() < 0.05  # (the watchdog may take one up a little)
+    assert jog_goal(0.3, None) == 0.3 and jog_goal(None, 1.0) == 1.0 and jog_goal(-1.0, 0.5) == -1.0
+    for by, to in ((None, None), (1.01, None), (None, -1.01)):
+        with pytest.raises(ValueError, match="outside the calibrated range"):
+            jog_goal(by, to)

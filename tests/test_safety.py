@@ -221,6 +221,7 @@ def test_estop_reaches_the_boards(can_rig):
 WIDE = {"backend.options.motor_half_range_m": 0.02}
 
 
+@pytest.mark.slow
 def test_ten_minutes_of_the_free_arm_without_a_dislocation(direct_data):
     loop, backend = rig(direct_data, **WIDE)
     loop.run(duration_s=600.0, lockstep=True)
