@@ -401,3 +401,19 @@ def test_sample_driven_reads_wait_a_bounded_time_and_use_only_fresh_samples(defa
         assert not cycles[-1].measurement.valid[8:].any() and cycles[-1].measurement.valid[:8].all()
     finally:
         backend.close()
+
+
+def test_a_board_keeps_every_fault_it_latched_until_they_are_cleared(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    board = emulator.boards[0]
+    loop.command("estop")
+    run(loop, 0.1)
+    assert board.latched == proto.LATCHED_ESTOP
+    emulator._latch(board, proto.FAULT_HOST_TIMEOUT, proto.LATCHED_HOST_TIMEOUT)  # a second fault on top
+    assert board.latched == proto.LATCHED_ESTOP | proto.LATCHED_HOST_TIMEOUT
+    run(loop, 1.1)  # a heartbeat: the host knows both
+    assert backend.health()["boards"][0]["latched"] == proto.LATCHED_ESTOP | proto.LATCHED_HOST_TIMEOUT
+    loop.command("clear_fault")
+    run(loop, 0.3)
+    assert board.latched == 0 and backend.faults() == []

@@ -232,3 +232,11 @@ def test_a_state_of_another_controller_is_refused_and_changes_nothing(broken, me
     with pytest.raises(ValueError, match=message):
         dep.restore(broken(dep.state()))
     assert dep.state() == before
+
+
+def test_a_state_taken_before_the_first_step_restores_a_fresh_controller():
+    fresh, restored = DEP(2, 2, kappa=1.0, tau=2.0), DEP(2, 2, kappa=1.0, tau=2.0)
+    restored.restore(DEP(2, 2, kappa=1.0, tau=2.0).state())
+    for x in ([0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.5, 0.2]):
+        assert np.array_equal(fresh.step(np.array(x)), restored.step(np.array(x)))
+    assert np.array_equal(fresh.C, restored.C)

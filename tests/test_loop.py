@@ -96,6 +96,8 @@ def test_real_time_loop_keeps_its_rate_and_counts_overruns(direct_data):
     slow = ControlLoop(config, create_backend(config))
     stats = slow.run(duration_s=0.2, on_cycle=lambda c: time.sleep(0.025) if c.index % 2 == 0 else None)
     assert stats.overruns >= 5  # every slow cycle misses its deadline and is counted
+    if stats.overruns < config.safety.overruns_fault:  # (a loaded machine may add some of its own)
+        assert slow.supervisor.state.value == "RUNNING"  # fewer than overruns_fault within 1 s: no trip
 
 
 def test_invalid_sensors_hold_the_last_command(direct_data):

@@ -112,6 +112,8 @@ def test_estop_means_duty_zero_until_cleared():
     loop, backend = run_lockstep(load_config(SIM), 4.0)
     try:
         loop.command("estop")
+        backend.emulator.process()  # the E-stop's own frames, before any cycle: duty 0 at once
+        assert np.all(backend.emulator.duty == 0.0)
         loop.run(duration_s=0.5, lockstep=True)
         assert np.all(backend.emulator.duty == 0.0) and backend.health()["estopped"]
         loop.command("clear_fault")
@@ -136,6 +138,13 @@ def test_a_stalled_motor_is_named_and_the_arm_held():
                 break
         assert loop.supervisor.state.value == "SAFE_HOLD"
         assert "motor of biceps does not move when driven" in loop.supervisor.reason
+        # Cleared with the motor still stuck: the watch starts over and trips again, after stall_s again.
+        loop.command("clear_fault")
+        loop.watchdog._last[biceps] = 0.9
+        loop.command("resume")
+        stall_cycles = round(backend.options.stall_s / loop.period_s)
+        states = [loop.step() and loop.supervisor.state.value for _ in range(3 * stall_cycles)]
+        assert "SAFE_HOLD" in states and states.index("SAFE_HOLD") >= stall_cycles - 1, states
     finally:
         backend.close()
 
@@ -405,8 +414,39 @@ def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent()
         assert from_guard() == [] and not guard.stopping_motors and guard.episodes == 1
         silent_for(0.2)
         assert guard.episodes == 2
-        guard.run(should_stop=lambda: guard.zero_frames > 100, tick=lambda: None)  # until it has sent enough
-        assert guard.zero_frames > 100
+        sent, polls = guard.zero_frames, []
+        guard.run(should_stop=lambda: guard.zero_frames > sent + 50, tick=lambda: polls.append(1))
+        assert guard.zero_frames > sent + 50 and len(polls) >= 5
     finally:
         for bus in (daemon, board, guard.transport.bus):
             bus.shutdown()
+
+
+def test_the_guard_with_its_defaults_stops_motors_whose_daemon_never_came_on_their_own_ids():
+    """As ``myod guard`` starts it (default silence and repeat), on a config whose boards have IDs of
+    their own: a daemon that never sends is a silence too, and the zeros go to those IDs."""
+    import can
+
+    from drivers.guard import Guard
+    from drivers.transport import CanTransport
+
+    data = yaml.safe_load(TCP.read_text())
+    data["backend"]["options"].setdefault("motor_board", {})["command_base"] = 0x300
+    data["backend"]["options"]["motor_board"]["status_base"] = 0x340
+    config = parse_config(data)
+    channel = f"guard-{time.monotonic_ns()}"
+    board = can.Bus(interface="virtual", channel=channel)
+    guard = Guard(config, CanTransport(can.Bus(interface="virtual", channel=channel)))
+    try:
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            guard.poll()
+            time.sleep(0.002)
+        ids = []
+        while (msg := board.recv(timeout=0)) is not None:
+            ids.append(msg.arbitration_id)
+        assert guard.stopping_motors and set(ids) == {0x300 + k for k in range(len(config.muscles))}
+        assert len(ids) >= 5 * len(config.muscles)  # repeated every 10 ms, not once
+    finally:
+        board.shutdown()
+        guard.transport.bus.shutdown()

@@ -250,6 +250,8 @@ def test_myod_jog_moves_one_muscle_at_its_speed_and_holds_the_others_home(loop):
     assert jog.arrived and loop.watchdog.last[biceps] == pytest.approx(goal)
     others = np.arange(len(names)) != biceps
     assert np.abs(loop.watchdog.last[others]).max() < 0.05  # (the watchdog may take one up a little)
+    up = Jog(names, "triceps", 0.4, 0.8, loop.period_s)  # the other way: limited just the same
+    assert [round(up(None, None)[names.index("triceps")], 9) for _ in range(3)] == [0.008, 0.016, 0.024]
     assert jog_goal(0.3, None) == 0.3 and jog_goal(None, 1.0) == 1.0 and jog_goal(-1.0, 0.5) == -1.0
     for by, to in ((None, None), (1.01, None), (None, -1.01)):
         with pytest.raises(ValueError, match="outside the calibrated range"):

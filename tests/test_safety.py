@@ -302,6 +302,13 @@ def test_long_loss_of_all_sensor_data_ends_in_fault(direct_data):
     assert states[limit - 2] == State.RUNNING and states[limit - 1] == State.SAFE_HOLD  # first: hold
     assert states[10 * limit - 2] == State.SAFE_HOLD and states[10 * limit - 1] == State.FAULT  # then: fault
     assert loop.supervisor.reason == f"no valid sensor data from any muscle for {10 * limit} cycles"
+    # The events carry the robot time at which it happened.
+    times = [e.time for e in loop.events.recent if e.kind == "state"][-2:]
+    assert times == pytest.approx([0.5 + (limit - 1) * loop.period_s, 0.5 + (10 * limit - 1) * loop.period_s])
+    # Cleared with the data still missing: the count starts over, and trips again after limit cycles.
+    loop.command("clear_fault")
+    states = [loop.step() and loop.supervisor.state for _ in range(limit)]
+    assert states[limit - 2] == State.PAUSED and states[limit - 1] == State.SAFE_HOLD
 
 
 def test_long_loss_of_one_muscle_holds_but_is_no_fault(direct_data):

@@ -153,3 +153,13 @@ def test_every_transition_is_an_event_with_its_time_and_level():
                    (3.5, "state", "ESTOP -> PAUSED: operator cleared: operator E-stop", logging.INFO)]
     s.fail("no data", 4.5)
     assert events.recent[-1].level == logging.ERROR and events.recent[-1].time == 4.5
+
+
+def test_operator_transitions_name_the_operator():
+    s = supervisor_in(State.RUNNING)
+    s.command("hold", 1.0)
+    assert s.reason == "operator hold"
+    s.command("resume", 2.0)
+    assert s.reason == "operator resume"
+    s.command("estop", 3.0)
+    assert s.reason == "operator E-stop"

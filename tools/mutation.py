@@ -49,7 +49,7 @@ SCOPE: dict[str, list[str]] = {
                             "CanBackend._await_samples", "CanBackend.write", "CanBackend._on_status",
                             "CanBackend._on_heartbeat", "CanBackend._on_ack", "CanBackend._on_fault"],
     "drivers.protocol": ["Protocol.decode"],
-    "drivers.motorboard": ["check_motor_ids", "Mechanics.position_m", "Mechanics.counts", "Mechanics.spring_m",
+    "drivers.motorboard": ["check_motor_ids", "Mechanics.position_m", "Mechanics.spring_m",
                            "MotorBoardBackend.read", "MotorBoardBackend.write", "MotorBoardBackend._watch_stall",
                            "MotorBoardBackend.faults", "MotorBoardBackend.estop", "MotorBoardBackend.clear_faults",
                            "MotorBoardBackend._drain_one"],
