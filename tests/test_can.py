@@ -417,3 +417,50 @@ def test_a_board_keeps_every_fault_it_latched_until_they_are_cleared(rig):
     loop.command("clear_fault")
     run(loop, 0.3)
     assert board.latched == 0 and backend.faults() == []
+
+
+@pytest.mark.parametrize("delay, used", [(3, True), (4, False)])
+def test_a_sample_is_used_up_to_stale_after_cycles_old_and_never_older(rig, delay, used):
+    """stale_after_cycles = 3: samples arriving 3 periods late are still used, 4 periods late never."""
+    loop, backend, emulator = rig
+    assert backend.options.stale_after_cycles == 3
+    run(loop, 0.5)
+    emulator.faults.delay_periods = delay
+    valid = [loop.step().measurement.valid.all() for _ in range(15)]
+    assert all(valid) if used else (not any(valid[delay:]))
+
+
+def test_a_silent_board_is_trusted_for_exactly_stale_after_cycles_more(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.faults.silent_boards = {0}
+    valid = [bool(loop.step().measurement.valid[0]) for _ in range(8)]
+    limit = backend.options.stale_after_cycles
+    assert valid == [True] * (limit + 1) + [False] * (7 - limit)  # its last sample, then limit cycles old
+
+
+def test_a_board_not_armed_does_not_make_a_silent_one_valid(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    emulator.reboot(2)  # board 2 waits for the operator: its muscles are not ours to control
+    emulator.faults.silent_boards = {0}
+    for _ in range(10):
+        cycle = loop.step()
+    on_board = np.array([proto.board_of(m.id) for m in loop.config.muscles])
+    assert not cycle.measurement.valid[on_board == 0].any() and not cycle.measurement.valid[on_board == 2].any()
+    assert cycle.measurement.valid[on_board == 1].all()
+
+
+def test_plausibility_is_counted_from_each_muscles_own_encoder_zero(default_data):
+    """Encoders that count from anywhere (up to 20 mm from the neutral posture, more than the 12 mm half
+    range): readings of an arm at rest are plausible, and DEP runs."""
+    config = make_config(default_data, **{"backend.options.encoder_zero_spread_m": 0.02})
+    backend = create_backend(config)
+    try:
+        assert np.any(np.abs(backend.calibration.centre_m) > backend.calibration.half_range_m)
+        loop = ControlLoop(config, backend)
+        cycles = []
+        loop.run(duration_s=1.0, lockstep=True, on_cycle=cycles.append)
+        assert all(c.measurement.valid.all() for c in cycles) and loop.supervisor.state.value == "RUNNING"
+    finally:
+        backend.close()

@@ -4,6 +4,7 @@
     .venv/bin/pip install -e '.[mutation]'
     .venv/bin/python tools/mutation.py            # run the scope below, print the score and survivors
     .venv/bin/python tools/mutation.py --report   # the score of the last run, without running
+    .venv/bin/python tools/mutation.py --survivors   # only what survived, again (after adding tests)
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
@@ -112,12 +113,19 @@ def report(elapsed_s: float | None = None) -> int:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--report", action="store_true", help="only the score of the last run")
+    parser.add_argument("--survivors", action="store_true", help="run again only what survived the last run "
+                        "(after adding tests to files already in the selection)")
     parser.add_argument("--max-children", type=int, default=2, help="mutants tested in parallel (default 2)")
     args = parser.parse_args()
     if args.report:
         return report()
     start = time.monotonic()
-    subprocess.run(MUTMUT + ["run", "--max-children", str(args.max_children), *patterns()], cwd=REPO, check=True)
+    names = patterns()
+    if args.survivors:
+        names = [name for name, status in results().items() if in_scope(name) and status != "killed"]
+        if not names:
+            return report()
+    subprocess.run(MUTMUT + ["run", "--max-children", str(args.max_children), *names], cwd=REPO, check=True)
     return report(time.monotonic() - start)
 
 
