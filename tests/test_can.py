@@ -303,7 +303,8 @@ def test_status_frames_of_a_muscle_the_config_lacks_are_counted_and_ignored(rig)
     before = backend.health()["counters"].get("unknown_muscle", 0)
     cycles = []
     loop.run(duration_s=0.5, lockstep=True, on_cycle=cycles.append)
-    assert backend.health()["counters"]["unknown_muscle"] - before >= 45  # one per status period
+    # One per status period (10 ms): 50 sent, the last still on the bus when the run ends.
+    assert backend.health()["counters"]["unknown_muscle"] - before == 49
     assert all(c.measurement.valid.all() and c.y is not None for c in cycles)
     assert loop.supervisor.state.value == "RUNNING"
 
@@ -464,3 +465,19 @@ def test_plausibility_is_counted_from_each_muscles_own_encoder_zero(default_data
         assert all(c.measurement.valid.all() for c in cycles) and loop.supervisor.state.value == "RUNNING"
     finally:
         backend.close()
+
+
+def test_a_board_repeating_one_sample_makes_its_muscle_stale_and_every_repeat_is_counted(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    before = backend.health()["counters"]
+    emulator.faults.status_override = {0: {"Sequence": 7}}  # the same sample number again and again
+    valid = [bool(loop.step().measurement.valid[0]) for _ in range(20)]
+    counters = backend.health()["counters"]
+    # The first cycle reads what was sent before; the second the first 7 (a jump, counted as a gap); the
+    # other 18 are repeats, never fresh: the muscle is trusted for stale_after_cycles more, then not.
+    assert counters["sequence_repeat"] - before.get("sequence_repeat", 0) == 18
+    assert counters.get("sequence_gap", 0) - before.get("sequence_gap", 0) > 0
+    limit = backend.options.stale_after_cycles
+    assert valid == [True] * (limit + 2) + [False] * (18 - limit)
+    assert counters["stale_cycles"] - before.get("stale_cycles", 0) == 18 - limit
