@@ -481,3 +481,30 @@ def test_a_board_repeating_one_sample_makes_its_muscle_stale_and_every_repeat_is
     limit = backend.options.stale_after_cycles
     assert valid == [True] * (limit + 2) + [False] * (18 - limit)
     assert counters["stale_cycles"] - before.get("stale_cycles", 0) == 18 - limit
+
+
+@pytest.mark.parametrize("sample_driven", [False, True])
+def test_every_board_is_configured_as_the_config_says(default_data, sample_driven):
+    """What the boards hold when the host goes quiet is what the host told them at bring-up: the host
+    timeout, the status period (0: sample on every Sync), each tendon's pretension and hold position (the
+    calibration centre, l = 0), and no tendon (hold where it is) on an unused slot."""
+    config = make_config(default_data, **{"backend.options.host_timeout_ms": 120,
+                                          "backend.options.encoder_zero_spread_m": 0.01,  # centres not at 0
+                                          "backend.options.sample_driven": sample_driven})
+    backend = create_backend(config)
+    try:
+        c = backend.calibration
+        for board in backend.emulator.boards:
+            assert board.timeout_s == pytest.approx(0.120) and board.sample_on_sync is sample_driven
+            assert sample_driven or board.status_period_s == pytest.approx(config.period_s)
+            for slot, muscle in enumerate(board.muscles):
+                node = proto.SLOTS_PER_BOARD * board.index + slot
+                k = next((k for k, m in enumerate(config.muscles) if m.id == node), None)
+                if k is None:
+                    assert board.pretension_m[slot] < 0  # nothing to tension there
+                    continue
+                assert board.pretension_m[slot] == pytest.approx(c.alpha * c.spring_max_m[k], abs=1e-6)
+                assert board.hold_position_m[slot] == pytest.approx(c.centre_m[k], abs=1e-6)
+    finally:
+        backend.close()
+    assert {b["state"] for b in backend.health()["boards"].values()} == {"READY"}  # disarm confirmed at close
