@@ -450,3 +450,43 @@ def test_the_guard_with_its_defaults_stops_motors_whose_daemon_never_came_on_the
     finally:
         board.shutdown()
         guard.transport.bus.shutdown()
+
+
+def test_duty_stays_within_its_limit_and_a_disconnected_motor_is_never_driven():
+    """A controller jumping between the ends of the range: every duty the boards receive stays within
+    duty_limit; and the motor of a disconnected muscle gets duty 0 whatever happens (that arm trips, a
+    shoulder muscle short)."""
+    for disconnected in (None, 3):
+        data = sim_data()
+        if disconnected is not None:
+            data["muscles"][disconnected]["connected"] = False
+        config = parse_config(data)
+        backend = create_backend(config)
+        try:
+            loop = ControlLoop(config, backend)
+            loop.run(duration_s=3.5, lockstep=True)  # past the soft start
+            loop.source = lambda x, m: np.where(np.arange(len(x)) % 2 == (loop.stats.steps // 20) % 2, 1.0, -1.0)
+            duties = []
+            loop.run(duration_s=2.0, lockstep=True, on_cycle=lambda c: duties.append(backend.emulator.duty.copy()))
+            duties = np.abs(np.array(duties))
+            limit = backend.options.duty_limit
+            assert duties.max() <= limit + 1e-9
+            if disconnected is None:
+                assert duties.max() >= 0.5 * limit  # driven hard
+            else:
+                assert np.all(duties[:, disconnected] == 0.0)
+        finally:
+            backend.close()
+
+
+def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_too():
+    loop, backend = run_lockstep(load_config(SIM), 1.0)
+    try:
+        margin = backend.max_length_excursion - 1.0
+        c = backend.calibration
+        for where, plausible in ((1.0 + 0.8 * margin, True), (1.0 + 1.2 * margin, False),
+                                 (-1.0 - c.reach - 0.8 * margin, True), (-1.0 - c.reach - 1.2 * margin, False)):
+            backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
+            assert bool(backend.read().valid[0]) is plausible, where
+    finally:
+        backend.close()
