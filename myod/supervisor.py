@@ -59,8 +59,11 @@ class Supervisor:
             self._enter(State.SAFE_HOLD, reason, now, logging.ERROR)
 
     def fail(self, reason: str, now: float, *, always: bool = False) -> None:
-        """The robot cannot be controlled. ``always``: even with trips disabled (the link itself is gone)."""
+        """The robot cannot be controlled. ``always``: even with trips disabled (the link itself is gone);
+        it is the cause, so it also replaces the reason of a FAULT already entered (no data for long)."""
         if (self.trips_enabled or always) and self.state not in (State.ESTOP, State.FAULT):
+            self._enter(State.FAULT, reason, now, logging.ERROR)
+        elif always and self.state == State.FAULT and self.reason != reason:
             self._enter(State.FAULT, reason, now, logging.ERROR)
 
     def shutdown(self, now: float) -> None:

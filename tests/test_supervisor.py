@@ -163,3 +163,17 @@ def test_operator_transitions_name_the_operator():
     assert s.reason == "operator resume"
     s.command("estop", 3.0)
     assert s.reason == "operator E-stop"
+
+
+def test_a_lost_link_is_named_as_the_cause_of_a_fault_already_entered():
+    """No data for long (FAULT), then the link is found lost: the summary must say why."""
+    s = supervisor_in(State.FAULT)
+    s.fail("no valid sensor data from any muscle for 100 cycles", 1.0)
+    assert s.reason == "no data"
+    s.fail("robot link lost: connection reset", 2.0, always=True)
+    assert s.state == State.FAULT and s.reason == "robot link lost: connection reset"
+    s.fail("robot link lost: connection reset", 3.0, always=True)
+    assert s.events.counts["state"] == 3  # (start, fault, cause) and not once more
+    e = supervisor_in(State.ESTOP)
+    e.fail("robot link lost", 2.0, always=True)
+    assert e.state == State.ESTOP and e.reason == "operator E-stop"
