@@ -107,9 +107,11 @@ class Mechanics:
 
 
 def motor_ids(config: Config, options: MotorBoardOptions) -> list[MotorIds]:
-    """Each configured muscle's IDs: its own if given, else from the bases and its ``id``."""
-    return [options.ids.get(m.name) or MotorIds(command=options.command_base + m.id,
-                                                 status=options.status_base + 2 * m.id) for m in config.muscles]
+    """Each configured muscle's IDs: its own if given, else from the bases and its ``id`` (not validated
+    here: ``check_motor_ids`` names the muscle whose base + id leaves 11 bits)."""
+    return [options.ids.get(m.name) or MotorIds.model_construct(command=options.command_base + m.id,
+                                                                 status=options.status_base + 2 * m.id)
+            for m in config.muscles]
 
 
 def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:

@@ -490,3 +490,36 @@ def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_
             assert bool(backend.read().valid[0]) is plausible, where
     finally:
         backend.close()
+
+
+@pytest.mark.parametrize("omega", [200_000, -200_000])
+def test_a_status_beyond_its_dbc_range_on_either_side_is_refused(omega):
+    """32-bit signals can carry values far beyond their DBC range: an Omega of 200000 counts/ms from a
+    board (a bit error, a firmware bug) is refused as out of range, above as below."""
+    config = load_config(SIM)
+    protocol = profile_protocol(config, config.backend_options().motor_board or MotorBoardOptions())
+    good = protocol.encode("MotorStatus", 0, Omega=100, Position=12345)
+    assert protocol.decode(good).signals["Omega"] == 100
+    bad = protocol.encode("MotorStatus", 0, checked=False, Omega=omega, Position=12345)
+    with pytest.raises(FrameError) as info:
+        protocol.decode(bad)
+    assert info.value.reason == "out_of_range"
+    import can
+
+    short = can.Message(arbitration_id=good.arbitration_id, data=bytes(good.data[:4]), dlc=8, is_extended_id=False,
+                        check=False)  # says 8 bytes, carries 4
+    with pytest.raises(FrameError) as info:
+        protocol.decode(short)
+    assert info.value.reason == "wrong_length"
+
+
+def test_an_id_of_exactly_11_bits_is_accepted_and_one_more_refused():
+    data = sim_data()
+    data["backend"]["options"]["motor_board"]["ids"] = {"biceps": {"command": 0x7FF, "status": 0x300}}
+    assert motor_ids(parse_config(data), parse_config(data).backend_options().motor_board)[8].command == 0x7FF
+    data["backend"]["options"]["motor_board"]["ids"] = {}
+    data["backend"]["options"]["motor_board"]["command_base"] = 0x7FF - 10  # the 11th muscle at 0x7FF
+    parse_config(data)
+    data["backend"]["options"]["motor_board"]["command_base"] = 0x7FF - 9  # ... at 0x800
+    with pytest.raises(ConfigError, match="beyond 11 bits"):
+        parse_config(data)
