@@ -76,6 +76,7 @@ def test_persistent_slack_trips_safe_hold(direct_data):
     loop.run(duration_s=1.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "slack at once" in loop.supervisor.reason
     assert loop.events.counts["reflex"] >= 3 and dislocations(backend) == 0
+    assert 0.0 < loop.stats.slack_fraction < 1.0  # the summary counts the cycles with a slack tendon
     with pytest.raises(CommandRejected, match="clear_fault first"):
         loop.command("resume")
 
@@ -179,7 +180,8 @@ def test_board_reboot_trips_safe_hold_naming_the_board(can_rig):
     emulator.reboot(1)
     loop.run(duration_s=2.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD
-    assert "board 1 rebooted" in loop.supervisor.reason and loop.events.counts["backend"] >= 1
+    assert "board 1 rebooted" in loop.supervisor.reason
+    assert loop.events.counts["backend"] == 1  # each new fault once, not every cycle
     assert held_home(loop)
     loop.command("clear_fault")  # re-arms the board
     loop.run(duration_s=0.2, lockstep=True)
