@@ -174,3 +174,22 @@ def test_restored_state_continues_exactly_like_the_uninterrupted_watchdog(config
     assert any(expected_trips)  # the slack timer carried over: the trip comes at the same cycle
     assert resumed.reflex_count == uninterrupted.reflex_count
     assert "over_tension" not in resumed.events.counts  # already known before the snapshot: not news
+
+
+def test_a_disconnected_muscle_is_always_held_at_zero(direct_data):
+    config = make_config(direct_data, **{"muscles": [dict(m, connected=(i != 2)) for i, m in
+                                                     enumerate(direct_data["muscles"])]})
+    watchdog = watchdog_for(config)
+    for target in (1.0, -1.0, 5.0, -5.0):
+        commands, _ = run(watchdog, target, 0.0, 20)
+        assert np.all(commands[:, 2] == 0.0) and commands[-1, 0] == float(np.clip(target, -1, 1))
+
+
+def test_with_safety_off_the_range_clamp_remains(direct_data):
+    """``safety.enabled: false`` (tests only) drops reflexes, blocks, rate limit and trips, never the
+    calibrated range [-1, 1]."""
+    config = make_config(direct_data, **{"safety.enabled": False})
+    watchdog, alpha = watchdog_for(config), config.sensors.alpha
+    for target, expected in ((-5.0, -1.0), (5.0, 1.0), (0.25, 0.25), (-0.75, -0.75)):
+        command, trips = watchdog.filter(np.full(N, target), measured(watchdog, -alpha))  # slack everywhere
+        assert np.all(command.setpoint == expected) and trips == []
