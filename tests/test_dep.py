@@ -240,3 +240,11 @@ def test_a_state_taken_before_the_first_step_restores_a_fresh_controller():
     for x in ([0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.5, 0.2]):
         assert np.array_equal(fresh.step(np.array(x)), restored.step(np.array(x)))
     assert np.array_equal(fresh.C, restored.C)
+
+
+def test_one_muscle_is_a_controller_and_none_is_refused():
+    dep = DEP(1, 1, kappa=1.0, tau=2.0)
+    assert dep.step(np.array([0.5])).shape == (1,)
+    for sizes in ((0, 1), (1, 0), (0, 0)):
+        with pytest.raises(ValueError):
+            DEP(*sizes, kappa=1.0, tau=2.0)
