@@ -4,7 +4,8 @@
     .venv/bin/pip install -e '.[mutation]'
     .venv/bin/python tools/mutation.py            # run the scope below, print the score and survivors
     .venv/bin/python tools/mutation.py --report   # the score of the last run, without running
-    .venv/bin/python tools/mutation.py --survivors   # only what survived, again (after adding tests)
+    .venv/bin/python tools/mutation.py --survivors   # only what survived, again (after adding tests; mutmut
+                                                     # then clears the other verdicts: score a whole run)
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
