@@ -12,7 +12,8 @@ Only RUNNING steps the controller. In SAFE_HOLD, ESTOP and FAULT the set points 
 posture (l = 0: every tendon at pretension in the neutral pose) with the tension reflex still active.
 
 Shutdown is a latch, not a state an operator can leave: once the daemon is stopping it holds (SAFE_HOLD,
-or the SAFE_HOLD, ESTOP or FAULT it was already in, with its reason) until it exits, and the only command it still takes is estop.
+or the SAFE_HOLD, ESTOP or FAULT it was already in, with its reason) until it exits, and the only
+command it still takes is estop.
 """
 
 from __future__ import annotations

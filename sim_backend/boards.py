@@ -270,23 +270,22 @@ class BoardEmulator:
         velocity = (4 * np.clip(np.rint(speed / 4), -128, 127).astype(int)).tolist()
         self._prev_position = raw.motor_position_m.copy()
         self._status_count += 1
+        overrides = self.faults.status_override
         for board in self.boards:
             for slot, i in enumerate(board.muscles):
-                if i is None:
-                    continue
-                board.sequence[slot] = (board.sequence[slot] + 1) % 256
                 node = proto.SLOTS_PER_BOARD * board.index + slot
-                signals = {"Position": position[i], "Spring": spring[i], "Velocity": velocity[i],
-                           "Sequence": board.sequence[slot], "SyncEcho": self._sync_echo, "Faults": 0}
-                signals.update(self.faults.status_override.get(node, {}))
-                self._send(board, self.protocol.encode("Status", node, checked=False, **signals), status=True)
-            for slot in range(proto.SLOTS_PER_BOARD):
-                node = proto.SLOTS_PER_BOARD * board.index + slot
-                if board.muscles[slot] is None and node in self.faults.status_override and \
-                        node < self.protocol.n_muscles:
+                if i is not None:
+                    board.sequence[slot] = (board.sequence[slot] + 1) % 256
+                    signals = {"Position": position[i], "Spring": spring[i], "Velocity": velocity[i],
+                               "Sequence": board.sequence[slot], "SyncEcho": self._sync_echo, "Faults": 0}
+                elif node in overrides and node < self.protocol.n_muscles:  # a motor the config lacks
                     signals = {"Position": 0.0, "Spring": 15.0, "Velocity": 0, "Sequence": 0,
-                               "SyncEcho": self._sync_echo, "Faults": 0} | self.faults.status_override[node]
-                    self._send(board, self.protocol.encode("Status", node, checked=False, **signals), status=True)
+                               "SyncEcho": self._sync_echo, "Faults": 0}
+                else:
+                    continue
+                if node in overrides:
+                    signals |= overrides[node]
+                self._send(board, self.protocol.encode("Status", node, checked=False, **signals), status=True)
             if self._status_count % AUX_EVERY == 0:
                 tension = np.abs(self.arm.data.actuator_force)
                 current = sum(float(tension[i]) for i in board.muscles if i is not None) * 100.0  # 0.1 A per N

@@ -31,6 +31,12 @@ def release_everything(loop):
     loop.controller.step = lambda x: np.ones(len(x))
 
 
+def break_motors(backend, muscles):
+    """These motors run out to their end of travel whatever they are told (behind the watchdog's back)."""
+    command, broken = backend.arm.command, np.isin(np.arange(11), muscles)
+    backend.arm.command = lambda target: command(np.where(broken, np.inf, target))
+
+
 def dislocations(backend) -> int:
     return backend.ground_truth()["dislocations"]
 
@@ -71,8 +77,7 @@ def test_persistent_slack_trips_safe_hold(direct_data):
     # Three motors around the shoulder (front, lateral, back) run out to their end of travel whatever
     # they are told (behind the watchdog's back): their tendons stay slack despite the reflex, and it
     # must notice them slack at once.
-    command, broken = backend.arm.command, np.isin(np.arange(11), [0, 2, 4])
-    backend.arm.command = lambda target: command(np.where(broken, np.inf, target))
+    break_motors(backend, [0, 2, 4])
     loop.run(duration_s=1.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "slack at once" in loop.supervisor.reason
     assert loop.events.counts["reflex"] >= 3 and dislocations(backend) == 0
@@ -256,12 +261,6 @@ def test_only_the_reflex_may_shorten_beyond_the_controllers_range(direct_data):
 
 
 # -- each trip and the ramp, as the operator sees them ------------------------------------------------
-def break_motors(backend, muscles):
-    """These motors run out to their end of travel whatever they are told (behind the watchdog's back)."""
-    command, broken = backend.arm.command, np.isin(np.arange(11), muscles)
-    backend.arm.command = lambda target: command(np.where(broken, np.inf, target))
-
-
 def test_one_tendon_slack_for_slack_fault_s_despite_the_reflex_trips_safe_hold(direct_data):
     loop, backend = rig(direct_data, **LOOSE)
     loop.source = lambda x, m: np.zeros(len(x))  # every other tendon at its zero (DEP on this calibration
