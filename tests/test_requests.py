@@ -124,6 +124,8 @@ def test_a_lost_link_ends_the_run_in_fault_even_with_safety_off(direct_data):
     loop.run(duration_s=5.0, lockstep=True)
     assert loop.stats.steps == 30 and loop.link_lost.startswith("robot link lost")
     assert loop.supervisor.state == State.FAULT and "Broken pipe" in loop.supervisor.reason
+    fault = loop.events.recent[-1]
+    assert fault.kind == "state" and fault.time == pytest.approx(0.29)  # the 30th cycle, on the robot's clock
     steps = loop.stats.steps
     loop.shutdown(lockstep=True)
     assert loop.stats.steps == steps  # nothing to ramp through a dead link

@@ -41,6 +41,11 @@ def dislocations(backend) -> int:
     return backend.ground_truth()["dislocations"]
 
 
+def held_at(loop) -> float:
+    """The robot time the loop entered its present state (what the event log and the summary show)."""
+    return next(e.time for e in reversed(loop.events.recent) if e.kind == "state")
+
+
 def held_home(loop) -> bool:
     """The safe posture reached: every set point at l = 0 (each tendon at pretension in the neutral pose)."""
     return bool(np.abs(loop.watchdog.last).max() < 1e-9)
@@ -80,6 +85,7 @@ def test_persistent_slack_trips_safe_hold(direct_data):
     break_motors(backend, [0, 2, 4])
     loop.run(duration_s=1.0, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "slack at once" in loop.supervisor.reason
+    assert 0.5 < held_at(loop) < 1.5  # after the motors broke, on the robot's clock
     assert loop.events.counts["reflex"] >= 3 and dislocations(backend) == 0
     assert 0.0 < loop.stats.slack_fraction < 1.0  # the summary counts the cycles with a slack tendon
     with pytest.raises(CommandRejected, match="clear_fault first"):
@@ -138,6 +144,7 @@ def test_loop_stall_trips_safe_hold(direct_data):
     loop.run(duration_s=1.0, on_cycle=lambda c: time.sleep(0.03) if c.index > 5 else None)
     assert loop.stats.overruns >= 20
     assert loop.supervisor.state == State.SAFE_HOLD and "overruns" in loop.supervisor.reason
+    assert 0.0 < held_at(loop) <= loop.stats.robot_time_s
 
 
 def test_operator_commands_and_their_refusals(direct_data):
@@ -154,6 +161,7 @@ def test_operator_commands_and_their_refusals(direct_data):
     with pytest.raises(CommandRejected, match="unknown action"):
         loop.command("jump")
     loop.command("estop")
+    assert held_at(loop) == loop.stats.robot_time_s  # the operator's command, when it came
     loop.run(duration_s=2.0, lockstep=True)
     assert loop.supervisor.state == State.ESTOP and np.allclose(loop.watchdog.last, 0.0)  # safe posture
     with pytest.raises(CommandRejected):
@@ -209,7 +217,7 @@ def test_bus_off_trips_safe_hold(can_rig):
     emulator.bus.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
     loop.run(duration_s=1.5, lockstep=True)
     assert loop.supervisor.state == State.SAFE_HOLD and "bus-off" in loop.supervisor.reason
-    assert held_home(loop)
+    assert 1.0 < held_at(loop) < 2.5 and held_home(loop)
 
 
 def test_estop_reaches_the_boards(can_rig):

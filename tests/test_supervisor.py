@@ -172,6 +172,7 @@ def test_a_lost_link_is_named_as_the_cause_of_a_fault_already_entered():
     assert s.reason == "no data"
     s.fail("robot link lost: connection reset", 2.0, always=True)
     assert s.state == State.FAULT and s.reason == "robot link lost: connection reset"
+    assert (s.events.recent[-1].time, s.events.recent[-1].level) == (2.0, logging.ERROR)
     s.fail("robot link lost: connection reset", 3.0, always=True)
     assert s.events.counts["state"] == 3  # (start, fault, cause) and not once more
     e = supervisor_in(State.ESTOP)

@@ -193,3 +193,46 @@ def test_with_safety_off_the_range_clamp_remains(direct_data):
     for target, expected in ((-5.0, -1.0), (5.0, 1.0), (0.25, 0.25), (-0.75, -0.75)):
         command, trips = watchdog.filter(np.full(N, target), measured(watchdog, -alpha))  # slack everywhere
         assert np.all(command.setpoint == expected) and trips == []
+
+
+def test_levels_are_strict_and_every_reflex_and_slack_cycle_is_counted(config):
+    """Slack means below the level, taut again means above the release level (docs/safety.md); the
+    counts ``myod status`` shows are exact."""
+    watchdog = watchdog_for(config)
+    s = np.zeros(N)
+    s[0] = watchdog.slack_level  # at the level: not slack
+    run(watchdog, 0.0, s, 50)
+    assert watchdog.reflex_count == 0 and watchdog.slack_cycles == 0
+    s[0] = watchdog.slack_level - 1e-6  # just below it
+    run(watchdog, 0.0, s, 40)
+    assert watchdog.reflex_count == 1 and watchdog.slack_cycles == 40
+    s[0] = watchdog.release_level  # at the release level: the reflex goes on shortening
+    before = watchdog.last[0]
+    commands, _ = run(watchdog, 0.0, s, 3)
+    assert watchdog.reflex[0] and commands[-1, 0] < before
+    assert watchdog.slack_cycles == 40  # not slack any more, though
+    s[0] = watchdog.release_level + 1e-6  # above it: released
+    run(watchdog, 0.0, s, 1)
+    assert not watchdog.reflex[0] and watchdog.events.counts["reflex_end"] == 1
+    s[0] = -config.sensors.alpha  # a second episode, a second reflex
+    run(watchdog, 0.0, s, 10)
+    assert watchdog.reflex_count == 2 and watchdog.slack_cycles == 50
+
+
+def test_several_slack_tendons_trip_on_the_cycle_their_debounce_is_reached(direct_data):
+    """At 64 Hz the debounce of 0.25 s is exactly 16 cycles: the trip comes on the 16th slack cycle."""
+    config = make_config(direct_data, rate_hz=64, **{"safety.slack_muscles_fault_s": 0.25})
+    s = np.zeros(N)
+    s[:config.safety.slack_muscles_fault] = -config.sensors.alpha
+    _, trips = run(watchdog_for(config), 0.0, s, 20)
+    assert [bool(t) for t in trips] == [False] * 15 + [True] * 5
+
+
+def test_an_over_tension_hold_never_commands_beyond_the_range(config):
+    """The motor measured beyond l = 1 (pushed there) under over-tension: held, but within the range."""
+    watchdog = watchdog_for(config)
+    run(watchdog, 1.0, 0.0, 60)  # paid out to the end of the range
+    s = np.zeros(N)
+    s[0] = config.safety.over_tension_s + 0.05
+    command, _ = watchdog.filter(np.full(N, -1.0), measured(watchdog, s, l=np.full(N, 1.3)))
+    assert command.setpoint[0] == 1.0
