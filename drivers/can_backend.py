@@ -90,7 +90,6 @@ class BoardLink:
         self.armed_by_operator = False
         self.waiting_for_rearm = False
         self.reboots = 0
-        self.last_heartbeat: float | None = None
 
 
 class CanBackend(Backend):
@@ -348,7 +347,6 @@ class CanBackend(Backend):
             self.configure(link.index)
         link.state = proto.UNCONFIGURED if state == proto.BOOT else state
         link.latched = int(frame.signals["LatchedFaults"])
-        link.last_heartbeat = self._time
 
     def _on_ack(self, frame: proto.Frame) -> None:
         link = self.boards.get(frame.node)

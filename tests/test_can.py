@@ -167,6 +167,9 @@ def test_a_rebooted_board_is_reconfigured_and_waits_for_the_operator(rig):
     backend.arm(2)  # the operator
     run(loop, 0.2)
     assert backend.health()["boards"][2]["state"] == "ARMED" and loop.step().measurement.valid.all()
+    emulator.reboot(2)  # and again: every reboot is counted
+    run(loop, 0.5)
+    assert backend.health()["boards"][2]["reboots"] == 2
 
 
 def hold_check(emulator, backend):
@@ -185,6 +188,8 @@ def test_host_silence_makes_boards_hold_at_pretension_and_latch(rig):
     assert all(b.state == proto.HOLD and b.latched & proto.LATCHED_HOST_TIMEOUT for b in emulator.boards)
     hold_check(emulator, backend)
     backend.read()
+    # What the summary and the trip reason say, board by board.
+    assert backend.faults() == [f"board {i} HOLD (latched HOST_TIMEOUT)" for i in range(3)]
     assert backend.health()["counters"]["board_fault_1"] == 3
     backend.arm()  # not enough: the fault is latched
     emulator.advance(0.01)
@@ -508,3 +513,73 @@ def test_every_board_is_configured_as_the_config_says(default_data, sample_drive
     finally:
         backend.close()
     assert {b["state"] for b in backend.health()["boards"].values()} == {"READY"}  # disarm confirmed at close
+
+
+def test_a_status_frame_is_read_in_the_dbcs_units_at_the_robots_time(rig):
+    """Position and spring in mm (DBC scale 0.001 and 0.01) -> metres -> the calibrated l and s: a
+    known answer from two overridden readings, and each measurement stamped with the robot's clock."""
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    calibration, readings = backend.calibration, []
+    for position, spring in ((2.0, 10.0), (5.0, 12.5)):
+        emulator.faults.status_override = {0: {"Position": position, "Spring": spring}}
+        for _ in range(2):
+            cycle = loop.step()
+        readings.append(cycle.measurement)
+    assert readings[1].time - readings[0].time == pytest.approx(2 * loop.config.period_s)  # the robot's clock
+    dl = (readings[1].l[0] - readings[0].l[0]) * calibration.half_range_m[0]
+    ds = (readings[1].s[0] - readings[0].s[0]) * calibration.spring_max_m[0]
+    assert dl == pytest.approx(0.003, rel=1e-9) and ds == pytest.approx(0.0025, rel=1e-9)
+
+
+def test_every_status_with_a_fault_bit_and_every_lost_frame_is_counted_exactly(rig):
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    before = backend.health()["counters"]
+    emulator.faults.status_override = {3: {"Faults": 1}}
+    for _ in range(10):
+        loop.step()
+    emulator.faults.status_override = {}
+    loop.step()  # reads the last of the ten
+    assert backend.health()["counters"]["muscle_fault_bits"] - before.get("muscle_fault_bits", 0) == 10
+    emulator.faults.status_override = {3: {"Sequence": 100}}
+    for _ in range(3):
+        loop.step()
+    gaps = backend.health()["counters"]["sequence_gap"]
+    emulator.faults.status_override = {3: {"Sequence": 104}}  # 101, 102, 103 lost
+    for _ in range(3):
+        loop.step()
+    emulator.faults.status_override = {3: {"Sequence": 0}}  # a sample numbered 0, then repeated
+    for _ in range(3):
+        loop.step()
+    repeats = backend.health()["counters"]["sequence_repeat"]
+    loop.step()
+    emulator.faults.status_override = {}
+    assert backend.health()["counters"]["sequence_gap"] - gaps == 3 + 151  # and 104 -> 0: 105 .. 255 lost
+    assert backend.health()["counters"]["sequence_repeat"] - repeats == 1
+
+
+@pytest.mark.parametrize("sample_driven", [False, True])
+def test_the_sync_sequence_wraps_without_a_hiccup(default_data, sample_driven):
+    """16-bit Sync, 8-bit echo and status sequence: at 100 Hz the Sync wraps after 11 minutes, the
+    status sequence every 2.56 s. Fast-forwarded to just before the wrap: nothing is stale or lost."""
+    config = make_config(default_data, **{"backend.options.sample_driven": sample_driven})
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    run(loop, 0.5)
+    backend._sync_seq += 256 * ((65536 - 100 - backend._sync_seq) // 256)  # the same echo, 100 cycles to go
+    health = run(loop, 3.0)  # also more than 256 status frames per muscle
+    assert health["counters"].get("stale_cycles", 0) == 0 and health["counters"].get("sequence_gap", 0) == 0
+    assert loop.stats.invalid_cycles == 0 and loop.supervisor.state.value == "RUNNING"
+    backend.close()
+
+
+def test_a_board_told_something_while_armed_stays_armed(rig):
+    """The configuration re-sent to an armed board (as after another board's reboot) is acknowledged;
+    that acknowledgement does not make the host think the board disarmed."""
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    backend.configure(1)
+    health = run(loop, 0.5)
+    assert health["boards"][1]["state"] == "ARMED" and health["boards"][1]["latched"] == 0
+    assert loop.supervisor.state.value == "RUNNING"

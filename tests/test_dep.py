@@ -147,11 +147,12 @@ def test_wrong_shapes_are_rejected():
 @pytest.mark.parametrize("kwargs, message", [
     (dict(kappa=0.0), "kappa"), (dict(kappa=-1.0), "kappa"), (dict(kappa=np.nan), "kappa"),
     (dict(tau=0.5), "tau"), (dict(theta=0), "theta"), (dict(r=0.0), "r"), (dict(lam=-1.0), "lam"),
-    (dict(period=5), "period"),
+    (dict(period=5), "period"), (dict(period=0), "period"), (dict(period=-2), "period"),
+    (dict(period=3.5), "period"), (dict(soft_start=-1), "soft_start"), (dict(soft_start=1.5), "soft_start"),
 ])
-def test_invalid_parameters_are_rejected(kwargs, message):
+def test_invalid_parameters_are_rejected_naming_the_parameter(kwargs, message):
     params = dict(kappa=1.0, tau=2.0) | kwargs
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=rf"^{message} must"):
         DEP(2, 2, **params)
 
 
@@ -207,6 +208,17 @@ def test_state_and_restore_continue_bit_for_bit(period):
         assert np.array_equal(original.step(x), copy.step(x))
     with pytest.raises(ValueError, match="shape"):
         DEP(3, 3, kappa=1, tau=5).restore(original.state())
+
+
+def test_a_state_saved_before_the_first_step_restores_to_a_fresh_controller():
+    """A snapshot taken at once (``myod run`` stopped before its first cycle) resumes like a fresh start."""
+    import json
+
+    xs = np.random.default_rng(3).normal(size=(10, 3))
+    fresh, restored = DEP(3, 3, kappa=1.3, tau=7), DEP(3, 3, kappa=1.3, tau=7)
+    restored.restore(json.loads(json.dumps(DEP(3, 3, kappa=1.3, tau=7).state())))
+    for x in xs:
+        assert np.array_equal(fresh.step(x), restored.step(x))
 
 
 def test_a_live_bias_change_shifts_the_output_and_zero_removes_it():
