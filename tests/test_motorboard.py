@@ -90,7 +90,7 @@ def test_dep_drives_the_arm_through_duty_cycles():
         assert loop.stats.motion_amplitude > 0.2
         assert loop.stats.slack_fraction < 0.01 and backend.ground_truth()["dislocations"] == 0
         rms, worst = health["tracking_error_mm_rms_max"]
-        assert rms < 3.0 and health["duty_saturation_fraction"] < 0.1, health
+        assert rms < 1.25 and health["duty_saturation_fraction"] < 0.1, health  # 1.0 mm measured
         assert health["sample_age_ms_p50_p99"] is not None
     finally:
         backend.close()
@@ -155,6 +155,24 @@ def test_a_silent_motor_board_makes_its_muscle_invalid_and_trips():
         backend.emulator.unplugged.add(2)
         loop.run(duration_s=1.0, lockstep=True)
         assert loop.supervisor.state.value == "SAFE_HOLD" and "shoulder_lat" in loop.supervisor.reason
+    finally:
+        backend.close()
+
+
+def test_a_silent_motor_is_trusted_for_exactly_stale_after_cycles_more_and_only_it():
+    """Unplugged: its last status (sent the cycle before) and stale_after_cycles more cycles, then
+    invalid; every other muscle stays valid, and every stale cycle is counted."""
+    loop, backend = run_lockstep(load_config(SIM), 1.0)
+    try:
+        before = backend.health()["counters"].get("stale_cycles", 0)
+        backend.emulator.unplugged.add(2)
+        measurements = [loop.step().measurement for _ in range(12)]
+        valid, times = np.array([m.valid for m in measurements]), np.array([m.time for m in measurements])
+        assert np.diff(times) == pytest.approx(np.full(11, loop.period_s))  # stamped with the robot's clock
+        limit = backend.stale_after_cycles
+        assert valid[:, 2].tolist() == [True] * (limit + 1) + [False] * (11 - limit)
+        assert np.delete(valid, 2, axis=1).all()
+        assert backend.health()["counters"]["stale_cycles"] - before == 11 - limit
     finally:
         backend.close()
 
@@ -458,6 +476,7 @@ def test_duty_stays_within_its_limit_and_a_disconnected_motor_is_never_driven():
     shoulder muscle short)."""
     for disconnected in (None, 3):
         data = sim_data()
+        data["backend"]["options"]["motor_board"]["duty_limit"] = 2500  # below what the boards accept (4000)
         if disconnected is not None:
             data["muscles"][disconnected]["connected"] = False
         config = parse_config(data)
@@ -468,11 +487,10 @@ def test_duty_stays_within_its_limit_and_a_disconnected_motor_is_never_driven():
             loop.source = lambda x, m: np.where(np.arange(len(x)) % 2 == (loop.stats.steps // 20) % 2, 1.0, -1.0)
             duties = []
             loop.run(duration_s=2.0, lockstep=True, on_cycle=lambda c: duties.append(backend.emulator.duty.copy()))
-            duties = np.abs(np.array(duties))
-            limit = backend.options.duty_limit
-            assert duties.max() <= limit + 1e-9
+            duties, limit = np.array(duties), backend.options.duty_limit
+            assert np.abs(duties).max() <= limit + 1e-9
             if disconnected is None:
-                assert duties.max() >= 0.5 * limit  # driven hard
+                assert duties.max() >= 0.9 * limit and duties.min() <= -0.9 * limit  # driven hard both ways
             else:
                 assert np.all(duties[:, disconnected] == 0.0)
         finally:
