@@ -583,3 +583,14 @@ def test_a_board_told_something_while_armed_stays_armed(rig):
     health = run(loop, 0.5)
     assert health["boards"][1]["state"] == "ARMED" and health["boards"][1]["latched"] == 0
     assert loop.supervisor.state.value == "RUNNING"
+
+
+def test_a_disarmed_board_trips_naming_its_state(rig):
+    """A board that stops following (disarmed by a bring-up tool on the same bus) is no longer
+    controlled: SAFE_HOLD, and the reason says which board and in which state (nothing latched: no more)."""
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    backend.transport.send(backend.protocol.encode("Command", 1, Command=proto.CMD_DISARM, Muscle=0, Value=0))
+    run(loop, 0.3)
+    assert backend.faults() == ["board 1 READY"]
+    assert loop.supervisor.state.value == "SAFE_HOLD" and loop.supervisor.reason == "board 1 READY"

@@ -145,6 +145,30 @@ def test_a_stalled_motor_is_named_and_the_arm_held():
         stall_cycles = round(backend.options.stall_s / loop.period_s)
         states = [loop.step() and loop.supervisor.state.value for _ in range(3 * stall_cycles)]
         assert "SAFE_HOLD" in states and states.index("SAFE_HOLD") >= stall_cycles - 1, states
+        assert "motor of biceps does not move when driven" in loop.supervisor.reason  # the stall, again
+    finally:
+        backend.close()
+
+
+@pytest.mark.parametrize("stalled", [True, False])
+def test_a_stall_inside_the_range_is_found_and_a_free_motor_never_stalls(stalled):
+    """Held (PAUSED) with the biceps' set point 80 % of its half range (9.6 mm) from where the motor is: stuck, it
+    trips within stall_s and a little; free, it gets there and nothing trips (the control)."""
+    loop, backend = run_lockstep(load_config(SIM), 4.0)
+    try:
+        biceps = loop.config.muscle_names.index("biceps")
+        if stalled:
+            backend.emulator.stalled.add(biceps)
+        loop.command("hold")
+        here = loop.step().measurement.l[biceps]
+        goal = here - 0.8 if here > 0 else here + 0.8  # inside the range
+        loop.watchdog._last[biceps] = goal
+        cycles = round(1.5 * backend.options.stall_s / loop.period_s) + 20
+        states = [loop.step() and loop.supervisor.state.value for _ in range(cycles)]
+        if stalled:
+            assert states[-1] == "SAFE_HOLD" and "motor of biceps does not move" in loop.supervisor.reason
+        else:
+            assert set(states) == {"PAUSED"} and abs(loop.step().measurement.l[biceps] - goal) < 0.05
     finally:
         backend.close()
 
@@ -395,9 +419,13 @@ def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent()
     daemon, board = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
     guard = Guard(config, CanTransport(can.Bus(interface="virtual", channel=channel)), silence_s=0.05, repeat_s=0.01)
 
+    stranger = can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False)  # no motor board's
+
     def from_guard() -> list:
         frames = []
         while (msg := board.recv(timeout=0)) is not None:
+            if msg.arbitration_id == stranger.arbitration_id:
+                continue
             frame = protocol.decode(msg)
             if frame.kind == "MotorCommand" and frame.signals["DutyCycle"] != 0.25:  # not the daemon's
                 frames.append(frame)
@@ -406,6 +434,7 @@ def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent()
     def command_for(seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
+            daemon.send(stranger)  # another node's frame first: the daemon's commands behind it still count
             for k in range(len(config.muscles)):
                 daemon.send(protocol.encode("MotorCommand", k, DutyCycle=0.25, Unused=0.0))
             guard.poll()
@@ -425,7 +454,9 @@ def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent()
         assert guard.stopping_motors and guard.episodes == 1
         assert {f.node for f in zeros} == set(range(len(config.muscles)))  # every motor ...
         assert all(f.signals["DutyCycle"] == 0.0 for f in zeros)  # ... duty 0, nothing else
-        assert len(zeros) >= 3 * len(config.muscles)  # and again, not once
+        assert len(zeros) >= 3 * len(config.muscles)  # and again, not once ...
+        assert len(zeros) <= (0.3 / 0.01 + 2) * len(config.muscles)  # ... but not more often than repeat_s
+        assert guard.zero_frames == len(zeros)  # as it counts them
         command_for(0.2)
         from_guard()  # what it sent before it saw the daemon again
         command_for(0.2)

@@ -79,6 +79,9 @@ def test_the_loop_carries_out_estop_first_and_merged_params_once(loop):
     assert all(f.result(timeout=0)["kappa"] == 0.7 for f in params)
     assert loop.controller.kappa == 0.7
     assert loop.events.counts["params"] == 1  # one change, one event, one log line
+    assert [e.message for e in loop.events.recent if e.kind == "params"] == ["parameters changed: kappa = 0.7"]
+    with pytest.raises(CommandRejected, match="unknown action 'jump'; one of"):
+        loop.submit("jump").result(timeout=0)
     with pytest.raises(CommandRejected, match="unknown action"):
         loop.submit("x" * 10_000).result(timeout=0)
 

@@ -4,8 +4,8 @@
     .venv/bin/pip install -e '.[mutation]'
     .venv/bin/python tools/mutation.py            # run the scope below, print the score and survivors
     .venv/bin/python tools/mutation.py --report   # the score of the last run, without running
-    .venv/bin/python tools/mutation.py --survivors   # only what survived, again (after adding tests; mutmut
-                                                     # then clears the other verdicts: score a whole run)
+    .venv/bin/python tools/mutation.py --survivors   # only what survived, again, after adding tests (the
+                                                     # other verdicts are kept)
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
@@ -21,6 +21,7 @@ docs/testing.md has the score, the runtime and why each survivor is harmless.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -80,6 +81,26 @@ def in_scope(name: str, compiled=re.compile(r"^(?P<module>[\w.]+?)\.(?:xǁ(?P<cl
     return function in SCOPE.get(match["module"], [])
 
 
+def _metas() -> dict[Path, dict]:
+    """mutmut's per-file records (``mutants/**/*.meta``): the exit code of each mutant's tests."""
+    return {path: json.loads(path.read_text()) for path in (REPO / "mutants").rglob("*.meta")}
+
+
+def keep_earlier_verdicts(before: dict[Path, dict]) -> None:
+    """A named ``mutmut run`` after tests were added re-learns which tests cover what and forgets every
+    verdict it does not run again. Tests were only added, so a mutant killed before is still killed:
+    put the earlier verdicts back where the new run has none, for functions whose code is unchanged."""
+    for path, meta in _metas().items():
+        old = before.get(path, {})
+        old_codes, old_hashes = old.get("exit_code_by_key", {}), old.get("hash_by_function_name", {})
+        codes, hashes = meta["exit_code_by_key"], meta["hash_by_function_name"]
+        for name, code in codes.items():
+            function = name.rpartition("__mutmut_")[0].rpartition(".")[2]
+            if code is None and old_codes.get(name) is not None and old_hashes.get(function) == hashes.get(function):
+                codes[name] = old_codes[name]
+        path.write_text(json.dumps(meta))
+
+
 def results() -> dict[str, str]:
     """Every mutant of the last run: name -> status (killed, survived, no tests, timeout, ...)."""
     text = subprocess.run(MUTMUT + ["results", "--all", "true"], cwd=REPO, capture_output=True, text=True,
@@ -122,11 +143,15 @@ def main() -> int:
         return report()
     start = time.monotonic()
     names = patterns()
+    before = {}
     if args.survivors:
         names = [name for name, status in results().items() if in_scope(name) and status != "killed"]
         if not names:
             return report()
+        before = _metas()
     subprocess.run(MUTMUT + ["run", "--max-children", str(args.max_children), *names], cwd=REPO, check=True)
+    if before:
+        keep_earlier_verdicts(before)
     return report(time.monotonic() - start)
 
 
