@@ -594,3 +594,21 @@ def test_a_disarmed_board_trips_naming_its_state(rig):
     run(loop, 0.3)
     assert backend.faults() == ["board 1 READY"]
     assert loop.supervisor.state.value == "SAFE_HOLD" and loop.supervisor.reason == "board 1 READY"
+
+
+def test_the_emulated_boards_send_what_the_protocol_says_how_often_it_says(rig):
+    """Bus load as docs/can-protocol.md gives it: a status frame per muscle every status period (10 ms),
+    a heartbeat per board every second; nothing more (a sniffer on the same virtual bus)."""
+    loop, backend, emulator = rig
+    run(loop, 0.5)
+    sniffer = can.Bus(interface="virtual", channel=emulator.bus.channel_id)
+    try:
+        run(loop, 3.0)
+        ids = []
+        while (msg := sniffer.recv(timeout=0)) is not None:
+            ids.append(msg.arbitration_id)
+    finally:
+        sniffer.shutdown()
+    status = backend.protocol.message("Status", 0).frame_id
+    heartbeat = backend.protocol.message("Heartbeat", 0).frame_id
+    assert abs(ids.count(status) - 300) <= 1 and ids.count(heartbeat) == 3
