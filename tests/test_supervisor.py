@@ -178,3 +178,9 @@ def test_a_lost_link_is_named_as_the_cause_of_a_fault_already_entered():
     e = supervisor_in(State.ESTOP)
     e.fail("robot link lost", 2.0, always=True)
     assert e.state == State.ESTOP and e.reason == "operator E-stop"
+
+
+def test_a_fresh_supervisor_is_in_init_with_an_empty_reason_and_not_stopping():
+    """What ``myod status`` shows before the first cycle: a string reason (JSON ""), not null."""
+    s = Supervisor(EventLog())
+    assert (s.state, s.reason, s.stopping, s.controlling, s.holding) == (State.INIT, "", False, False, False)

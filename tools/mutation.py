@@ -73,12 +73,130 @@ def patterns() -> list[str]:
     return out
 
 
-def in_scope(name: str, compiled=re.compile(r"^(?P<module>[\w.]+?)\.(?:xǁ(?P<cls>\w+)ǁ|x_)(?P<fn>\w+?)__mutmut_\d+$")) -> bool:
+# Every survivor, explained: (function, a regex its mutated line matches, kind, why). EQUIVALENT: the same
+# behaviour by construction, left out of the score. UNREACHABLE: a path no config of this arm or no host
+# frame takes. TIMING: when or how often, on the wall clock (tests assert behaviour, not speed;
+# tools/bench.py measures it). DIAGNOSTIC: what a report or counter shows, not what the robot does.
+# GAP: behaviour no fast test holds yet (named, to be closed).
+EQUIVALENT, UNREACHABLE, TIMING, DIAGNOSTIC, GAP = "equivalent", "unreachable", "timing", "diagnostic", "gap"
+_DEFAULT_NODE = "node=None is encode's default: the same call"
+_CONTINUOUS = "a continuous value (a time, a position, a tension) that never equals the bound exactly"
+_FALSY = "None for False: only its truth is read"
+_SIGN = "the direction is +1 or -1: dividing by it is multiplying by it"
+_NO_DISPLACEMENT = "displacement mode: the host always sends position mode"
+_NO_TENDONLESS = "a motor without a tendon (pretension < 0 holds its position): no config of this arm has one"
+_BEYOND_DBC = "a board or slot number beyond the DBC's three boards of four slots: no host frame carries one"
+_PPM = "1 ppm of a configured length or period (15 nm of pretension): below every sensor's resolution"
+_SAME_BOARDS = "the host configures every board alike: board 1's period and mode are board 0's"
+_HISTORY = "a history buffer one entry longer: only its newest entries are read"
+_PLACEHOLDER = "xdot_0 is a placeholder no step reads (learning starts at t - theta >= 1)"
+EXPLAINED: list[tuple[str, str, str, str]] = [
+    # the watchdog, the supervisor, the loop
+    ("Watchdog.filter", r"clip\((setpoint|desired), -1\.0, 2\.0", EQUIVALENT,
+     "the final clamp to [floor, 1] caps it anyway; only that clamp's own bound matters (killed)"),
+    ("Supervisor.__init__", r"self\.stopping = None", EQUIVALENT, _FALSY),
+    ("ControlLoop.step", r"valid = None", EQUIVALENT, _FALSY),
+    ("ControlLoop.step", r"self\.source\(x, None\)", GAP,
+     "no source in the fast selection reads the measurement (calibrate's sweeps do: test_calibrate, slow)"),
+    ("ControlLoop.shutdown", r"lockstep=None|hold_ramp_s \+ 0\.2, on_cycle", TIMING,
+     "the ramp home on the wall clock instead of in lockstep: the same commands, slower"),
+    ("ControlLoop._overrun", r"now - 2\.0|<= now - 1\.0", TIMING, "the overrun window's width, on the wall clock"),
+    ("ControlLoop._overrun", r"overruns \+= 2", DIAGNOSTIC,
+     "the overrun count in the summary; the trip counts the window, which is right"),
+    ("ControlLoop._check_backend", r"steps > self\._grace_until", TIMING,
+     "the grace after clear_fault one cycle longer"),
+    # the DEP controller
+    ("DEP.__init__", r"soft_start: int = 1", EQUIVALENT, "soft start over 1 step: the gain at t = 0 is 1 either way"),
+    ("DEP.__init__", r"self\._buf = None", EQUIVALENT, "no scratch buffer: numpy allocates a new one, same values"),
+    ("DEP.reset", r"half = 1|theta \+ 2|half \+ 2", EQUIVALENT, _HISTORY),
+    ("DEP.restore", r"is None\) and False", EQUIVALENT, _PLACEHOLDER),
+    ("DEP.step", r"zeros_like\(None\)", EQUIVALENT, _PLACEHOLDER),
+    ("DEP.step", r"self\.t - half (> 0|>= 1)", EQUIVALENT, "Cd x: Cd is still 0 at t = half (it learns from t = half + theta + 1)"),
+    # the CAN driver (myod's boards)
+    ("CanBackend.estop", r'encode\("EStop", Engage', EQUIVALENT, _DEFAULT_NODE),
+    ("CanBackend.read", r'encode\("Sync", Sequence', EQUIVALENT, _DEFAULT_NODE),
+    ("CanBackend.write", r'encode\("Sync", Sequence', EQUIVALENT, _DEFAULT_NODE),
+    ("CanBackend._await_samples", r".", TIMING,
+     "the sample-driven wait's exit: in lockstep the emulated boards sample only in the physics step after "
+     "the wait, so every wait runs to its bound whatever decides it (test_can counts 50 late of 50); what it "
+     "decides shows in real time only (test_can_processes, slow)"),
+    ("CanBackend.read", r"_sync_seq \+ 2\)", GAP,
+     "sample-driven Sync numbered in steps of 2: freshness by echo age is not tested in sample-driven mode"),
+    ("CanBackend.read", r"self\._cycle >= limit", DIAGNOSTIC, "stale cycles counted from one cycle earlier at start-up"),
+    ("CanBackend.read", r"where < 1\.0 \+ margin|where > -1\.0", EQUIVALENT, _CONTINUOUS),
+    ("CanBackend.write", r"1000\.0, 3\)", EQUIVALENT, "rounding finer than the DBC's 0.01 mm: the same frame"),
+    ("CanBackend.write", r"checked=(None|True)|board, Mode=", EQUIVALENT,
+     "the strict range check of set points already clamped into range: slower, the same frame"),
+    ("CanBackend.faults", r"STATE_NAMES\.get\(link\.state(, None)?\)", DIAGNOSTIC,
+     "the name of a board state the DBC's value table lacks: the trip happens either way"),
+    ("CanBackend._on_ack", r"proto\.ARMED, 1$", DIAGNOSTIC,
+     "an armed board's latch as the host keeps it: the next heartbeat overwrites it, nothing reports it while armed"),
+    ("CanBackend._on_heartbeat", r'counters\["unknown_board"\]', UNREACHABLE,
+     "a heartbeat of a board the config lacks: the arm's 11 muscles use all three boards the DBC defines"),
+    ("CanBackend._on_heartbeat", r"proto\.BOOT\) and False", DIAGNOSTIC,
+     "a rebooted board is reported as waiting for the operator either way"),
+    ("Protocol.decode", r"value > low - tolerance|value < high \+ tolerance", EQUIVALENT,
+     "a raw value exactly at a range end plus its tolerance (half a scale step): off the grid of raw values"),
+    # the motor-board profile and its guard (the existing boards)
+    ("Mechanics.position_m", r"/ self\.direction", EQUIVALENT, _SIGN),
+    ("MotorBoardBackend.write", r"/ self\.mechanics\.direction", EQUIVALENT, _SIGN),
+    ("MotorBoardBackend.write", r"spring <= self\._floor_m", EQUIVALENT, _CONTINUOUS),
+    ("MotorBoardBackend.write", r"\+ o\.kd_duty_per_m_s \* velocity", UNREACHABLE,
+     "velocity feedback: kd_duty_per_m_s is 0 in every shipped config (the back-EMF damps enough)"),
+    ("MotorBoardBackend.write", r"target_speed = .* \* self\.config\.period_s", GAP,
+     "the feed-forward is not shown to help: the emulator tracks as well without it (docs/testing.md)"),
+    ("MotorBoardBackend.read", r"where < 1\.0 \+ margin|where > -1\.0", EQUIVALENT, _CONTINUOUS),
+    ("MotorBoardBackend.read", r"self\._cycle >= self\.stale_after_cycles", DIAGNOSTIC,
+     "stale cycles counted from one cycle earlier at start-up"),
+    ("MotorBoardBackend._watch_stall", r"_omega\) <(=)? (0|1)\.5", GAP,
+     "the stall watch's speed threshold: the emulated motors are stuck (0 rad/s) or free, never slow at full duty"),
+    ("MotorBoardBackend._watch_stall", r"\) \| \(np\.abs", GAP,
+     "a stricter stall watch (more trips): no test drives a free motor at full duty, or far from its set point, for stall_s"),
+    ("MotorBoardBackend.clear_faults", r"_estopped = None", EQUIVALENT, _FALSY),
+    ("MotorBoardBackend.faults", r"found = \[", DIAGNOSTIC,
+     "bus-off and a stall at once: only the stall named (the trip happens either way)"),
+    ("Guard.__init__", r"stopping_motors = (None|True)", EQUIVALENT,
+     "the first poll finds the daemon not yet silent and clears it before anything is sent (a log line)"),
+    ("Guard.__init__", r"_next_zero = 1\.0", EQUIVALENT, "the monotonic clock is far beyond 1 s"),
+    ("Guard.poll", r"stopping_motors = None", EQUIVALENT, _FALSY),
+    ("Guard.poll", r">= self\.silence_s|now > self\._next_zero", EQUIVALENT, _CONTINUOUS),
+    ("Guard.poll", r"Unused=1\.0", EQUIVALENT, "the API's unused field: the boards ignore it"),
+    ("Guard.run", r"poll_s: float = 1\.001", TIMING, "the guard's poll interval (tools/bench.py measures its reaction)"),
+    # the emulated boards (myod's protocol)
+    ("BoardEmulator._latch", r"Detail=1", DIAGNOSTIC, "a fault frame's Detail: the host logs Code and Muscle"),
+    ("BoardEmulator._on_command", r"frame\.node > len|slot <= proto\.SLOTS_PER_BOARD", UNREACHABLE, _BEYOND_DBC),
+    ("BoardEmulator._on_setpoints", r"frame\.node <= len|len\(self\.boards\)\) or True", UNREACHABLE, _BEYOND_DBC),
+    ("BoardEmulator._on_command", r"value >= 0|value > 1", UNREACHABLE,
+     "a TIMEOUT or STATUS_PERIOD of 0 or 1: the host sends host_timeout_ms >= 10 and a period of 0 or >= 1000 us"),
+    ("BoardEmulator._on_command", r"/ 1000001\.0", EQUIVALENT, _PPM),
+    ("BoardEmulator._on_command", r"not board\.latched or board\.state", EQUIVALENT,
+     "a latched board is in HOLD, never READY or ARMED: the condition is the same"),
+    ("BoardEmulator._on_command", r"configured\) (and False|or True)", UNREACHABLE,
+     "CLEAR_FAULTS to a board not configured: the host configures a board before it clears it"),
+    ("BoardEmulator._on_command", r"command != proto\.CMD_REBOOT|ok = (None|True)$|else 2", UNREACHABLE,
+     "REBOOT and command numbers beyond the protocol: the host never sends them (and reads any result but 0 as refused)"),
+    ("BoardEmulator._targets", r"break$", EQUIVALENT, "the empty slot is the last of its board in every config of the arm"),
+    ("BoardEmulator._targets", r"following or board\.mode|board\.mode != proto\.MODE_DISPLACEMENT|target\[i\] = None|"
+     r"path\[i\] \+ board\.setpoint_m", UNREACHABLE, _NO_DISPLACEMENT),
+    ("BoardEmulator._targets", r"pretension >= 0 or|is not None or|pretension > 0|home_m\[i\] - board\.hold", UNREACHABLE,
+     _NO_TENDONLESS),
+    ("BoardEmulator.advance", r"self\.boards\[1\]", EQUIVALENT, _SAME_BOARDS),
+    ("BoardEmulator.advance", r">= board\.timeout_s|now > self\._next", EQUIVALENT, _CONTINUOUS),
+]
+
+
+def function_of(name: str, compiled=re.compile(r"^(?P<module>[\w.]+?)\.(?:xǁ(?P<cls>\w+)ǁ|x_)(?P<fn>\w+?)"
+                                                r"__mutmut_\d+$")) -> str | None:
+    """The in-scope function ("Class.method" or "function") a mutant name belongs to, or None."""
     match = compiled.match(name)
     if match is None:
-        return False
+        return None
     function = f"{match['cls']}.{match['fn']}" if match["cls"] else match["fn"]
-    return function in SCOPE.get(match["module"], [])
+    return function if function in SCOPE.get(match["module"], []) else None
+
+
+def in_scope(name: str) -> bool:
+    return function_of(name) is not None
 
 
 def _metas() -> dict[Path, dict]:
@@ -113,6 +231,15 @@ def results() -> dict[str, str]:
     return found
 
 
+def explain(function: str, changed: list[str]) -> tuple[str, str] | None:
+    """(kind, why) from EXPLAINED for a survivor, by its function and its mutated line."""
+    mutated = [line for line in changed if line.startswith("+")]
+    for fn, pattern, kind, why in EXPLAINED:
+        if fn == function and any(re.search(pattern, line) for line in mutated):
+            return kind, why
+    return None
+
+
 def report(elapsed_s: float | None = None) -> int:
     statuses = {name: status for name, status in results().items() if in_scope(name)}
     counts = Counter(statuses.values())
@@ -120,16 +247,30 @@ def report(elapsed_s: float | None = None) -> int:
     if not total:
         print("no mutants in scope: run without --report first", file=sys.stderr)
         return 2
-    killed = counts["killed"]
-    print(f"mutants in scope: {total}; " + ", ".join(f"{status} {n}" for status, n in counts.most_common()))
-    print(f"score: {killed}/{total} killed = {100.0 * killed / total:.1f} %"
-          + (f" (run took {elapsed_s / 60:.1f} min)" if elapsed_s is not None else ""))
+    lines, kinds, used = [], Counter(), set()
     for name, status in sorted(statuses.items()):
-        if status != "killed":
-            diff = subprocess.run(MUTMUT + ["show", name], cwd=REPO, capture_output=True, text=True).stdout
-            changed = [line for line in diff.splitlines() if line[:1] in "+-" and line[:3] not in ("+++", "---")]
-            print(f"\n{status}: {name}\n    " + "\n    ".join(changed))
-    return 0
+        if status == "killed":
+            continue
+        diff = subprocess.run(MUTMUT + ["show", name], cwd=REPO, capture_output=True, text=True).stdout
+        changed = [line for line in diff.splitlines() if line[:1] in "+-" and line[:3] not in ("+++", "---")]
+        found = explain(function_of(name), changed) if status == "survived" else None
+        kind, why = found or (("caught", "the tests hang: CI fails") if status == "timeout" else ("UNEXPLAINED", ""))
+        kinds[kind] += 1
+        used.add((function_of(name), why))
+        lines.append(f"\n{status}: {name}  [{kind}] {why}\n    " + "\n    ".join(changed))
+    killed, caught, equivalent = counts["killed"], counts["killed"] + counts["timeout"], kinds[EQUIVALENT]
+    print("\n".join(lines))
+    print(f"\nmutants in scope: {total}; " + ", ".join(f"{status} {n}" for status, n in counts.most_common()))
+    print("survivors by reason: " + ", ".join(f"{kind} {n}" for kind, n in kinds.most_common()))
+    print(f"killed: {killed}/{total} = {100.0 * killed / total:.1f} %; caught (killed or hung): "
+          f"{100.0 * caught / total:.1f} %"
+          + (f" (run took {elapsed_s / 60:.1f} min)" if elapsed_s is not None else ""))
+    print(f"score, equivalent mutants left out: {caught}/{total - equivalent} = "
+          f"{100.0 * caught / (total - equivalent):.1f} %")
+    stale = [(fn, pattern) for fn, pattern, _, why in EXPLAINED if (fn, why) not in used]
+    for fn, pattern in stale:
+        print(f"note: no survivor of {fn} matches {pattern!r} any more (killed, or the code changed)")
+    return 1 if kinds["UNEXPLAINED"] else 0
 
 
 def main() -> int:
