@@ -612,3 +612,19 @@ def test_the_emulated_boards_send_what_the_protocol_says_how_often_it_says(rig):
     status = backend.protocol.message("Status", 0).frame_id
     heartbeat = backend.protocol.message("Heartbeat", 0).frame_id
     assert abs(ids.count(status) - 300) <= 1 and ids.count(heartbeat) == 3
+
+
+@pytest.mark.parametrize("delay, used", [(0, True), (2, True), (3, False)])
+def test_sample_driven_a_sample_is_used_up_to_stale_after_cycles_old(default_data, delay, used):
+    """Sample-driven (the ``can`` backend's default), in lockstep a sample is one cycle old when read:
+    delayed 2 more periods it is 3 old and used, 3 more it is 4 and never used (after those in flight)."""
+    config = make_config(default_data, **{"backend.options.sample_driven": True})
+    backend = create_backend(config)
+    try:
+        loop = ControlLoop(config, backend)
+        run(loop, 0.5)
+        backend.emulator.faults.delay_periods = delay
+        valid = [bool(loop.step().measurement.valid.all()) for _ in range(15)]
+        assert all(valid) if used else (valid[:3] == [True] * 3 and not any(valid[3:]))
+    finally:
+        backend.close()
