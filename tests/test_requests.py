@@ -261,3 +261,10 @@ def test_myod_jog_moves_one_muscle_at_its_speed_and_holds_the_others_home(loop):
     for by, to in ((None, None), (1.01, None), (None, -1.01)):
         with pytest.raises(ValueError, match="outside the calibrated range"):
             jog_goal(by, to)
+
+
+def test_the_shutdown_is_an_event_at_the_robots_time(loop):
+    loop.run(duration_s=0.3, lockstep=True)
+    at = loop.stats.robot_time_s
+    loop.shutdown(lockstep=True)
+    assert [e.time for e in loop.events.recent if e.kind == "state" and e.message.endswith("shutdown")] == [at]

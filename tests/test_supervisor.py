@@ -184,3 +184,15 @@ def test_a_fresh_supervisor_is_in_init_with_an_empty_reason_and_not_stopping():
     """What ``myod status`` shows before the first cycle: a string reason (JSON ""), not null."""
     s = Supervisor(EventLog())
     assert (s.state, s.reason, s.stopping, s.controlling, s.holding) == (State.INIT, "", False, False, False)
+
+
+def test_operator_hold_resume_and_the_shutdown_carry_their_times():
+    events = EventLog()
+    s = Supervisor(events)
+    s.start(0.5)
+    s.command("hold", 1.0)
+    s.command("resume", 2.0)
+    s.shutdown(3.0)
+    assert [(e.time, e.message) for e in events.recent] == [
+        (0.5, "INIT -> RUNNING: started"), (1.0, "RUNNING -> PAUSED: operator hold"),
+        (2.0, "PAUSED -> RUNNING: operator resume"), (3.0, "RUNNING -> SAFE_HOLD: shutdown")]

@@ -236,3 +236,17 @@ def test_an_over_tension_hold_never_commands_beyond_the_range(config):
     s[0] = config.safety.over_tension_s + 0.05
     command, _ = watchdog.filter(np.full(N, -1.0), measured(watchdog, s, l=np.full(N, 1.3)))
     assert command.setpoint[0] == 1.0
+
+
+def test_the_low_tension_and_over_tension_levels_are_strict_and_each_block_is_one_event(config):
+    watchdog = watchdog_for(config)
+    s = np.zeros(N)
+    s[0] = watchdog.release_level - 1e-6  # losing tension: blocked, one event however long
+    commands, _ = run(watchdog, 1.0, s, 10)
+    assert np.all(commands[:, 0] == 0.0) and watchdog.events.counts["release_blocked"] == 1
+    s[0] = watchdog.release_level + 0.1 * config.sensors.alpha  # the top of the hysteresis band: released
+    commands, _ = run(watchdog, 1.0, s, 3)
+    assert commands[-1, 0] > 0.0
+    s[0] = config.safety.over_tension_s  # at the over-tension level: not over it, shortening allowed
+    commands, _ = run(watchdog, -1.0, s, 3)
+    assert np.all(np.diff(commands[:, 0]) < 0) and "over_tension" not in watchdog.events.counts

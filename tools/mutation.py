@@ -88,6 +88,9 @@ _NO_TENDONLESS = "a motor without a tendon (pretension < 0 holds its position): 
 _BEYOND_DBC = "a board or slot number beyond the DBC's three boards of four slots: no host frame carries one"
 _PPM = "1 ppm of a configured length or period (15 nm of pretension): below every sensor's resolution"
 _SAME_BOARDS = "the host configures every board alike: board 1's period and mode are board 0's"
+_DTYPE = "dtype=float dropped on data that is float already (myod's own snapshots: JSON numbers, lists of bools)"
+_OUT = "an out= buffer dropped: numpy allocates a new array with the same values"
+_REPORTED = "a figure of health() (reaction times, sample ages, saturation, counts of frames): reported, not acted on"
 _HISTORY = "a history buffer one entry longer: only its newest entries are read"
 _PLACEHOLDER = "xdot_0 is a placeholder no step reads (learning starts at t - theta >= 1)"
 EXPLAINED: list[tuple[str, str, str, str]] = [
@@ -105,7 +108,14 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
      "the overrun count in the summary; the trip counts the window, which is right"),
     ("ControlLoop._check_backend", r"steps > self\._grace_until", TIMING,
      "the grace after clear_fault one cycle longer"),
+    ("Watchdog.restore", r"dtype=None|\[name\], \)", EQUIVALENT, _DTYPE),
     # the DEP controller
+    ("DEP._apply", r"out=None|out=self\._buf\) .*|np\.square\(C, \)", EQUIVALENT, _OUT),
+    ("DEP._learn", r"out=None|scaled, \)", EQUIVALENT, _OUT),
+    ("DEP._model", r"_M_is_identity\) and False", EQUIVALENT, "M @ xdot with M the identity: the same numbers, slower"),
+    ("DEP.restore", r"dtype=None|\], \)|\(v, \)", EQUIVALENT, _DTYPE),
+    ("DEP.step", r"np\.tanh\(pre, (out=None)?\)", EQUIVALENT, _OUT),
+    ("DEP.step", r"np\.array\(x, (dtype=None)?\)", EQUIVALENT, "the loop's measurements are float arrays already: still a copy"),
     ("DEP.__init__", r"soft_start: int = 1", EQUIVALENT, "soft start over 1 step: the gain at t = 0 is 1 either way"),
     ("DEP.__init__", r"self\._buf = None", EQUIVALENT, "no scratch buffer: numpy allocates a new one, same values"),
     ("DEP.reset", r"half = 1|theta \+ 2|half \+ 2", EQUIVALENT, _HISTORY),
@@ -127,7 +137,7 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("CanBackend.write", r"1000\.0, 3\)", EQUIVALENT, "rounding finer than the DBC's 0.01 mm: the same frame"),
     ("CanBackend.write", r"checked=(None|True)|board, Mode=", EQUIVALENT,
      "the strict range check of set points already clamped into range: slower, the same frame"),
-    ("CanBackend.faults", r"STATE_NAMES\.get\(link\.state(, None)?\)", DIAGNOSTIC,
+    ("CanBackend.faults", r"STATE_NAMES\.get\(link\.state(, None|, )?\)", DIAGNOSTIC,
      "the name of a board state the DBC's value table lacks: the trip happens either way"),
     ("CanBackend._on_ack", r"proto\.ARMED, 1$", DIAGNOSTIC,
      "an armed board's latch as the host keeps it: the next heartbeat overwrites it, nothing reports it while armed"),
@@ -135,6 +145,9 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
      "a heartbeat of a board the config lacks: the arm's 11 muscles use all three boards the DBC defines"),
     ("CanBackend._on_heartbeat", r"proto\.BOOT\) and False", DIAGNOSTIC,
      "a rebooted board is reported as waiting for the operator either way"),
+    ("CanBackend._on_status", r"_newest_status = None", DIAGNOSTIC, _REPORTED),
+    ("CanBackend.write", r"time\.time\(\) \+ self\._newest_status|_newest_status = 1\.0", DIAGNOSTIC, _REPORTED),
+    ("Protocol.decode", r"decode_choices=None", EQUIVALENT, _FALSY),
     ("Protocol.decode", r"value > low - tolerance|value < high \+ tolerance", EQUIVALENT,
      "a raw value exactly at a range end plus its tolerance (half a scale step): off the grid of raw values"),
     # the motor-board profile and its guard (the existing boards)
@@ -152,11 +165,20 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
      "the stall watch's speed threshold: the emulated motors are stuck (0 rad/s) or free, never slow at full duty"),
     ("MotorBoardBackend._watch_stall", r"\) \| \(np\.abs", GAP,
      "a stricter stall watch (more trips): no test drives a free motor at full duty, or far from its set point, for stall_s"),
+    ("MotorBoardBackend.write", r"_cycles_written \+= 2|_saturated_cycles (=|-=|\+=) bool|"
+     r"time\.time\(\) \+ self\._newest_status|_newest_status = 1\.0", DIAGNOSTIC, _REPORTED),
+    ("MotorBoardBackend._drain_one", r'counters\["foreign_commands"\]', DIAGNOSTIC,
+     "the count of motor commands from another node (a second daemon): reported in health(), not acted on"),
+    ("MotorBoardBackend._watch_stall", r"np\.abs\(error\) >= 0\.2", EQUIVALENT, _CONTINUOUS),
+    ("MotorBoardBackend._watch_stall", r"_stalled_for > self\.options\.stall_s", TIMING,
+     "a stall named one cycle later"),
     ("MotorBoardBackend.clear_faults", r"_estopped = None", EQUIVALENT, _FALSY),
     ("MotorBoardBackend.faults", r"found = \[", DIAGNOSTIC,
      "bus-off and a stall at once: only the stall named (the trip happens either way)"),
     ("Guard.__init__", r"stopping_motors = (None|True)", EQUIVALENT,
      "the first poll finds the daemon not yet silent and clears it before anything is sent (a log line)"),
+    ("Guard.__init__", r'getattr\(options, "motor_board", \)', EQUIVALENT,
+     "the can backend's options always have motor_board: no default needed"),
     ("Guard.__init__", r"_next_zero = 1\.0", EQUIVALENT, "the monotonic clock is far beyond 1 s"),
     ("Guard.poll", r"stopping_motors = None", EQUIVALENT, _FALSY),
     ("Guard.poll", r">= self\.silence_s|now > self\._next_zero", EQUIVALENT, _CONTINUOUS),
@@ -181,6 +203,17 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("BoardEmulator._targets", r"pretension >= 0 or|is not None or|pretension > 0|home_m\[i\] - board\.hold", UNREACHABLE,
      _NO_TENDONLESS),
     ("BoardEmulator.advance", r"self\.boards\[1\]", EQUIVALENT, _SAME_BOARDS),
+    ("BoardEmulator.advance", r"_sample_due = None", EQUIVALENT, _FALSY),
+    ("BoardEmulator.advance", r"_sample_due = True", EQUIVALENT,
+     "sampling due again at once: in sample-driven mode a Sync arrives every cycle anyway"),
+    ("BoardEmulator.advance", r"_next_status - period,|now - 0\.5 \* period|_next_status \+ 1e-9|"
+     r"_next_status - 1\.000000001", EQUIVALENT,
+     "the status schedule when the status period is the control period: a status every cycle either way"),
+    ("BoardEmulator.advance", r"_next_heartbeat - 1\.000000001", TIMING, "the heartbeat a second early (1 Hz either way)"),
+    ("BoardEmulator._on_command", r"self\.reboot\(None\)", UNREACHABLE,
+     "REBOOT: the host never sends it"),
+    ("BoardEmulator._on_setpoints", r"dropped_commands (=|\+=) (1|2)$", DIAGNOSTIC,
+     "the count of set points a board dropped (it is not armed): reported by the Aux frame, not acted on"),
     ("BoardEmulator.advance", r">= board\.timeout_s|now > self\._next", EQUIVALENT, _CONTINUOUS),
 ]
 
