@@ -533,6 +533,7 @@ def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_
     try:
         margin = backend.max_length_excursion - 1.0
         c = backend.calibration
+        c.centre_m[0] = 0.006  # a robot's calibration is rarely centred on the encoder's zero (the sim's is)
         for where, plausible in ((1.0 + 0.8 * margin, True), (1.0 + 1.2 * margin, False),
                                  (-1.0 - c.reach - 0.8 * margin, True), (-1.0 - c.reach - 1.2 * margin, False)):
             backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
