@@ -591,8 +591,8 @@ def test_a_disarmed_board_trips_naming_its_state(rig):
     loop, backend, emulator = rig
     run(loop, 0.5)
     backend.transport.send(backend.protocol.encode("Command", 1, Command=proto.CMD_DISARM, Muscle=0, Value=0))
-    run(loop, 0.3)
-    assert backend.faults() == ["board 1 READY"]
+    run(loop, 1.5)  # past the board's next heartbeat: what it says of itself, too
+    assert emulator.boards[1].state == proto.READY and backend.faults() == ["board 1 READY"]
     assert loop.supervisor.state.value == "SAFE_HOLD" and loop.supervisor.reason == "board 1 READY"
 
 

@@ -516,8 +516,10 @@ def test_duty_stays_within_its_limit_and_a_disconnected_motor_is_never_driven():
             loop = ControlLoop(config, backend)
             loop.run(duration_s=3.5, lockstep=True)  # past the soft start
             loop.source = lambda x, m: np.where(np.arange(len(x)) % 2 == (loop.stats.steps // 20) % 2, 1.0, -1.0)
-            duties = []
+            duties, received = [], backend.emulator.commands_received
             loop.run(duration_s=2.0, lockstep=True, on_cycle=lambda c: duties.append(backend.emulator.duty.copy()))
+            # Every command a valid frame the boards take, the disconnected motor's (a plain 0) too.
+            assert backend.emulator.commands_received - received == len(duties) * len(config.muscles)
             duties, limit = np.array(duties), backend.options.duty_limit
             assert np.abs(duties).max() <= limit + 1e-9
             if disconnected is None:

@@ -130,8 +130,6 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
      "the sample-driven wait's exit: in lockstep the emulated boards sample only in the physics step after "
      "the wait, so every wait runs to its bound whatever decides it (test_can counts 50 late of 50); what it "
      "decides shows in real time only (test_can_processes, slow)"),
-    ("CanBackend.read", r"_sync_seq \+ 2\)", GAP,
-     "sample-driven Sync numbered in steps of 2: freshness by echo age is not tested in sample-driven mode"),
     ("CanBackend.read", r"self\._cycle >= limit", DIAGNOSTIC, "stale cycles counted from one cycle earlier at start-up"),
     ("CanBackend.read", r"where < 1\.0 \+ margin|where > -1\.0", EQUIVALENT, _CONTINUOUS),
     ("CanBackend.write", r"1000\.0, 3\)", EQUIVALENT, "rounding finer than the DBC's 0.01 mm: the same frame"),
@@ -173,6 +171,8 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("MotorBoardBackend._watch_stall", r"_stalled_for > self\.options\.stall_s", TIMING,
      "a stall named one cycle later"),
     ("MotorBoardBackend.clear_faults", r"_estopped = None", EQUIVALENT, _FALSY),
+    ("MotorBoardBackend.clear_faults", r"_stalled_for\[:\] = (None|1\.0)", EQUIVALENT,
+     "the stall watch restarts from 0 at the first cycle that does not push (the duty slews up after a clear)"),
     ("MotorBoardBackend.faults", r"found = \[", DIAGNOSTIC,
      "bus-off and a stall at once: only the stall named (the trip happens either way)"),
     ("Guard.__init__", r"stopping_motors = (None|True)", EQUIVALENT,
@@ -181,6 +181,8 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
      "the can backend's options always have motor_board: no default needed"),
     ("Guard.__init__", r"_next_zero = 1\.0", EQUIVALENT, "the monotonic clock is far beyond 1 s"),
     ("Guard.poll", r"stopping_motors = None", EQUIVALENT, _FALSY),
+    ("Guard.poll", r"^\+\s+break$", TIMING,
+     "a frame it cannot decode ends this poll's reading; the frames behind it are read at the next poll, 1 ms later"),
     ("Guard.poll", r">= self\.silence_s|now > self\._next_zero", EQUIVALENT, _CONTINUOUS),
     ("Guard.poll", r"Unused=1\.0", EQUIVALENT, "the API's unused field: the boards ignore it"),
     ("Guard.run", r"poll_s: float = 1\.001", TIMING, "the guard's poll interval (tools/bench.py measures its reaction)"),
