@@ -260,3 +260,10 @@ def test_one_muscle_is_a_controller_and_none_is_refused():
     for sizes in ((0, 1), (1, 0), (0, 0)):
         with pytest.raises(ValueError):
             DEP(*sizes, kappa=1.0, tau=2.0)
+
+
+def test_the_shortest_period_is_two_steps():
+    """T = 2 (a delay of one step) is the smallest periodic controller; it is accepted and runs."""
+    dep = DEP(2, 2, kappa=1.0, tau=2.0, period=2)
+    for x in np.random.default_rng(4).normal(size=(6, 2)):
+        assert np.all(np.isfinite(dep.step(x)))

@@ -268,3 +268,9 @@ def test_the_shutdown_is_an_event_at_the_robots_time(loop):
     at = loop.stats.robot_time_s
     loop.shutdown(lockstep=True)
     assert [e.time for e in loop.events.recent if e.kind == "state" and e.message.endswith("shutdown")] == [at]
+
+
+def test_the_start_is_an_event_at_the_first_cycles_robot_time(loop):
+    cycle = loop.step()
+    started = [e for e in loop.events.recent if e.kind == "state" and e.message.endswith("started")]
+    assert [e.time for e in started] == [cycle.measurement.time] and isinstance(started[0].time, float)

@@ -250,3 +250,22 @@ def test_the_low_tension_and_over_tension_levels_are_strict_and_each_block_is_on
     s[0] = config.safety.over_tension_s  # at the over-tension level: not over it, shortening allowed
     commands, _ = run(watchdog, -1.0, s, 3)
     assert np.all(np.diff(commands[:, 0]) < 0) and "over_tension" not in watchdog.events.counts
+
+
+def test_one_slack_tendon_trips_on_the_cycle_slack_fault_s_is_reached(direct_data):
+    """At 64 Hz, slack_fault_s = 0.5 s is exactly 32 cycles: the trip comes on the 32nd slack cycle."""
+    config = make_config(direct_data, rate_hz=64, **{"safety.slack_fault_s": 0.5})
+    s = np.zeros(N)
+    s[0] = -config.sensors.alpha
+    _, trips = run(watchdog_for(config), 0.0, s, 34)
+    assert [bool(t) for t in trips] == [False] * 31 + [True] * 3
+
+
+def test_a_slack_fraction_above_one_half_releases_at_pretension(direct_data):
+    """The release level is twice the slack fraction, but never above pretension (s = 0): with a
+    fraction of 0.6 a tendon just above pretension is taut and may be paid out."""
+    config = make_config(direct_data, **{"safety.slack_tension_fraction": 0.6})
+    s = np.zeros(N)
+    s[0] = 0.05 * config.sensors.alpha
+    commands, _ = run(watchdog_for(config), 1.0, s, 3)
+    assert commands[-1, 0] > 0.0

@@ -117,6 +117,13 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("DEP.step", r"np\.tanh\(pre, (out=None)?\)", EQUIVALENT, _OUT),
     ("DEP.step", r"np\.array\(x, (dtype=None)?\)", EQUIVALENT, "the loop's measurements are float arrays already: still a copy"),
     ("DEP.__init__", r"soft_start: int = 1", EQUIVALENT, "soft start over 1 step: the gain at t = 0 is 1 either way"),
+    ("DEP.__init__", r"_M_is_identity = (None|bool\(None\))|array_equal\(None|array_equal\(self\.M, None\)|"
+     r"np\.eye\(self\.n_motors, None\)|np\.eye\(self\.n_sensors\)|np\.eye\(self\.n_motors, \)|"
+     r"n_motors != self\.n_sensors", EQUIVALENT,
+     "the identity shortcut for M off (or its test changed): M @ xdot with M the identity, the same numbers; "
+     "every config of the arm has as many sensors as motors"),
+    ("DEP.__init__", r"asarray\(bias, (None)?\)|np\.array\(bias, (dtype=None)?\)", EQUIVALENT,
+     "the bias stays an int array if given as ints: added to the float pre-activation, the same numbers"),
     ("DEP.__init__", r"self\._buf = None", EQUIVALENT, "no scratch buffer: numpy allocates a new one, same values"),
     ("DEP.reset", r"half = 1|theta \+ 2|half \+ 2", EQUIVALENT, _HISTORY),
     ("DEP.restore", r"is None\) and False", EQUIVALENT, _PLACEHOLDER),
