@@ -151,6 +151,12 @@ def test_every_transition_is_an_event_with_its_time_and_level():
                    (1.5, "state", "RUNNING -> SAFE_HOLD: a tendon slack", logging.ERROR),
                    (2.5, "state", "SAFE_HOLD -> ESTOP: operator E-stop", logging.WARNING),
                    (3.5, "state", "ESTOP -> PAUSED: operator cleared: operator E-stop", logging.INFO)]
+    s.command("resume", 4.0)
+    s.command("hold", 4.1)
+    s.shutdown(4.2)
+    assert [(e.time, e.message) for e in list(events.recent)[-3:]] == [
+        (4.0, "PAUSED -> RUNNING: operator resume"), (4.1, "RUNNING -> PAUSED: operator hold"),
+        (4.2, "PAUSED -> SAFE_HOLD: shutdown")]
     s.fail("no data", 4.5)
     assert events.recent[-1].level == logging.ERROR and events.recent[-1].time == 4.5
 
@@ -185,14 +191,3 @@ def test_a_fresh_supervisor_is_in_init_with_an_empty_reason_and_not_stopping():
     s = Supervisor(EventLog())
     assert (s.state, s.reason, s.stopping, s.controlling, s.holding) == (State.INIT, "", False, False, False)
 
-
-def test_operator_hold_resume_and_the_shutdown_carry_their_times():
-    events = EventLog()
-    s = Supervisor(events)
-    s.start(0.5)
-    s.command("hold", 1.0)
-    s.command("resume", 2.0)
-    s.shutdown(3.0)
-    assert [(e.time, e.message) for e in events.recent] == [
-        (0.5, "INIT -> RUNNING: started"), (1.0, "RUNNING -> PAUSED: operator hold"),
-        (2.0, "PAUSED -> RUNNING: operator resume"), (3.0, "RUNNING -> SAFE_HOLD: shutdown")]
