@@ -4,8 +4,9 @@
     .venv/bin/pip install -e '.[mutation]'
     .venv/bin/python tools/mutation.py            # run the scope below, print the score and survivors
     .venv/bin/python tools/mutation.py --report   # the score of the last run, without running
-    .venv/bin/python tools/mutation.py --survivors   # only what survived, again, after adding tests (the
-                                                     # other verdicts are kept)
+    .venv/bin/python tools/mutation.py --survivors   # after adding tests: the survivors again (mutmut also
+                                                     # re-tests what the changed tests cover: nearly a whole
+                                                     # run; verdicts it does not reach are kept)
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
@@ -272,12 +273,12 @@ def results() -> dict[str, str]:
     return found
 
 
-def explain(function: str, changed: list[str]) -> tuple[str, str] | None:
-    """(kind, why) from EXPLAINED for a survivor, by its function and its mutated line."""
+def explain(function: str, changed: list[str]) -> tuple[str, str, str, str] | None:
+    """The EXPLAINED entry (function, pattern, kind, why) for a survivor, by its function and mutated line."""
     mutated = [line for line in changed if line.startswith("+")]
-    for fn, pattern, kind, why in EXPLAINED:
-        if fn == function and any(re.search(pattern, line) for line in mutated):
-            return kind, why
+    for entry in EXPLAINED:
+        if entry[0] == function and any(re.search(entry[1], line) for line in mutated):
+            return entry
     return None
 
 
@@ -294,10 +295,12 @@ def report(elapsed_s: float | None = None) -> int:
             continue
         diff = subprocess.run(MUTMUT + ["show", name], cwd=REPO, capture_output=True, text=True).stdout
         changed = [line for line in diff.splitlines() if line[:1] in "+-" and line[:3] not in ("+++", "---")]
-        found = explain(function_of(name), changed) if status == "survived" else None
-        kind, why = found or (("caught", "the tests hang: CI fails") if status == "timeout" else ("UNEXPLAINED", ""))
+        entry = explain(function_of(name), changed) if status == "survived" else None
+        if entry is not None:
+            used.add(entry)
+        kind, why = entry[2:] if entry else (("caught", "the tests hang: CI fails") if status == "timeout"
+                                             else ("UNEXPLAINED", ""))
         kinds[kind] += 1
-        used.add((function_of(name), why))
         lines.append(f"\n{status}: {name}  [{kind}] {why}\n    " + "\n    ".join(changed))
     killed, caught, equivalent = counts["killed"], counts["killed"] + counts["timeout"], kinds[EQUIVALENT]
     print("\n".join(lines))
@@ -308,8 +311,7 @@ def report(elapsed_s: float | None = None) -> int:
           + (f" (run took {elapsed_s / 60:.1f} min)" if elapsed_s is not None else ""))
     print(f"score, equivalent mutants left out: {caught}/{total - equivalent} = "
           f"{100.0 * caught / (total - equivalent):.1f} %")
-    stale = [(fn, pattern) for fn, pattern, _, why in EXPLAINED if (fn, why) not in used]
-    for fn, pattern in stale:
+    for fn, pattern, _, _ in (entry for entry in EXPLAINED if entry not in used):
         print(f"note: no survivor of {fn} matches {pattern!r} any more (killed, or the code changed)")
     return 1 if kinds["UNEXPLAINED"] else 0
 
