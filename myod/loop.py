@@ -30,6 +30,9 @@ from myod.watchdog import Watchdog
 
 
 CLEAR_GRACE_CYCLES = 50  # after clear_fault, backend faults have this long to resolve
+STALL_WARNING_S = 0.05  # a cycle this late is logged: boards and guards time out at about twice this
+
+log = logging.getLogger(__name__)
 
 
 def _short(value: object, limit: int = 40) -> str:
@@ -347,6 +350,9 @@ class ControlLoop:
                 now = time.monotonic()
                 if now > deadline:
                     self._overrun()
+                    if now - deadline > STALL_WARNING_S:
+                        log.warning("cycle %d ended %.0f ms after its deadline: the loop stalled", self.stats.steps,
+                                    1000 * (now - deadline))
                     missed = int((now - deadline) / self.period_s) + 1
                     deadline += missed * self.period_s
                 time.sleep(max(0.0, deadline - time.monotonic()))

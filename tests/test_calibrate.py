@@ -166,7 +166,14 @@ def test_calibrate_over_two_processes_then_run_60_s(tmp_path, sim_config, run_co
     sim_path = write(tmp_path / "virtual-arm.yaml", sim_data)
     sim_output: list[str] = []
     sim_process: list[subprocess.Popen] = []
-    with virtual_robot(tmp_path, str(sim_path), run_config, ("--stand", "3600"), edit=miscalibrate,
+    def edit(config: dict) -> None:
+        miscalibrate(config)
+        if "profile" not in config["backend"]["options"]:
+            # Two real-time processes for minutes on a shared machine: a stall of either beyond the boards'
+            # 100 ms would make them hold (test_can_processes covers that); this test is about calibration.
+            config["backend"]["options"]["host_timeout_ms"] = 1000
+
+    with virtual_robot(tmp_path, str(sim_path), run_config, ("--stand", "3600"), edit=edit,
                        sim_output=sim_output, sim_process=sim_process) as (path, _):
         wrong = yaml.safe_load(path.read_text())
         proc = subprocess.Popen(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "arm.cal.yaml")],

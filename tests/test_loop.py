@@ -100,6 +100,17 @@ def test_real_time_loop_keeps_its_rate_and_counts_overruns(direct_data):
         assert slow.supervisor.state.value == "RUNNING"  # fewer than overruns_fault within 1 s: no trip
 
 
+def test_a_stalled_cycle_is_logged_with_how_late_it_was(direct_data, caplog):
+    """Boards and guards time out on a silent host: the operator should see the stall that caused it."""
+    config = make_config(direct_data)
+    loop = ControlLoop(config, create_backend(config))
+    with caplog.at_level("WARNING", logger="myod.loop"):
+        loop.run(duration_s=0.1, on_cycle=lambda c: time.sleep(0.12) if c.index == 4 else None)
+    stalls = [r.getMessage() for r in caplog.records if "the loop stalled" in r.getMessage()]
+    assert len(stalls) >= 1 and stalls[0].startswith("cycle 5 ended "), stalls
+    assert int(stalls[0].split()[3]) >= 100  # ms late, at least the sleep beyond the period
+
+
 def test_invalid_sensors_hold_the_last_command(direct_data):
     config = make_config(direct_data)
     backend = create_backend(config)
