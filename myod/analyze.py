@@ -2,10 +2,11 @@
 summary.
 
 (a) sensor x and motor y of chosen muscles over time; (b) the lag between spring tension s and motor
-output y per muscle over time (sliding cross-correlation); (c) |Im| of the eigenvalues of C (Lbar)
-averaged over 1 s, cumulatively (1, 1+2, 1+2+3, ...); (d) the C matrix at chosen times; (e) the dominant
-frequency over time; (f) the orbit seen from above (ground truth, when recorded): the pendulum's
-weight when there is one, else the hand.
+output y per muscle over time (sliding cross-correlation); (c) |Im| of the eigenvalues of L-bar (the
+learnt C) averaged over 1 s, cumulatively (1, 1+2, 1+2+3, ...); (d) the C matrix at chosen times; (e) the
+dominant frequency over time; (f) the orbit seen from above (ground truth, when recorded): the pendulum's
+weight about the hand that holds its string when there is one, else the hand. The measures themselves
+are in ``myod.measures``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from myod import measures
 from myod.record import read_attachments, read_messages
 
 WINDOW_S = 5.0  # sliding windows for frequency and lag
@@ -32,12 +34,13 @@ class Recording:
     states: list[str]
     controller_t: np.ndarray
     C: list[np.ndarray]
-    eigenvalues: list[np.ndarray]  # complex
+    eigenvalues: list[np.ndarray]  # complex, of the normalised C (the matrix that acts)
     tip_t: np.ndarray
     tip: np.ndarray
     dislocations: int | None
     config: dict = field(default_factory=dict)
     truth: list[dict] = field(default_factory=list, repr=False)  # the ground-truth messages as recorded
+    lbar: list[np.ndarray] = field(default_factory=list)  # complex, of the learnt C (L-bar); older files: none
 
     def truth_series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(times, values) of one ground-truth field, e.g. weight_position_m; empty when not recorded."""
@@ -55,7 +58,7 @@ class Recording:
                          [s for s, k in zip(self.states, keep) if k], self.controller_t[ck],
                          [c for c, k in zip(self.C, ck) if k], [e for e, k in zip(self.eigenvalues, ck) if k],
                          self.tip_t[tk], self.tip[tk], self.dislocations, self.config,
-                         [m for m in self.truth if t0 <= m["time"] < t1])
+                         [m for m in self.truth if t0 <= m["time"] < t1], [e for e, k in zip(self.lbar, ck) if k])
 
     @property
     def rate_hz(self) -> float:
@@ -83,27 +86,9 @@ def load(path: str | Path, progress=None) -> Recording:
         eigenvalues=[np.array([complex(re, im) for re, im in m["eigenvalues"]]) for m in controller],
         tip_t=np.array([m["time"] for m in truth]),
         tip=np.array([m["tip_position_m"] for m in truth]) if truth else np.zeros((0, 3)),
-        dislocations=truth[-1].get("dislocations") if truth else None, config=config, truth=truth)
-
-
-def dominant_frequency(signal: np.ndarray, rate_hz: float) -> float:
-    """Frequency (Hz) of the largest peak of the spectrum of a detrended signal (0 for no motion)."""
-    signal = signal - np.nanmean(signal)
-    signal = np.nan_to_num(signal)
-    if len(signal) < 4 or not np.any(signal):
-        return 0.0
-    spectrum = np.abs(np.fft.rfft(signal * np.hanning(len(signal))))
-    freqs = np.fft.rfftfreq(len(signal), 1.0 / rate_hz)
-    return float(freqs[1 + np.argmax(spectrum[1:])])
-
-
-def principal_signal(x: np.ndarray) -> np.ndarray:
-    """The sensors' first principal component: one signal that carries the common motion."""
-    x = np.nan_to_num(x - np.nanmean(x, axis=0))
-    if not np.any(x):
-        return x[:, 0]
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    return x @ vt[0]
+        dislocations=truth[-1].get("dislocations") if truth else None, config=config, truth=truth,
+        lbar=[np.array([complex(re, im) for re, im in m["lbar_eigenvalues"]]) for m in controller
+              if "lbar_eigenvalues" in m])
 
 
 def windows(rec: Recording) -> tuple[int, range]:
@@ -121,54 +106,58 @@ def spread(values: np.ndarray) -> float:
 def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     n, starts = windows(rec)
     centres = np.array([rec.t[min(i + n // 2, len(rec.t) - 1)] for i in starts])
-    freqs = np.array([dominant_frequency(principal_signal(rec.x[i:i + n]), rec.rate_hz) for i in starts])
+    freqs = np.array([measures.dominant_frequency(measures.principal_signal(rec.x[i:i + n]), rec.rate_hz)
+                      for i in starts])
     return centres, freqs
 
 
 def lag_over_time(rec: Recording, muscle: int) -> tuple[np.ndarray, np.ndarray]:
     """Lag (s) of the motor output y behind the spring tension s, per window (positive: y follows s)."""
     n, starts = windows(rec)
-    max_lag = n // 4
     centres, lags = [], []
     for i in starts:
-        a = np.nan_to_num(rec.s[i:i + n, muscle] - np.nanmean(rec.s[i:i + n, muscle]))
-        b = np.nan_to_num(rec.y[i:i + n, muscle] - np.nanmean(rec.y[i:i + n, muscle]))
-        m = len(a)
-        lag_range = min(max_lag, m // 4)
-        if not np.any(a) or not np.any(b) or lag_range < 1:
-            continue
-        corr = [np.dot(a[: m - k], b[k:]) if k >= 0 else np.dot(a[-k:], b[: m + k])
-                for k in range(-lag_range, lag_range + 1)]
-        lags.append((int(np.argmax(corr)) - lag_range) / rec.rate_hz)
-        centres.append(rec.t[i + m // 2])
+        lag = measures.lag_s(rec.s[i:i + n, muscle], rec.y[i:i + n, muscle], rec.rate_hz, WINDOW_S / 4)
+        if lag is not None:
+            lags.append(lag)
+            centres.append(rec.t[min(i + n // 2, len(rec.t) - 1)])
     return np.array(centres), np.array(lags)
 
 
 def imaginary_parts_per_second(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted |Im| of C's eigenvalues (descending, each pair once), averaged over 1 s bins."""
-    if not rec.eigenvalues:
+    """Sorted |Im| of L-bar's eigenvalues (descending, each pair once), averaged over 1 s bins."""
+    eigenvalues = rec.lbar if len(rec.lbar) == len(rec.controller_t) else rec.eigenvalues  # L-bar's if recorded
+    if not eigenvalues:
         return np.zeros(0), np.zeros((0, 0))
-    n = max(len(e) for e in rec.eigenvalues)
-    ims = np.array([np.pad(np.sort(np.abs(e.imag))[::-1], (0, n - len(e))) for e in rec.eigenvalues])
+    n = max(len(e) for e in eigenvalues)
+    ims = np.array([np.pad(np.sort(np.abs(e.imag))[::-1], (0, n - len(e))) for e in eigenvalues])
     bins = np.floor(rec.controller_t).astype(int)
     seconds = np.unique(bins)
     return seconds.astype(float), np.array([ims[bins == b].mean(axis=0) for b in seconds])[:, ::2]
 
 
-def complex_pairs(eigenvalues: np.ndarray, share: float = 0.2) -> int:
-    """How many complex-conjugate pairs carry a real share of rotation: |Im| > share * the largest |Im|."""
-    ims = np.sort(np.abs(eigenvalues.imag))[::-1][::2]
-    if len(ims) == 0 or ims[0] < 1e-6:
-        return 0
-    return int(np.sum(ims > share * ims[0]))
+def leading_rotation(rec: Recording) -> measures.Rotation | None:
+    """The leading rotation of L-bar at the end of the recording (None: its leading eigenvalue is real)."""
+    return measures.dominant_rotation(rec.lbar[-1], rec.rate_hz) if rec.lbar else None
 
 
-def circularity(xy: np.ndarray) -> float:
-    """Minor/major axis ratio of a planar orbit (1: a circle, 0: a line), from its covariance."""
-    if len(xy) < 3:
-        return 0.0
-    eig = np.linalg.eigvalsh(np.cov((xy - xy.mean(axis=0)).T))
-    return float(np.sqrt(max(eig[0], 0.0) / eig[1])) if eig[1] > 0 else 0.0
+def pivot_orbit(rec: Recording) -> tuple[str, np.ndarray, np.ndarray]:
+    """What circles, seen from above, relative to what it hangs from: (name, times, xy in metres): the
+    pendulum's weight about the hand holding its string when there is one, else the hand about its mean."""
+    t_w, weight = rec.truth_series("weight_position_m")
+    if len(weight):
+        tip = np.array([m["tip_position_m"] for m in rec.truth if "weight_position_m" in m])
+        return "weight about the hand", t_w, (weight - tip)[:, :2]
+    return "hand", rec.tip_t, rec.tip[:, :2] if len(rec.tip) else np.zeros((0, 2))
+
+
+def orbit_ratios(rec: Recording) -> np.ndarray:
+    """``measures.orbit_ratios`` of the pivot orbit over 2.5 of its own periods."""
+    _, t, xy = pivot_orbit(rec)
+    if len(xy) < 16:
+        return np.zeros(0)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    f = measures.dominant_frequency(measures.principal_signal(xy), rate)
+    return measures.orbit_ratios(xy, rate, 1.0 / f) if f > 0 else np.zeros(0)
 
 
 def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
@@ -183,33 +172,27 @@ def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
     return None
 
 
-def orbit(rec: Recording) -> tuple[str, np.ndarray]:
-    """What to look at from above: the pendulum's weight when there is one, else the hand (xy, metres)."""
-    _, weight = rec.truth_series("weight_position_m")
-    if len(weight):
-        return "weight", weight[:, :2]
-    return "hand", rec.tip[:, :2] if len(rec.tip) else np.zeros((0, 2))
-
-
 def summarise(rec: Recording) -> dict:
     alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
     moving = np.nanstd(rec.x, axis=1) if len(rec.x) else np.zeros(0)
     _, freqs = frequency_over_time(rec)
-    last_eig = rec.eigenvalues[-1] if rec.eigenvalues else np.zeros(0, complex)
+    peak = measures.spectral_peak(measures.principal_signal(rec.x), rec.rate_hz)
+    rotation = leading_rotation(rec)
+    ratios = orbit_ratios(rec)
     return {
         "duration_s": round(float(rec.t[-1] - rec.t[0]), 3),
         "states": len(rec.t),
         "rate_hz": round(rec.rate_hz, 2),
-        "dominant_frequency_hz": round(dominant_frequency(principal_signal(rec.x), rec.rate_hz), 3),
+        "dominant_frequency_hz": round(peak.frequency_hz, 3),
+        "dominant_peak_share": round(peak.share, 3),
         "dominant_frequency_per_window_hz": [round(float(f), 3) for f in freqs],
-        "complex_pairs_at_end": complex_pairs(last_eig),
-        "largest_imag_eigenvalue_at_end": round(float(np.max(np.abs(last_eig.imag))) if len(last_eig) else 0.0, 5),
+        "lbar_rotation_at_end_hz": None if rotation is None else round(rotation.frequency_hz, 3),
         "slack_fraction": round(float(np.mean(np.any(rec.s <= -alpha + 1e-9, axis=1))), 4),
         "safety_states": sorted(set(rec.states)),
         "dislocations": rec.dislocations,
         "sensor_spread_mean": round(float(np.nanmean(moving)), 4) if len(moving) else 0.0,
         "time_until_motion_s": time_until_motion(rec),
-        "orbit_circularity_last_10s": round(circularity(orbit(rec.between(rec.t[-1] - 10, np.inf))[1]), 3),
+        "orbit_ratio_median": round(float(np.median(ratios)), 3) if len(ratios) else None,
     }
 
 
@@ -236,7 +219,7 @@ def _plot_eigenvalues(ax, rec: Recording) -> None:
         for k in range(min(5, cumulative.shape[1])):
             ax.plot(seconds, cumulative[:, k], label="+".join(str(j + 1) for j in range(k + 1)))
         ax.legend(loc="upper left", title="eigenvalue pairs")
-    ax.set(xlabel="time (s)", ylabel="sum of |Im| (1 s means)", title="imaginary parts of the eigenvalues of C")
+    ax.set(xlabel="time (s)", ylabel="sum of |Im| (1 s means)", title="imaginary parts of the eigenvalues of L-bar")
 
 
 def _plot_frequency(ax, rec: Recording) -> None:
@@ -246,7 +229,7 @@ def _plot_frequency(ax, rec: Recording) -> None:
 
 
 def _plot_orbit(ax, rec: Recording, every: int = 1) -> bool:
-    what, xy = orbit(rec)
+    what, _, xy = pivot_orbit(rec)
     if not len(xy):
         return False
     ax.plot(xy[::every, 0], xy[::every, 1], lw=0.6)

@@ -30,7 +30,8 @@ SCHEMAS: dict[str, dict] = {
     CONTROLLER: {"type": "object", "required": ["schema", "time", "muscles", "C", "eigenvalues"],
                  "properties": {"schema": {"const": CONTROLLER}, "time": {"type": "number"},
                                 "C": {"type": "array", "items": _NUMBERS},
-                                "eigenvalues": {"type": "array", "items": _NUMBERS}}},
+                                "eigenvalues": {"type": "array", "items": _NUMBERS},
+                                "lbar_eigenvalues": {"type": "array", "items": _NUMBERS}}},
     EVENT: {"type": "object", "required": ["schema", "time", "kind", "message"],
             "properties": {"schema": {"const": EVENT}, "time": {"type": "number"}, "kind": {"type": "string"},
                            "message": {"type": "string"}, "level": {"type": "string"}}},
@@ -82,11 +83,13 @@ class MessageBuilder:
         dep = self.loop.controller
         used = dep.normalised()  # the matrix that acts; its eigenvalues are on the scale of kappa
         eig = np.linalg.eigvals(used) if np.all(np.isfinite(used)) else np.array([])
+        lbar = np.linalg.eigvals(dep.C) if np.all(np.isfinite(dep.C)) else np.array([])  # the paper's L-bar
         return json.dumps({
             "schema": CONTROLLER, "robot": self.robot, "time": round(self.loop.stats.robot_time_s, 6),
             "muscles": [n for n, c in zip(self.muscles, self.connected) if c],
             "C": np.round(used, 5).tolist(),
             "eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in eig],
+            "lbar_eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in lbar],
         })
 
     def event(self, event: Event) -> str:

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from myod.analyze import analyze, complex_pairs
+from myod.analyze import analyze
 from myod.messages import CONTROLLER, STATE
 from myod.record import Recorder
 
@@ -21,6 +21,9 @@ def synthetic(path, f_hz=0.8, seconds=30.0, rate=100.0):
     muscles = ["a", "b", "c", "d"]
     rng = np.random.default_rng(0)
     rotation = np.array([[0.9, -0.4, 0, 0], [0.4, 0.9, 0, 0], [0, 0, 0.2, 0], [0, 0, 0, 0.1]])
+    turn = 2 * np.pi * f_hz / rate  # L-bar maps one step's velocities to the next: a turn per step
+    lbar = 0.9 * np.array([[np.cos(turn), -np.sin(turn), 0, 0], [np.sin(turn), np.cos(turn), 0, 0],
+                           [0, 0, 0.3, 0], [0, 0, 0, -0.2]])
     for k in range(int(seconds * rate)):
         t = k / rate
         phase = 2 * np.pi * f_hz * t + np.arange(4) * np.pi / 2
@@ -31,10 +34,11 @@ def synthetic(path, f_hz=0.8, seconds=30.0, rate=100.0):
             "schema": STATE, "seq": k + 1, "time": t, "state": "RUNNING", "muscles": muscles,
             "x": x.tolist(), "y": y.tolist(), "l": x.tolist(), "s": s.tolist()}), t)
         if k % 10 == 0:
-            eig = np.linalg.eigvals(rotation)
+            eig, lbar_eig = np.linalg.eigvals(rotation), np.linalg.eigvals(lbar)
             rec.write("controller", CONTROLLER, json.dumps({
                 "schema": CONTROLLER, "time": t, "muscles": muscles, "C": rotation.tolist(),
-                "eigenvalues": [[e.real, e.imag] for e in eig]}), t)
+                "eigenvalues": [[e.real, e.imag] for e in eig],
+                "lbar_eigenvalues": [[e.real, e.imag] for e in lbar_eig]}), t)
     rec.close()
 
 
@@ -44,19 +48,13 @@ def test_finds_the_known_frequency_and_the_complex_pair(tmp_path):
     summary = analyze(path, tmp_path / "out", show_progress=False)
     assert abs(summary["dominant_frequency_hz"] - 0.8) < 0.05
     assert all(abs(f - 0.8) < 0.25 for f in summary["dominant_frequency_per_window_hz"])
-    assert summary["complex_pairs_at_end"] == 1
-    assert abs(summary["largest_imag_eigenvalue_at_end"] - 0.4) < 1e-6
+    assert summary["dominant_peak_share"] > 0.8  # one rhythm carries the motion
+    assert abs(summary["lbar_rotation_at_end_hz"] - 0.8) < 1e-6
     for name in summary["figures"]:
         assert (tmp_path / "out" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert {"a_sensor_motor.png", "b_force_motor_lag.png", "c_eigenvalues.png", "d_C_matrices.png",
             "e_dominant_frequency.png"} <= set(summary["figures"])
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["complex_pairs_at_end"] == 1
-
-
-def test_complex_pairs_counts_only_rotations():
-    assert complex_pairs(np.array([1.0, 0.5, 0.2])) == 0
-    assert complex_pairs(np.array([0.9 + 0.4j, 0.9 - 0.4j, 0.3 + 0.01j, 0.3 - 0.01j])) == 1
-    assert complex_pairs(np.array([0.9 + 0.4j, 0.9 - 0.4j, 0.1 + 0.3j, 0.1 - 0.3j])) == 2
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["lbar_rotation_at_end_hz"] is not None
 
 
 def test_analyze_a_real_run_from_the_command_line(tmp_path):
