@@ -3,8 +3,9 @@
 A scenario file (``configs/scenarios/NAME.yaml``) names a load at the tip (a weight on a string, a bottle
 with sloshing water), optionally a swaying post under the arm and a hand that can grab the tip, and a
 schedule (grab, impose a motion, release, shorten the string, hold the post). The controller is always the
-same one, starting from C = 0; a scenario may only switch on the periodicity term, set its period and,
-with it, kappa (the delay term adds a second feedback path of the same strength: half the kappa).
+config's, starting from C = 0: a scenario never sets kappa, tau or a period that would encode the answer.
+A scenario names its ``control``, the same run without the thing under test (no weight, damped water, no
+hold), so that every claim is measured against it.
 
 Everything here is physics and happens inside ``VirtualArm.advance``, as a function of simulated time, so
 a lockstep run with a seed reproduces bit for bit. The models and their numbers: docs/experiments.md.
@@ -316,8 +317,7 @@ class ScenarioFile(_Model):
     description: str
     extends: str | None = None
     duration_s: float = Field(default=60.0, gt=0, description="how long the experiments run it")
-    periodicity: dict[str, Any] | None = Field(default=None, description="dep.periodicity for this scenario")
-    kappa: float | None = Field(default=None, gt=0, description="dep.kappa for this scenario")
+    control: str | None = Field(default=None, description="the scenario without the thing under test")
     load: dict[str, Any] | None = None
     post: dict[str, Any] | None = None
     hand: dict[str, Any] | None = None
@@ -355,18 +355,21 @@ def load_scenario(name: str, _seen: tuple[str, ...] = ()) -> ScenarioFile:
     if raw.get("extends"):
         parent = load_scenario(raw["extends"], _seen + (name,)).model_dump(exclude_none=True)
         parent.pop("description", None)
+        parent.pop("control", None)  # a scenario's control is its own, not its parent's
         raw = _merge(parent, {k: v for k, v in raw.items() if k != "extends"})
     try:
         scenario = ScenarioFile.model_validate(raw)
         scenario.physics(name)  # validates load, post, hand, schedule
     except ValidationError as exc:
         raise ConfigError(f"{path}:\n{describe_errors(exc)}") from None
+    if scenario.control is not None and scenario.control not in scenario_names():
+        raise ConfigError(f"{path}: control: no scenario {scenario.control!r}")
     return scenario
 
 
 def apply_scenario(config, name: str):
-    """The config with scenario NAME: its physics into backend.options.scenario, its periodicity into dep.
-    Sim backends only (a scenario cannot hang a weight on the real robot)."""
+    """The config with scenario NAME's physics in backend.options.scenario. Sim backends only (a scenario
+    cannot hang a weight on the real robot)."""
     from myod.config import ConfigError, parse_config
 
     if config.backend.name not in ("sim", "sim-can", "sim-motor"):
@@ -374,8 +377,4 @@ def apply_scenario(config, name: str):
     scenario = load_scenario(name)
     data = config.model_dump()
     data["backend"]["options"]["scenario"] = scenario.physics(name).model_dump()
-    if scenario.periodicity is not None:
-        data["dep"]["periodicity"] = _merge(data["dep"]["periodicity"], scenario.periodicity)
-    if scenario.kappa is not None:
-        data["dep"]["kappa"] = scenario.kappa
     return parse_config(data, f"scenario {name}")

@@ -4,6 +4,7 @@ named, and a recorded run can be resumed exactly."""
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 
@@ -11,10 +12,10 @@ import numpy as np
 import pytest
 
 from conftest import REPO, make_config
-from myod.analyze import dominant_frequency
 from myod.backend import create_backend
 from myod.config import ConfigError, load_config
 from myod.loop import ControlLoop
+from myod.measures import dominant_frequency
 from myod.record import read_messages
 from sim_backend.scenarios import Bottle, apply_scenario, load_scenario, scenario_names
 
@@ -74,6 +75,40 @@ def test_a_bad_scenario_file_names_the_file_and_the_key(tmp_path, monkeypatch):
     (tmp_path / "late.yaml").write_text("description: x\nschedule: [{action: string_length, at: 3, length_m: 0.1}]\n")
     with pytest.raises(ConfigError, match="string_length needs a pendulum"):
         load_scenario("late")
+
+
+def test_every_claim_has_a_control_that_differs_only_in_the_thing_under_test():
+    claims = {name: load_scenario(name).control for name in scenario_names() if load_scenario(name).control}
+    assert PAPER - {"free"} <= set(claims)  # every paper scenario but the free arm has one
+    differs = {"pendulum": {"load", "schedule"}, "post": {"schedule"}, "post-bottle": {"schedule"},
+               "handshake": {"schedule"}, "stop-release": {"schedule"}}
+    for name, control in claims.items():
+        run, other = load_scenario(name).model_dump(), load_scenario(control).model_dump()
+        changed = {key for key in run if run[key] != other[key]} - {"description", "control"}
+        if name.startswith("bottle"):
+            assert changed == {"load"} and other["load"]["damping_ratio"] == 1.0, name  # the water damped
+        else:
+            assert changed == differs[name], (name, changed)
+        assert other["control"] is None  # a control is not itself a claim
+
+
+def test_a_control_that_does_not_exist_is_named(tmp_path, monkeypatch):
+    import sim_backend.scenarios as scenarios
+
+    monkeypatch.setattr(scenarios, "SCENARIO_DIR", tmp_path)
+    (tmp_path / "free.yaml").write_text("description: x\ncontrol: nothing\n")
+    with pytest.raises(ConfigError, match="free.yaml: control: no scenario 'nothing'"):
+        load_scenario("free")
+
+
+def test_a_scenario_never_sets_the_controller(tmp_path, monkeypatch):
+    """One controller for every scenario: kappa or a period per scenario would encode the answer."""
+    import sim_backend.scenarios as scenarios
+
+    monkeypatch.setattr(scenarios, "SCENARIO_DIR", tmp_path)
+    (tmp_path / "tuned.yaml").write_text("description: x\nkappa: 0.2\n")
+    with pytest.raises(ConfigError, match="kappa"):
+        load_scenario("tuned")
 
 
 def test_extends_merges_the_parent():
@@ -194,15 +229,22 @@ def test_resume_errors_are_clear(tmp_path):
 
 
 def test_the_behaviour_report_runs_records_and_tabulates(tmp_path):
-    """tools/experiments.py end to end on one short scenario: a recording, a table row, a figure."""
+    """tools/experiments.py end to end on one short scenario: it and its control recorded, a table row
+    each, a verdict that compares them, a figure."""
     table, figures = tmp_path / "table.md", tmp_path / "figures"
     proc = subprocess.run([sys.executable, "tools/experiments.py", "--scenarios", "stop-release", "--seeds", "1",
                            "--out", str(tmp_path / "runs"), "--table", str(table), "--figures", str(figures)],
                           capture_output=True, text=True, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr + proc.stdout
-    row = next(line for line in table.read_text().splitlines() if line.startswith("| stop-release"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert float(cells[1]) < 10  # the controller found a motion within seconds of C = 0
-    assert cells[5] == "0" and "pattern change" in cells[6]  # no dislocation; the scenario's own measure
-    assert (tmp_path / "runs" / "stop-release-s0.mcap").stat().st_size > 100_000
+    verdicts, measured = table.read_text().split("## Measures")
+    for name in ("stop-release", "stop-release-not-held"):
+        row = next(line for line in measured.splitlines() if line.startswith(f"| {name} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert float(cells[1]) < 10  # the controller found a motion within seconds of C = 0
+        assert cells[6] == "0"  # no dislocation
+        assert (tmp_path / "runs" / f"{name}-s0.mcap").stat().st_size > 100_000
+    verdict = next(line for line in verdicts.splitlines() if line.startswith("| stop-release | a new mode after"))
+    assert re.search(r"pattern change [\d.]+ vs [\d.]+.*\| (reproduced|not reproduced) \| [01] of 1 seeds changed "
+                     r"by 0.1 more than any control seed", verdict), verdict
     assert (figures / "stop-release.png").stat().st_size > 10_000
+    assert not (figures / "stop-release-not-held.png").exists()  # figures of the claims, not of the controls

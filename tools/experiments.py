@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
-"""The behaviour report: every scenario in lockstep, several seeds, in parallel; a markdown table.
+"""The behaviour report: every scenario and its control in lockstep, several seeds, in parallel; a
+markdown table of the measures and a verdict per claim (reproduced only where it differs from the control).
 
-    python tools/experiments.py --seeds 3 --out /tmp/experiments --table docs/experiments-table.md \
+    python tools/experiments.py --seeds 3 --out /tmp/experiments --table docs/experiments-results.md \
         --figures docs/experiments
 
 Each run is ``myod run --scenario NAME --backend sim --lockstep --seed S --record ...`` in a process of its
-own (the very command a user types), then analysed with ``myod.analyze``. The measures are defined in
-``measure`` below and explained in docs/experiments.md.
+own (the very command a user types), then measured with ``myod.measures`` (each measure has a known answer
+in tests/test_measures.py). ``--set dep.tau=100`` runs every scenario with another controller setting (the
+same one for all). The measures and verdict rules are explained in docs/experiments.md.
 """
 
 from __future__ import annotations
@@ -22,128 +24,168 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
+import yaml
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from myod import analyze  # noqa: E402
-from sim_backend.scenarios import Bottle, Pendulum, load_scenario, scenario_names  # noqa: E402
+from myod import analyze, measures  # noqa: E402
+from sim_backend.scenarios import Bottle, Pendulum, StringLength, load_scenario, scenario_names  # noqa: E402
 
 WINDOW_S = 15.0  # the windows before and after a scheduled change
+LOCK_WINDOW_S = 30.0  # a mode locked to the load must last this long
+LOCK_BAND = 0.1  # ... within +-10 % of the load's own frequency
+LAG_SPREAD_S = 0.1  # ... with the force -> command lag this steady over 5 s windows
+ROUND = 0.5  # an orbit is round over 2.5 periods at this minor/major ratio
+KEPT_S = 10.0  # an imposed rhythm kept this long after the release
 
 
-def run_one(name: str, seed: int, out: Path) -> dict:
-    """Run and record one scenario with one seed, then measure it (in a worker process)."""
-    scenario = load_scenario(name)
+# -- one run ---------------------------------------------------------------------------------------
+def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = False) -> dict:
+    """Run and record one scenario with one seed, then measure it (in a worker process); with ``reuse``
+    a recording already in ``out`` is measured again instead."""
     path = out / f"{name}-s{seed}.mcap"
     started = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "myod.cli", "--log-level", "error", "run", "--scenario", name,
-                           "--backend", "sim", "--lockstep", "--seed", str(seed),
-                           "--no-zenoh", "--record", str(path)], capture_output=True, text=True, cwd=REPO)
+    if reuse and path.is_file():
+        return {"scenario": name, "seed": seed, "path": str(path), "wall_s": 0.0,
+                **measure(analyze.load(path), family_of(name))}
+    command = [sys.executable, "-m", "myod.cli", "--log-level", "error", "run", "--scenario", name, "--backend", "sim",
+               "--lockstep", "--seed", str(seed), "--no-zenoh", "--record", str(path)]
+    if config is not None:
+        command[command.index("run") + 1:command.index("run") + 1] = ["--config", str(config)]
+    proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO)
     if proc.returncode != 0:
         return {"scenario": name, "seed": seed, "error": proc.stderr.strip().splitlines()[-1:]}
     rec = analyze.load(path)
-    row = {"scenario": name, "seed": seed, "path": str(path), "wall_s": time.monotonic() - started,
-           **measure(rec, scenario)}
+    return {"scenario": name, "seed": seed, "path": str(path), "wall_s": time.monotonic() - started,
+            **measure(rec, family_of(name))}
+
+
+def family_of(name: str) -> str:
+    """The scenario a control belongs to (its measures are taken at that scenario's targets and times)."""
+    for other in scenario_names():
+        if load_scenario(other).control == name:
+            return other
+    return name
+
+
+def principal_hz(rec: analyze.Recording) -> measures.Peak:
+    return measures.spectral_peak(measures.principal_signal(rec.x), rec.rate_hz)
+
+
+def rotation_share(rec: analyze.Recording, near_hz: float | None = None) -> float:
+    """Share of L-bar snapshots led by a rotation in the motion band (within LOCK_BAND of ``near_hz``)."""
+    if not rec.lbar:
+        return 0.0
+    found = [measures.dominant_rotation(e, rec.rate_hz) for e in rec.lbar]
+    hits = [r for r in found if r is not None and (near_hz is None or abs(r.frequency_hz / near_hz - 1) <= LOCK_BAND)]
+    return len(hits) / len(found)
+
+
+def pendulum_window(rec: analyze.Recording, f0: float) -> dict:
+    """The four signs of a mode locked to a pendulum of frequency f0 in one stretch of a run."""
+    peak = principal_hz(rec)
+    signal = measures.principal_signal(rec.x)
+    moving = [i for i in range(rec.s.shape[1]) if np.nanstd(rec.y[:, i]) > 1e-3]
+    spreads = [measures.lag_spread_s(rec.s[:, i], rec.y[:, i], rec.rate_hz, 5.0, 0.5 / f0) for i in moving]
+    _, t, xy = analyze.pivot_orbit(rec)
+    ratios = measures.orbit_ratios(xy, 1.0 / float(np.median(np.diff(t))), 1.0 / f0) if len(t) > 16 else np.zeros(0)
+    row = {"hz": peak.frequency_hz, "near": measures.share_near(signal, rec.rate_hz, f0, LOCK_BAND),
+           "lag_spread": float(np.median(spreads)) if spreads else math.inf,
+           "round": float(np.mean(ratios >= ROUND)) if len(ratios) else 0.0,
+           "rotation": rotation_share(rec, f0)}
+    row["locked"] = (abs(row["hz"] / f0 - 1) <= LOCK_BAND and row["lag_spread"] < LAG_SPREAD_S
+                     and row["round"] >= 0.5 and row["rotation"] >= 0.5)
     return row
 
 
-def _freq(rec: analyze.Recording) -> float:
-    return analyze.dominant_frequency(analyze.principal_signal(rec.x), rec.rate_hz) if len(rec.t) > 8 else 0.0
+def locked_phase(rec: analyze.Recording, t0: float, t1: float, f0: float) -> dict:
+    """pendulum_window over 30 s windows (every 5 s) of [t0, t1): how long the mode was locked (the span
+    the locked windows cover) and the medians of the four signs."""
+    rows, starts = [], np.arange(t0, t1 - LOCK_WINDOW_S + 1e-9, 5.0)
+    for start in starts:
+        rows.append(pendulum_window(rec.between(start, start + LOCK_WINDOW_S), f0))
+    covered = set()
+    for start, row in zip(starts, rows):
+        if row["locked"]:
+            covered.update(range(int(start), int(start + LOCK_WINDOW_S)))
+    median = lambda key: float(np.median([r[key] for r in rows])) if rows else 0.0  # noqa: E731
+    signs = ("hz", "near", "lag_spread", "round", "rotation")
+    return {"locked_s": float(len(covered)), **{k: median(k) for k in signs}}
 
 
-def _spread(rec: analyze.Recording) -> float:
-    return analyze.spread(rec.x)
-
-
-def _pairs(rec: analyze.Recording) -> float:
-    """Median number of dominant complex eigenpairs of C over the recording's controller messages."""
-    return float(np.median([analyze.complex_pairs(e) for e in rec.eigenvalues])) if rec.eigenvalues else 0.0
-
-
-def _resonant(rec: analyze.Recording, target_hz: float, tolerance: float = 0.25) -> tuple[float, float]:
-    """Share of 5 s windows whose dominant frequency is within ``tolerance`` of ``target_hz``, and the
-    longest such stretch (s): how long a shaking mode in resonance with the water lives."""
-    _, freqs = analyze.frequency_over_time(rec)
-    near = np.abs(freqs - target_hz) <= tolerance * target_hz
-    return (float(near.mean()) if len(near) else 0.0), _longest_stretch_s(rec, near)
-
-
-def _longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
-    """Longest stretch (s) of 5 s windows with a shaking mode: dominant frequency above ``min_hz`` and the
-    sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
-    _, freqs = analyze.frequency_over_time(rec)
-    n, starts = analyze.windows(rec)
-    swinging = np.array([analyze.spread(rec.x[i:i + n]) > min_spread for i in starts])
-    return _longest_stretch_s(rec, (freqs >= min_hz) & swinging)
-
-
-def _longest_stretch_s(rec: analyze.Recording, flags: np.ndarray) -> float:
-    """The longest run of consecutive flagged windows, in seconds (windows advance by half their length)."""
-    longest = run = 0
-    for flag in flags:
-        run = run + 1 if flag else 0
-        longest = max(longest, run)
-    n, _ = analyze.windows(rec)
-    return longest * max(1, n // 2) / rec.rate_hz
-
-
-def _direction_change(a: analyze.Recording, b: analyze.Recording) -> float:
-    """1 - |cos| between the principal directions of the sensor motion in two parts (0: same pattern)."""
-    def direction(rec):
-        x = np.nan_to_num(rec.x - np.nanmean(rec.x, axis=0))
-        return np.linalg.svd(x, full_matrices=False)[2][0]
-    return float(1.0 - abs(direction(a) @ direction(b)))
-
-
-def measure(rec: analyze.Recording, scenario) -> dict:
-    """The table's numbers for one run: common ones, then the scenario's own."""
+def measure(rec: analyze.Recording, family: str) -> dict:
+    """The table's numbers for one run, at the targets and times of its family's scenario."""
+    scenario = load_scenario(family)
+    physics = scenario.physics(family)
     end = float(rec.t[-1])
-    running = rec.between(0, end - 1.0)  # without the shutdown ramp
+    stop = end - 1.0
+    running = rec.between(0, stop)  # without the shutdown ramp
     alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
+    second_half = running.between(end / 2, stop)
+    peak = principal_hz(second_half)
     row = {
         "time_until_motion_s": analyze.time_until_motion(rec),
-        "dominant_hz": _freq(running.between(end / 2, end)),
-        "complex_pairs": _pairs(running.between(end - 1 - WINDOW_S, end)),
+        "dominant_hz": peak.frequency_hz, "peak_share": peak.share, "rotation_share": rotation_share(second_half),
         "slack_fraction": float(np.mean(np.any(running.s <= -alpha + 1e-9, axis=1))),
         "dislocations": rec.dislocations or 0,
-        "spread": _spread(running),
     }
-    physics = scenario.physics("x")
     marks = scenario.measure
-    stop = end - 1.0
-    if "changed_at" in marks:
-        t = marks["changed_at"]
-        before, after = running.between(t - WINDOW_S, t), running.between(t + 5, t + 5 + WINDOW_S)
-        row |= {"hz_before": _freq(before), "hz_after": _freq(after), "spread_before": _spread(before),
-                "spread_after": _spread(after), "pattern_change": _direction_change(before, after)}
     if isinstance(physics.load, Pendulum):
-        t_w, weight = rec.truth_series("weight_position_m")
-        t = marks.get("changed_at", stop)
-        first = weight[(t_w >= t - WINDOW_S) & (t_w < t), :2]
-        last = weight[(t_w >= stop - WINDOW_S) & (t_w < stop), :2]
-        row |= {"circularity_before": analyze.circularity(first), "circularity_end": analyze.circularity(last),
-                "pendulum_hz": math.sqrt(9.81 / physics.load.length_m) / (2 * math.pi),
-                "orbit_radius_m": float(np.sqrt(np.mean(np.sum((last - last.mean(axis=0)) ** 2, axis=1))))
-                if len(last) else 0.0}
+        f_long = math.sqrt(9.81 / physics.load.length_m) / (2 * math.pi)
+        change = marks.get("changed_at", stop)
+        long = locked_phase(running, 10.0, change, f_long)
+        row |= {"pendulum_hz": f_long, **{f"long_{k}": v for k, v in long.items()}}
+        short = [a for a in physics.schedule if isinstance(a, StringLength)]
+        if short:
+            f_short = math.sqrt(9.81 / short[0].length_m) / (2 * math.pi)
+            after = locked_phase(running, change + short[0].ramp_s + 3.0, stop, f_short)
+            row |= {"short_pendulum_hz": f_short, **{f"short_{k}": v for k, v in after.items()}}
     if isinstance(physics.load, Bottle):
         slosh_hz = physics.load.slosh_frequency_hz()
-        share, longest = _resonant(running, slosh_hz)
         _, slosh = rec.truth_series("slosh_m")
-        row |= {"slosh_hz": slosh_hz, "resonant_share": share, "resonant_longest_s": longest,
-                "shaking_longest_s": _longest_shaking(running),
+        row |= {"slosh_hz": slosh_hz, "shaking_longest_s": longest_shaking(running),
+                "near_slosh": measures.share_near(measures.principal_signal(second_half.x), rec.rate_hz, slosh_hz),
                 "slosh_std_mm": 1000 * float(np.std(slosh[:, 0])) if len(slosh) else 0.0}
-    if "imposed_hz" in scenario.measure:
-        t1 = marks["released_at"]
-        imposed, after = running.between(t1 - WINDOW_S, t1), running.between(t1 + 2, t1 + 2 + WINDOW_S)
-        row |= {"imposed_hz": scenario.measure["imposed_hz"], "hz_imposed": _freq(imposed),
-                "hz_after_release": _freq(after), "hz_end": _freq(running.between(stop - WINDOW_S, stop)),
-                "pattern_kept": 1.0 - _direction_change(imposed, after)}
+    if "changed_at" in marks and not isinstance(physics.load, Pendulum):
+        t = marks["changed_at"]
+        before, after = running.between(t - WINDOW_S, t), running.between(t + 5, t + 5 + WINDOW_S)
+        row |= {"peak_share_before": principal_hz(before).share, "hz_before": principal_hz(before).frequency_hz,
+                "hz_after": principal_hz(after).frequency_hz,
+                "pattern_change": 1.0 - measures.direction_similarity(before.x, after.x)}
     return row
 
 
-# -- the table -------------------------------------------------------------------------------------
+def longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
+    """Longest stretch (s) of 5 s windows with a shaking mode: a dominant peak above ``min_hz`` and the
+    sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
+    n, starts = analyze.windows(rec)
+    flags = []
+    for i in starts:
+        peak = measures.spectral_peak(measures.principal_signal(rec.x[i:i + n]), rec.rate_hz)
+        flags.append(peak.dominant and peak.frequency_hz >= min_hz and analyze.spread(rec.x[i:i + n]) > min_spread)
+    return measures.longest_run(np.array(flags)) * max(1, n // 2) / rec.rate_hz
+
+
+def handshake_kept(scenario_path: str, control_path: str, family: str) -> tuple[float, float]:
+    """How long after the release the imposed rhythm is kept, in the run and in its control (same seed),
+    and (the measure's own check) how long it is found in the last 15 s while imposed; the rhythm's
+    amplitude is the one the sensors showed while it was imposed (in the run)."""
+    marks = load_scenario(family).measure
+    f, release = marks["imposed_hz"], marks["released_at"]
+    imposed = analyze.load(scenario_path)
+    reference = imposed.between(release - WINDOW_S, release)
+    amplitude, _ = measures.rhythm(measures.principal_signal(reference.x), imposed.rate_hz, f)
+    kept = []
+    for rec in (imposed, analyze.load(control_path)):
+        after = rec.between(release, float(rec.t[-1]) - 1.0)
+        kept.append(measures.rhythm_kept_s(measures.principal_signal(after.x), rec.rate_hz, f, 0, amplitude))
+    while_imposed = measures.rhythm_kept_s(measures.principal_signal(reference.x), imposed.rate_hz, f, 0, amplitude)
+    return kept[0], kept[1], while_imposed
+
+
+# -- the table and the verdicts --------------------------------------------------------------------
 def _stat(values: list, digits: int = 2) -> str:
     values = [v for v in values if v is not None]
     if not values:
@@ -155,69 +197,206 @@ def _stat(values: list, digits: int = 2) -> str:
 
 
 SPECIFIC = [  # (key, label, digits): the scenario-specific measures, where present
-    ("pendulum_hz", "pendulum", 2), ("circularity_before", "circularity before change", 2),
-    ("circularity_end", "circularity at end", 2), ("orbit_radius_m", "orbit radius m", 3),
-    ("slosh_hz", "slosh Hz", 2), ("resonant_share", "share near slosh Hz", 2),
-    ("resonant_longest_s", "longest near slosh s", 1), ("shaking_longest_s", "longest shaking s", 1),
-    ("slosh_std_mm", "slosh std mm", 1),
-    ("imposed_hz", "imposed Hz", 2), ("hz_imposed", "Hz while imposed", 2),
-    ("hz_after_release", "Hz after release", 2), ("pattern_kept", "pattern kept", 2), ("hz_end", "Hz at end", 2),
-    ("hz_before", "Hz before", 2), ("hz_after", "Hz after", 2), ("spread_before", "spread before", 2),
-    ("spread_after", "spread after", 2), ("pattern_change", "pattern change", 2),
+    ("pendulum_hz", "pendulum Hz", 2), ("long_locked_s", "locked s", 0), ("long_hz", "Hz", 2),
+    ("long_near", "power near pendulum Hz", 2), ("long_lag_spread", "lag spread s", 2),
+    ("long_round", "round windows", 2), ("long_rotation", "L-bar at pendulum Hz", 2),
+    ("short_pendulum_hz", "short string Hz", 2), ("short_locked_s", "locked s (short)", 0),
+    ("short_hz", "Hz (short)", 2), ("short_near", "power near (short)", 2),
+    ("slosh_hz", "slosh Hz", 2), ("near_slosh", "power near slosh Hz", 2),
+    ("shaking_longest_s", "longest shaking s", 1), ("slosh_std_mm", "slosh std mm", 1),
+    ("kept_s", "rhythm kept s", 1), ("imposed_kept_s", "found while imposed s", 1),
+    ("peak_share_before", "peak share before", 2), ("hz_before", "Hz before", 2), ("hz_after", "Hz after", 2),
+    ("pattern_change", "pattern change", 2),
 ]
 
 
 def table(rows: list[dict], seeds: int) -> str:
-    by = {}
+    by = group(rows)
+    lines = [f"Median over {seeds} seed(s), (min–max) where they differ. Second half of each run: the "
+             "dominant frequency of the sensors, the share of their power in its peak, the share of L-bar "
+             "snapshots led by a rotation.", "",
+             "| scenario | time until motion s | dominant Hz | peak share | L-bar rotation | slack fraction "
+             "| dislocations | scenario measures |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name in ordered(by):
+        group_rows = [r for r in by[name] if "error" not in r]
+        if not group_rows:
+            lines.append(f"| {name} | failed: {by[name][0]['error']} | | | | | | |")
+            continue
+        col = lambda key, d=2: _stat([r.get(key) for r in group_rows], d)  # noqa: E731
+        specific = "; ".join(f"{label} {col(key, d)}" for key, label, d in SPECIFIC if key in group_rows[0])
+        lines.append(f"| {name} | {col('time_until_motion_s', 1)} | {col('dominant_hz')} | {col('peak_share')} "
+                     f"| {col('rotation_share')} | {col('slack_fraction', 3)} "
+                     f"| {sum(r['dislocations'] for r in group_rows)} | {specific} |")
+    return "\n".join(lines) + "\n"
+
+
+def group(rows: list[dict]) -> dict[str, list[dict]]:
+    by: dict[str, list[dict]] = {}
     for row in rows:
         by.setdefault(row["scenario"], []).append(row)
-    lines = [f"Median over {seeds} seed(s), (min–max) where they differ.", "",
-             "| scenario | time until motion s | dominant Hz (2nd half) | complex pairs (end) | slack fraction "
-             "| dislocations | scenario measures |",
-             "|---|---|---|---|---|---|---|"]
+    for name in by:
+        by[name].sort(key=lambda r: r["seed"])
+    return by
+
+
+def ordered(by: dict) -> list[str]:
+    """Each scenario followed by its control."""
+    names = []
     for name in sorted(by):
-        group = [r for r in by[name] if "error" not in r]
-        if not group:
-            lines.append(f"| {name} | failed: {by[name][0]['error']} | | | | | |")
+        if family_of(name) == name:
+            names.append(name)
+            control = load_scenario(name).control
+            if control in by:
+                names.append(control)
+    return names + [n for n in sorted(by) if n not in names]
+
+
+def _values(rows: list[dict], key: str) -> list[float]:
+    return [r[key] for r in rows if "error" not in r and r.get(key) is not None]
+
+
+def _apart(a: list[float], b: list[float], least: float) -> bool:
+    """Two sets of seeds differ measurably: their ranges do not overlap and their medians differ by ``least``."""
+    if len(a) < 2 or len(b) < 2:
+        return False  # one seed cannot tell a difference from chance
+    separated = min(a) > max(b) or min(b) > max(a)
+    return separated and abs(statistics.median(a) - statistics.median(b)) >= least
+
+
+def _word(hits: int, seeds: int) -> str:
+    return "reproduced" if hits >= max(1, math.ceil(2 * seeds / 3)) else "partly" if hits else "not reproduced"
+
+
+def verdicts(by: dict[str, list[dict]], seeds: int) -> list[tuple[str, str, str, str, str]]:
+    """(scenario, claim, measure: run vs control, verdict, why) for every scenario with a control."""
+    out = []
+    for name in ordered(by):
+        scenario = load_scenario(name)
+        control = scenario.control
+        if control is None or control not in by or family_of(name) != name:
             continue
-        col = lambda key, d=2: _stat([r.get(key) for r in group], d)  # noqa: E731
-        specific = "; ".join(f"{label} {col(key, d)}" for key, label, d in SPECIFIC if key in group[0])
-        lines.append(f"| {name} | {col('time_until_motion_s', 1)} | {col('dominant_hz')} | {col('complex_pairs', 1)} "
-                     f"| {col('slack_fraction', 3)} | {sum(r['dislocations'] for r in group)} | {specific} |")
+        run, ctrl = [r for r in by[name] if "error" not in r], [r for r in by[control] if "error" not in r]
+        load = scenario.physics(name).load
+        if isinstance(load, Pendulum):
+            hits = sum(r["long_locked_s"] >= LOCK_WINDOW_S for r in run)
+            false = sum(r["long_locked_s"] > 0 for r in ctrl)
+            verdict = _word(hits, seeds) if not false else "not reproduced (the control locks too)"
+            out.append((name, "a mode locked to the pendulum (its frequency, a steady lag, a round orbit, "
+                        "L-bar's rotation)", f"locked s {_stat(_values(run, 'long_locked_s'), 0)} vs "
+                        f"{_stat(_values(ctrl, 'long_locked_s'), 0)}; Hz {_stat(_values(run, 'long_hz'))} vs "
+                        f"{_stat(_values(ctrl, 'long_hz'))} (pendulum {run[0]['pendulum_hz']:.2f})", verdict,
+                        f"{hits} of {len(run)} seeds locked for {LOCK_WINDOW_S:g} s"))
+            if "short_locked_s" in run[0]:
+                hits = sum(r["short_locked_s"] >= LOCK_WINDOW_S for r in run)
+                out.append((name, "shortening the string moves the mode with the pendulum's frequency",
+                            f"Hz after {_stat(_values(run, 'short_hz'))} (short string "
+                            f"{run[0]['short_pendulum_hz']:.2f}); locked s {_stat(_values(run, 'short_locked_s'), 0)}",
+                            _word(hits, seeds), f"{hits} of {len(run)} seeds locked at the short string's frequency"))
+        elif isinstance(load, Bottle) and "changed_at" not in scenario.measure:
+            shaking = sum(r["shaking_longest_s"] >= KEPT_S for r in run)
+            hz = _apart(_values(run, "dominant_hz"), _values(ctrl, "dominant_hz"), 2 / 60)
+            life = _apart(_values(run, "shaking_longest_s"), _values(ctrl, "shaking_longest_s"), 10.0)
+            verdict = ("not reproduced" if not shaking else "reproduced" if hz or life else "not reproduced")
+            why = (f"no shaking mode of {KEPT_S:g} s in any seed" if not shaking else
+                   "differs from the damped water" if hz or life else "no measurable difference from damped water")
+            out.append((name, "the water shapes the shaking mode (frequency or lifetime)",
+                        f"Hz {_stat(_values(run, 'dominant_hz'))} vs {_stat(_values(ctrl, 'dominant_hz'))}; "
+                        f"longest shaking s {_stat(_values(run, 'shaking_longest_s'), 1)} vs "
+                        f"{_stat(_values(ctrl, 'shaking_longest_s'), 1)}", verdict, why))
+        elif "imposed_hz" in scenario.measure:
+            kept = [handshake_kept(r["path"], c["path"], name) for r, c in zip(run, ctrl)]
+            hits = sum(k >= KEPT_S and k > kc for k, kc, _ in kept)
+            out.append((name, f"the imposed rhythm is kept for {KEPT_S:g} s after the release",
+                        f"kept s {_stat([k for k, _, _ in kept], 1)} vs {_stat([kc for _, kc, _ in kept], 1)} "
+                        f"(found in {_stat([w for _, _, w in kept], 1)} s of the last 15 s while imposed)",
+                        _word(hits, seeds), f"{hits} of {len(kept)} seeds kept it longer than the free arm"))
+            for r, c, (k, kc, w) in zip(run, ctrl, kept):
+                r["kept_s"], c["kept_s"], r["imposed_kept_s"] = k, kc, w
+        elif "changed_at" in scenario.measure:
+            # The direction of the motion wanders in the control too: only a change beyond every
+            # control seed counts (a paired difference of 3 seeds is within chance).
+            change = [r["pattern_change"] for r in run]
+            base = [c["pattern_change"] for c in ctrl]
+            hits = sum(a >= max(base) + 0.1 for a in change)
+            moded = sum(r["peak_share_before"] >= measures.DOMINANT_SHARE for r in run)
+            claim = ("holding the post breaks the mode" if "post" in name else "a new mode after the release")
+            out.append((name, claim, f"pattern change {_stat(change)} vs {_stat(base)}; a dominant mode before "
+                        f"in {moded} of {len(run)} seeds", _word(hits, seeds),
+                        f"{hits} of {len(run)} seeds changed by 0.1 more than any control seed"))
+    return out
+
+
+def verdict_table(rows: list[tuple[str, str, str, str, str]]) -> str:
+    lines = ["| scenario | claim | run vs control | verdict | why |", "|---|---|---|---|---|"]
+    lines += [f"| {' | '.join(r)} |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def with_settings(settings: list[str], out: Path) -> Path | None:
+    """configs/sim.yaml with KEY=VALUE settings (YAML values), written to OUT/config.yaml; None: none."""
+    if not settings:
+        return None
+    data = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    for setting in settings:
+        key, _, value = setting.partition("=")
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    path = out / "config.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
-    parser.add_argument("--scenarios", help="comma-separated (default: all in configs/scenarios)")
+    parser.add_argument("--scenarios", help="comma-separated (default: all in configs/scenarios); each "
+                        "scenario's control is run with it")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a controller setting for every run, e.g. dep.tau=100 (repeatable)")
     parser.add_argument("--out", default="experiments-out", help="recordings go here (not into git)")
-    parser.add_argument("--table", help="also write the markdown table to this file")
+    parser.add_argument("--reuse", action="store_true",
+                        help="measure the recordings already in --out again instead of running them (same --set)")
+    parser.add_argument("--table", help="also write the table and the verdicts (markdown) to this file")
     parser.add_argument("--figures", metavar="DIR", help="an overview figure of seed 0 of each scenario: DIR/NAME.png")
     args = parser.parse_args(argv)
     names = args.scenarios.split(",") if args.scenarios else scenario_names()
+    names += [c for c in (load_scenario(n).control for n in names) if c and c not in names]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    config = with_settings(args.set, out)
     jobs = [(n, s) for n in names for s in range(args.seeds)]
     rows = []
+    started = time.monotonic()
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     with Progress(*columns) as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
         task = progress.add_task("scenarios x seeds", total=len(jobs))
-        futures = {pool.submit(run_one, n, s, out): (n, s) for n, s in jobs}
+        futures = {pool.submit(run_one, n, s, out, config, args.reuse): (n, s) for n, s in jobs}
         for future in as_completed(futures):
             row = future.result()
             rows.append(row)
             progress.console.print(f"{row['scenario']} seed {row['seed']}: "
                                    + (f"failed: {row['error']}" if "error" in row else f"{row['wall_s']:.0f} s"))
             progress.advance(task)
-    text = table(rows, args.seeds)
+    by = group(rows)
+    found = verdicts(by, args.seeds)
+    settings = ", ".join(args.set) or "configs/sim.yaml as it is"
+    took = ("measured again from their recordings" if args.reuse else
+            f"{time.monotonic() - started:.0f} s on {os.cpu_count()} core(s)")
+    command = " ".join(["python tools/experiments.py", *(argv if argv is not None else sys.argv[1:])])
+    text = (f"# The experiments: verdicts and measures\n\nGenerated by `{command}`. Controller: {settings}. "
+            f"{len(jobs)} runs, {took}. How to read it: docs/experiments.md.\n\n"
+            f"## Verdicts\n\n{verdict_table(found)}\n## Measures\n\n{table(rows, args.seeds)}")
     print(text)
     if args.table:
         Path(args.table).write_text(text)
     if args.figures:
         for row in sorted(rows, key=lambda r: r["scenario"]):
-            if row["seed"] == 0 and "error" not in row:
+            if row["seed"] == 0 and "error" not in row and family_of(row["scenario"]) == row["scenario"]:
                 analyze.overview(analyze.load(row["path"]), Path(args.figures) / f"{row['scenario']}.png",
                                  f"{row['scenario']} (seed 0)")
     return 0 if all("error" not in r for r in rows) else 1

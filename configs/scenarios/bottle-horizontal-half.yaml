@@ -2,5 +2,4 @@ description: >-
   The lying bottle half full (slosh about 1.6 Hz). The paper reports long-lived shaking modes with more water.
 extends: bottle-horizontal
 load: {fill: 0.5}
-periodicity: {enabled: true, period_steps: 62}
-kappa: 0.15
+control: bottle-horizontal-half-damped

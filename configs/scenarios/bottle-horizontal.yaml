@@ -4,5 +4,4 @@ description: >-
   short-lived.
 duration_s: 120
 load: {type: bottle, orientation: horizontal, fill: 0.25}
-periodicity: {enabled: true, period_steps: 84}
-kappa: 0.15
+control: bottle-horizontal-damped

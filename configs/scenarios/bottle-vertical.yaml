@@ -3,5 +3,4 @@ description: >-
   sideways at about 3.9 Hz.
 duration_s: 120
 load: {type: bottle, orientation: vertical, fill: 0.25}
-periodicity: {enabled: true, period_steps: 26}
-kappa: 0.1
+control: bottle-vertical-damped

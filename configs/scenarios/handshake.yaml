@@ -9,3 +9,4 @@ schedule:
   - {action: impose, at: 10, until: 40, amplitude_m: 0.05, frequency_hz: 0.3, axis: [1, 0, 0]}
   - {action: release, at: 40}
 measure: {imposed_hz: 0.3, released_at: 40}
+control: handshake-no-hand

@@ -7,3 +7,4 @@ load: {type: pendulum, mass_kg: 0.3, length_m: 0.35}
 schedule:
   - {action: string_length, at: 90, length_m: 0.18, ramp_s: 2}
 measure: {changed_at: 90}
+control: pendulum-no-weight

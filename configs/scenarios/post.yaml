@@ -6,3 +6,4 @@ post: {stiffness_n_m_rad: 450, damping_n_m_s_rad: 2}
 schedule:
   - {action: hold_post, at: 60}
 measure: {changed_at: 60}
+control: post-not-held

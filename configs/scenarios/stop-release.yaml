@@ -6,3 +6,4 @@ schedule:
   - {action: grab, at: 30}
   - {action: release, at: 35}
 measure: {changed_at: 35}
+control: stop-release-not-held

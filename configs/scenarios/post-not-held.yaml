@@ -1,0 +1,4 @@
+description: >-
+  The control of `post`: the post is never held.
+extends: post
+schedule: []

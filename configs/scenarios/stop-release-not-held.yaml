@@ -1,0 +1,4 @@
+description: >-
+  The control of `stop-release`: the arm is never held.
+extends: stop-release
+schedule: []
