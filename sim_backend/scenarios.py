@@ -52,8 +52,8 @@ class Bottle(_Model):
     type: Literal["bottle"]
     orientation: Literal["horizontal", "vertical"]
     fill: float = Field(default=0.25, gt=0, lt=1, description="fraction of the bottle filled with water")
-    radius_m: float = Field(default=0.03, gt=0)
-    length_m: float = Field(default=0.16, gt=0)
+    radius_m: float = Field(default=0.035, gt=0, description="a 0.75 l bottle: 3.5 cm radius, 20 cm long")
+    length_m: float = Field(default=0.2, gt=0)
     empty_mass_kg: float = Field(default=0.04, gt=0)
     damping_ratio: float = Field(default=0.05, ge=0, le=1, description="of the slosh mode")
 
