@@ -241,10 +241,29 @@ def test_the_behaviour_report_runs_records_and_tabulates(tmp_path):
         row = next(line for line in measured.splitlines() if line.startswith(f"| {name} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert float(cells[1]) < 10  # the controller found a motion within seconds of C = 0
-        assert cells[6] == "0"  # no dislocation
+        assert cells[6] == "0" and cells[7] == "0"  # no dislocation, no safety trip
         assert (tmp_path / "runs" / f"{name}-s0.mcap").stat().st_size > 100_000
     verdict = next(line for line in verdicts.splitlines() if line.startswith("| stop-release | a new mode after"))
     assert re.search(r"pattern change [\d.]+ vs [\d.]+.*\| (reproduced|not reproduced) \| [01] of 1 seeds changed "
                      r"by 0.1 more than any control seed", verdict), verdict
     assert (figures / "stop-release.png").stat().st_size > 10_000
     assert not (figures / "stop-release-not-held.png").exists()  # figures of the claims, not of the controls
+
+
+def test_the_report_counts_a_safety_trip_and_runs_a_soak_with_settings(tmp_path):
+    """--set and --duration reach every run: on a loose calibration (+-40 mm) the free arm trips
+    SAFE_HOLD within seconds ("3 tendons slack at once"), and the table says when."""
+    table = tmp_path / "table.md"
+    loose = ["--set", "backend.options.motor_half_range_m=0.04", "--set", "backend.options.two_joint_half_range_m=0.04"]
+    proc = subprocess.run([sys.executable, "tools/experiments.py", "--scenarios", "free", "--seeds", "1",
+                           "--duration", "8", *loose, "--out", str(tmp_path / "runs"), "--table", str(table)],
+                          capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    text = table.read_text()
+    assert "Controller: backend.options.motor_half_range_m=0.04, backend.options.two_joint_half_range_m=0.04" in text
+    row = next(line for line in text.split("## Measures")[1].splitlines() if line.startswith("| free |"))
+    trips = [c.strip() for c in row.strip("|").split("|")][7]
+    assert re.fullmatch(r"1 \([2-7]\.\d\)", trips), row  # tripped once, seconds in, before the end
+    states = [m["message"] for topic, _, m in read_messages(tmp_path / "runs" / "free-s0.mcap")
+              if topic.endswith("/events") and m["kind"] == "state"]
+    assert any("slack at once" in s for s in states), states

@@ -42,7 +42,8 @@ KEPT_S = 10.0  # an imposed rhythm kept this long after the release
 
 
 # -- one run ---------------------------------------------------------------------------------------
-def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = False) -> dict:
+def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = False,
+            duration_s: float | None = None) -> dict:
     """Run and record one scenario with one seed, then measure it (in a worker process); with ``reuse``
     a recording already in ``out`` is measured again instead."""
     path = out / f"{name}-s{seed}.mcap"
@@ -54,6 +55,8 @@ def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = 
                "--lockstep", "--seed", str(seed), "--no-zenoh", "--record", str(path)]
     if config is not None:
         command[command.index("run") + 1:command.index("run") + 1] = ["--config", str(config)]
+    if duration_s is not None:
+        command += ["--duration", f"{duration_s:g}"]
     proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO)
     if proc.returncode != 0:
         return {"scenario": name, "seed": seed, "error": proc.stderr.strip().splitlines()[-1:]}
@@ -130,6 +133,7 @@ def measure(rec: analyze.Recording, family: str) -> dict:
         "dominant_hz": peak.frequency_hz, "peak_share": peak.share, "rotation_share": rotation_share(second_half),
         "slack_fraction": float(np.mean(np.any(running.s <= -alpha + 1e-9, axis=1))),
         "dislocations": rec.dislocations or 0,
+        "trip_s": first_trip_s(rec),
     }
     marks = scenario.measure
     if isinstance(physics.load, Pendulum):
@@ -155,6 +159,14 @@ def measure(rec: analyze.Recording, family: str) -> dict:
                 "hz_after": principal_hz(after).frequency_hz,
                 "pattern_change": 1.0 - measures.direction_similarity(before.x, after.x)}
     return row
+
+
+def first_trip_s(rec: analyze.Recording) -> float | None:
+    """When the run left RUNNING before its shutdown ramp (a safety trip), or None."""
+    ramp_s = rec.config.get("safety", {}).get("hold_ramp_s", 1.0) + 0.3
+    early = [t for t, state in zip(rec.t, rec.states) if state != "RUNNING" and t < rec.t[-1] - ramp_s]
+    after_start = [t for t in early if t > 0.5]  # INIT is not a trip
+    return float(after_start[0]) if after_start else None
 
 
 def longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
@@ -216,19 +228,25 @@ def table(rows: list[dict], seeds: int) -> str:
              "dominant frequency of the sensors, the share of their power in its peak, the share of L-bar "
              "snapshots led by a rotation.", "",
              "| scenario | time until motion s | dominant Hz | peak share | L-bar rotation | slack fraction "
-             "| dislocations | scenario measures |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| dislocations | trips (first at s) | scenario measures |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in ordered(by):
         group_rows = [r for r in by[name] if "error" not in r]
         if not group_rows:
-            lines.append(f"| {name} | failed: {by[name][0]['error']} | | | | | | |")
+            lines.append(f"| {name} | failed: {by[name][0]['error']} | | | | | | | |")
             continue
         col = lambda key, d=2: _stat([r.get(key) for r in group_rows], d)  # noqa: E731
         specific = "; ".join(f"{label} {col(key, d)}" for key, label, d in SPECIFIC if key in group_rows[0])
         lines.append(f"| {name} | {col('time_until_motion_s', 1)} | {col('dominant_hz')} | {col('peak_share')} "
                      f"| {col('rotation_share')} | {col('slack_fraction', 3)} "
-                     f"| {sum(r['dislocations'] for r in group_rows)} | {specific} |")
+                     f"| {sum(r['dislocations'] for r in group_rows)} | {trips(group_rows)} | {specific} |")
     return "\n".join(lines) + "\n"
+
+
+def trips(rows: list[dict]) -> str:
+    """How many seeds tripped a safety state, and the earliest time."""
+    times = [r["trip_s"] for r in rows if r.get("trip_s") is not None]
+    return f"{len(times)} ({min(times):.1f})" if times else "0"
 
 
 def group(rows: list[dict]) -> dict[str, list[dict]]:
@@ -359,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a controller setting for every run, e.g. dep.tau=100 (repeatable)")
     parser.add_argument("--out", default="experiments-out", help="recordings go here (not into git)")
+    parser.add_argument("--duration", type=float, metavar="SECONDS",
+                        help="run every scenario this long instead of its own duration (a soak)")
     parser.add_argument("--reuse", action="store_true",
                         help="measure the recordings already in --out again instead of running them (same --set)")
     parser.add_argument("--table", help="also write the table and the verdicts (markdown) to this file")
@@ -375,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     with Progress(*columns) as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
         task = progress.add_task("scenarios x seeds", total=len(jobs))
-        futures = {pool.submit(run_one, n, s, out, config, args.reuse): (n, s) for n, s in jobs}
+        futures = {pool.submit(run_one, n, s, out, config, args.reuse, args.duration): (n, s) for n, s in jobs}
         for future in as_completed(futures):
             row = future.result()
             rows.append(row)
