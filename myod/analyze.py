@@ -150,14 +150,23 @@ def pivot_orbit(rec: Recording) -> tuple[str, np.ndarray, np.ndarray]:
     return "hand", rec.tip_t, rec.tip[:, :2] if len(rec.tip) else np.zeros((0, 2))
 
 
-def orbit_ratios(rec: Recording) -> np.ndarray:
-    """``measures.orbit_ratios`` of the pivot orbit over 2.5 of its own periods."""
+def orbit_ratios(rec: Recording, period_s: float | None = None) -> np.ndarray:
+    """``measures.orbit_ratios`` of the pivot orbit over 2.5 periods: ``period_s`` (a load's own), or
+    the orbit's own dominant period."""
     _, t, xy = pivot_orbit(rec)
     if len(xy) < 16:
         return np.zeros(0)
     rate = 1.0 / float(np.median(np.diff(t)))
-    f = measures.dominant_frequency(measures.principal_signal(xy), rate)
-    return measures.orbit_ratios(xy, rate, 1.0 / f) if f > 0 else np.zeros(0)
+    if period_s is None:
+        f = measures.dominant_frequency(measures.principal_signal(xy), rate)
+        period_s = 1.0 / f if f > 0 else None
+    return np.zeros(0) if period_s is None else measures.orbit_ratios(xy, rate, period_s)
+
+
+def slack_fraction(rec: Recording) -> float:
+    """Share of cycles in which any tendon was at zero tension (s at -alpha)."""
+    alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
+    return float(np.mean(np.any(rec.s <= -alpha + 1e-9, axis=1))) if len(rec.s) else 0.0
 
 
 def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
@@ -173,7 +182,6 @@ def time_until_motion(rec: Recording, threshold: float = 0.1) -> float | None:
 
 
 def summarise(rec: Recording) -> dict:
-    alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
     moving = np.nanstd(rec.x, axis=1) if len(rec.x) else np.zeros(0)
     _, freqs = frequency_over_time(rec)
     peak = measures.spectral_peak(measures.principal_signal(rec.x), rec.rate_hz)
@@ -187,7 +195,7 @@ def summarise(rec: Recording) -> dict:
         "dominant_peak_share": round(peak.share, 3),
         "dominant_frequency_per_window_hz": [round(float(f), 3) for f in freqs],
         "lbar_rotation_at_end_hz": None if rotation is None else round(rotation.frequency_hz, 3),
-        "slack_fraction": round(float(np.mean(np.any(rec.s <= -alpha + 1e-9, axis=1))), 4),
+        "slack_fraction": round(slack_fraction(rec), 4),
         "safety_states": sorted(set(rec.states)),
         "dislocations": rec.dislocations,
         "sensor_spread_mean": round(float(np.nanmean(moving)), 4) if len(moving) else 0.0,

@@ -44,6 +44,10 @@ class Pendulum(_Model):
     mass_kg: float = Field(default=0.3, gt=0, le=2.0)
     length_m: float = Field(default=0.35, gt=0.02, le=1.0, description="string length at the start")
 
+    def frequency_hz(self, length_m: float | None = None) -> float:
+        """The small-swing frequency of the weight on a string of ``length_m`` (default: the start's)."""
+        return math.sqrt(GRAVITY / (self.length_m if length_m is None else length_m)) / (2 * math.pi)
+
 
 class Bottle(_Model):
     """A cylindrical bottle rigidly held at the tip, its water as a fixed part plus one slosh mass on two

@@ -14,6 +14,7 @@ same one for all). The measures and verdict rules are explained in docs/experime
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import statistics
@@ -65,6 +66,7 @@ def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = 
             **measure(rec, family_of(name))}
 
 
+@functools.cache
 def family_of(name: str) -> str:
     """The scenario a control belongs to (its measures are taken at that scenario's targets and times)."""
     for other in scenario_names():
@@ -73,7 +75,7 @@ def family_of(name: str) -> str:
     return name
 
 
-def principal_hz(rec: analyze.Recording) -> measures.Peak:
+def principal_peak(rec: analyze.Recording) -> measures.Peak:
     return measures.spectral_peak(measures.principal_signal(rec.x), rec.rate_hz)
 
 
@@ -88,12 +90,11 @@ def rotation_share(rec: analyze.Recording, near_hz: float | None = None) -> floa
 
 def pendulum_window(rec: analyze.Recording, f0: float) -> dict:
     """The four signs of a mode locked to a pendulum of frequency f0 in one stretch of a run."""
-    peak = principal_hz(rec)
     signal = measures.principal_signal(rec.x)
+    peak = measures.spectral_peak(signal, rec.rate_hz)
     moving = [i for i in range(rec.s.shape[1]) if np.nanstd(rec.y[:, i]) > 1e-3]
     spreads = [measures.lag_spread_s(rec.s[:, i], rec.y[:, i], rec.rate_hz, 5.0, 0.5 / f0) for i in moving]
-    _, t, xy = analyze.pivot_orbit(rec)
-    ratios = measures.orbit_ratios(xy, 1.0 / float(np.median(np.diff(t))), 1.0 / f0) if len(t) > 16 else np.zeros(0)
+    ratios = analyze.orbit_ratios(rec, 1.0 / f0)
     row = {"hz": peak.frequency_hz, "near": measures.share_near(signal, rec.rate_hz, f0, LOCK_BAND),
            "lag_spread": float(np.median(spreads)) if spreads else math.inf,
            "round": float(np.mean(ratios >= ROUND)) if len(ratios) else 0.0,
@@ -125,25 +126,24 @@ def measure(rec: analyze.Recording, family: str) -> dict:
     end = float(rec.t[-1])
     stop = end - 1.0
     running = rec.between(0, stop)  # without the shutdown ramp
-    alpha = rec.config.get("sensors", {}).get("alpha", 0.1)
     second_half = running.between(end / 2, stop)
-    peak = principal_hz(second_half)
+    peak = principal_peak(second_half)
     row = {
         "time_until_motion_s": analyze.time_until_motion(rec),
         "dominant_hz": peak.frequency_hz, "peak_share": peak.share, "rotation_share": rotation_share(second_half),
-        "slack_fraction": float(np.mean(np.any(running.s <= -alpha + 1e-9, axis=1))),
+        "slack_fraction": analyze.slack_fraction(running),
         "dislocations": rec.dislocations or 0,
         "trip_s": first_trip_s(rec),
     }
     marks = scenario.measure
     if isinstance(physics.load, Pendulum):
-        f_long = math.sqrt(9.81 / physics.load.length_m) / (2 * math.pi)
+        f_long = physics.load.frequency_hz()
         change = marks.get("changed_at", stop)
         long = locked_phase(running, 10.0, change, f_long)
         row |= {"pendulum_hz": f_long, **{f"long_{k}": v for k, v in long.items()}}
         short = [a for a in physics.schedule if isinstance(a, StringLength)]
         if short:
-            f_short = math.sqrt(9.81 / short[0].length_m) / (2 * math.pi)
+            f_short = physics.load.frequency_hz(short[0].length_m)
             after = locked_phase(running, change + short[0].ramp_s + 3.0, stop, f_short)
             row |= {"short_pendulum_hz": f_short, **{f"short_{k}": v for k, v in after.items()}}
     if isinstance(physics.load, Bottle):
@@ -155,8 +155,8 @@ def measure(rec: analyze.Recording, family: str) -> dict:
     if "changed_at" in marks and not isinstance(physics.load, Pendulum):
         t = marks["changed_at"]
         before, after = running.between(t - WINDOW_S, t), running.between(t + 5, t + 5 + WINDOW_S)
-        row |= {"peak_share_before": principal_hz(before).share, "hz_before": principal_hz(before).frequency_hz,
-                "hz_after": principal_hz(after).frequency_hz,
+        row |= {"peak_share_before": principal_peak(before).share, "hz_before": principal_peak(before).frequency_hz,
+                "hz_after": principal_peak(after).frequency_hz,
                 "pattern_change": 1.0 - measures.direction_similarity(before.x, after.x)}
     return row
 
