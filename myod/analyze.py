@@ -150,6 +150,17 @@ def pivot_orbit(rec: Recording) -> tuple[str, np.ndarray, np.ndarray]:
     return "hand", rec.tip_t, rec.tip[:, :2] if len(rec.tip) else np.zeros((0, 2))
 
 
+def longest_shaking(rec: Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
+    """Longest stretch (s) of 5 s windows with a shaking mode: a dominant peak above ``min_hz`` and the
+    sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
+    n, starts = windows(rec)
+    flags = []
+    for i in starts:
+        peak = measures.spectral_peak(measures.principal_signal(rec.x[i:i + n]), rec.rate_hz)
+        flags.append(peak.dominant and peak.frequency_hz >= min_hz and spread(rec.x[i:i + n]) > min_spread)
+    return measures.longest_run(np.array(flags)) * max(1, n // 2) / rec.rate_hz
+
+
 def orbit_ratios(rec: Recording, period_s: float | None = None) -> np.ndarray:
     """``measures.orbit_ratios`` of the pivot orbit over 2.5 periods: ``period_s`` (a load's own), or
     the orbit's own dominant period."""

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from myod.analyze import analyze
+from myod.analyze import Recording, analyze, longest_shaking, slack_fraction, time_until_motion
 from myod.messages import CONTROLLER, STATE
 from myod.record import Recorder
 
@@ -72,3 +72,38 @@ def test_analyze_a_real_run_from_the_command_line(tmp_path):
     bad = subprocess.run(MYOD + ["analyze", str(path), "--out", str(out), "--muscles", "wing"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--muscles: unknown wing" in bad.stderr
+
+
+def recording(x, y=None, s=None, alpha=0.3, rate=100.0):
+    """A Recording straight from arrays (no file): what the recording-level measures see."""
+    t = np.arange(len(x)) / rate
+    zeros = np.zeros_like(x)
+    return Recording(t=t, x=x, y=zeros if y is None else y, s=zeros if s is None else s, muscles=["a", "b"],
+                     states=["RUNNING"] * len(x), controller_t=np.zeros(0), C=[], eigenvalues=[],
+                     tip_t=np.zeros(0), tip=np.zeros((0, 3)), dislocations=0, config={"sensors": {"alpha": alpha}})
+
+
+def test_shaking_is_measured_only_while_one_fast_rhythm_carries_a_real_swing():
+    t = np.arange(6000) / 100.0
+    shaking = np.where((t >= 20) & (t < 40), 0.5 * np.sin(2 * np.pi * 0.8 * t), 0.0)
+    x = np.stack([shaking, 0.5 * shaking], axis=1)
+    assert abs(longest_shaking(recording(x)) - 20.0) <= 5.0  # 20 s of shaking, to a 5 s window
+    slow = 0.5 * np.sin(2 * np.pi * 0.1 * t)  # a change of posture, not shaking
+    assert longest_shaking(recording(np.stack([slow, slow], axis=1))) == 0.0
+    sway = 0.5 * np.sin(2 * np.pi * 0.45 * t)  # a rhythm, but below the shaking band (0.5 Hz)
+    assert longest_shaking(recording(np.stack([sway, sway], axis=1))) == 0.0
+    noise = np.random.default_rng(0).normal(0, 0.5, (len(t), 2))  # a big swing, but no rhythm
+    assert longest_shaking(recording(noise)) == 0.0
+    tremor = 0.01 * np.sin(2 * np.pi * 0.8 * t)  # a rhythm too small to be a shaking mode
+    assert longest_shaking(recording(np.stack([tremor, tremor], axis=1))) == 0.0
+
+
+def test_time_until_motion_is_when_the_motors_start_to_swing_and_slack_is_the_share_of_slack_cycles():
+    t = np.arange(2000) / 100.0
+    y = np.where(t >= 5, np.sin(2 * np.pi * 1.0 * t), 0.0)[:, None] * [1, 1]
+    assert abs(time_until_motion(recording(np.zeros((2000, 2)), y=y)) - 5.0) <= 0.5  # half-second steps
+    assert time_until_motion(recording(np.zeros((2000, 2)), y=0.01 * y)) is None  # never swings
+    s = np.zeros((2000, 2))
+    s[:500, 1] = -0.3  # one tendon at zero tension (s = -alpha) for a quarter of the run
+    assert slack_fraction(recording(np.zeros((2000, 2)), s=s)) == 0.25
+    assert slack_fraction(recording(np.zeros((2000, 2)), s=s + 0.01)) == 0.0  # just taut

@@ -140,3 +140,8 @@ def test_a_rhythm_kept_for_15_s_after_a_release_is_measured_as_15_s_and_noise_ke
     drowned = kept_then_lost + 3 * np.sin(2 * np.pi * 0.13 * t)  # the rhythm there, but most of the swing is not
     assert measures.rhythm_kept_s(drowned, RATE, 0.3, release, amplitude=1.0) == 0.0
     assert measures.rhythm(np.sin(2 * np.pi * 0.3 * t[:667]), RATE, 0.3) == pytest.approx((1.0, 1.0), abs=0.01)
+
+
+def test_longest_run_of_flags():
+    assert measures.longest_run(np.array([True, True, False, True, True, True, False])) == 3
+    assert measures.longest_run(np.array([False, False])) == 0

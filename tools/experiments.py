@@ -149,7 +149,7 @@ def measure(rec: analyze.Recording, family: str) -> dict:
     if isinstance(physics.load, Bottle):
         slosh_hz = physics.load.slosh_frequency_hz()
         _, slosh = rec.truth_series("slosh_m")
-        row |= {"slosh_hz": slosh_hz, "shaking_longest_s": longest_shaking(running),
+        row |= {"slosh_hz": slosh_hz, "shaking_longest_s": analyze.longest_shaking(running),
                 "near_slosh": measures.share_near(measures.principal_signal(second_half.x), rec.rate_hz, slosh_hz),
                 "slosh_std_mm": 1000 * float(np.std(slosh[:, 0])) if len(slosh) else 0.0}
     if "changed_at" in marks and not isinstance(physics.load, Pendulum):
@@ -167,17 +167,6 @@ def first_trip_s(rec: analyze.Recording) -> float | None:
     early = [t for t, state in zip(rec.t, rec.states) if state != "RUNNING" and t < rec.t[-1] - ramp_s]
     after_start = [t for t in early if t > 0.5]  # INIT is not a trip
     return float(after_start[0]) if after_start else None
-
-
-def longest_shaking(rec: analyze.Recording, min_hz: float = 0.5, min_spread: float = 0.1) -> float:
-    """Longest stretch (s) of 5 s windows with a shaking mode: a dominant peak above ``min_hz`` and the
-    sensors swinging (mean spread above ``min_spread``), rather than slow changes of posture."""
-    n, starts = analyze.windows(rec)
-    flags = []
-    for i in starts:
-        peak = measures.spectral_peak(measures.principal_signal(rec.x[i:i + n]), rec.rate_hz)
-        flags.append(peak.dominant and peak.frequency_hz >= min_hz and analyze.spread(rec.x[i:i + n]) > min_spread)
-    return measures.longest_run(np.array(flags)) * max(1, n // 2) / rec.rate_hz
 
 
 def handshake_kept(scenario_path: str, control_path: str, family: str) -> tuple[float, float]:
