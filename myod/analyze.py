@@ -64,6 +64,11 @@ class Recording:
     def rate_hz(self) -> float:
         return 1.0 / float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
 
+    @property
+    def theta(self) -> int:
+        """DEP's time lag in the recorded run (steps): L-bar maps the velocities this far ahead."""
+        return int((self.config.get("dep") or {}).get("theta", 1))
+
 
 def load(path: str | Path, progress=None) -> Recording:
     states, controller, truth = [], [], []
@@ -137,7 +142,7 @@ def imaginary_parts_per_second(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
 
 def leading_rotation(rec: Recording) -> measures.Rotation | None:
     """The leading rotation of L-bar at the end of the recording (None: its leading eigenvalue is real)."""
-    return measures.dominant_rotation(rec.lbar[-1], rec.rate_hz) if rec.lbar else None
+    return measures.dominant_rotation(rec.lbar[-1], rec.rate_hz, rec.theta) if rec.lbar else None
 
 
 def pivot_orbit(rec: Recording) -> tuple[str, np.ndarray, np.ndarray]:

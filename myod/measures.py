@@ -140,15 +140,17 @@ def orbit_ratios(xy: np.ndarray, rate_hz: float, period_s: float, periods: float
 
 @dataclass(frozen=True)
 class Rotation:
-    frequency_hz: float  # how fast the pair turns: arg(lambda) per step, in Hz
+    frequency_hz: float  # how fast the pair turns: arg(lambda) per theta steps, in Hz
     magnitude: float  # |lambda|
     share: float  # |lambda| over the largest |lambda| of the matrix
 
 
-def rotations(eigenvalues: np.ndarray, rate_hz: float, max_hz: float = MOTION_BAND_HZ) -> list[Rotation]:
-    """The complex pairs of L-bar (C learnt with M = I: a one-step map of the sensor velocities) that turn
-    slower than ``max_hz``, largest first. A pair turning at arg(lambda) per step is a rotation of the
-    velocities at arg * rate / 2 pi Hz; pairs near Nyquist are noise."""
+def rotations(eigenvalues: np.ndarray, rate_hz: float, theta: int = 1,
+              max_hz: float = MOTION_BAND_HZ) -> list[Rotation]:
+    """The complex pairs of L-bar (C learnt with M = I: a map of the sensor velocities ``theta`` steps
+    ahead, DEP's time lag) that turn slower than ``max_hz``, largest first. A pair turning by arg(lambda)
+    in ``theta`` steps is a rotation of the velocities at arg * rate / (2 pi theta) Hz; pairs near the
+    top of that band (half the rate, at theta = 1) are noise."""
     eigenvalues = np.asarray(eigenvalues, dtype=complex)
     if not len(eigenvalues):
         return []
@@ -156,15 +158,16 @@ def rotations(eigenvalues: np.ndarray, rate_hz: float, max_hz: float = MOTION_BA
     if largest <= 0:
         return []
     pairs = [e for e in eigenvalues if e.imag > 1e-12]
-    found = [Rotation(float(np.angle(e)) * rate_hz / (2 * np.pi), float(abs(e)), float(abs(e)) / largest)
+    found = [Rotation(float(np.angle(e)) * rate_hz / (2 * np.pi * theta), float(abs(e)), float(abs(e)) / largest)
              for e in pairs]
     return sorted((r for r in found if r.frequency_hz <= max_hz), key=lambda r: -r.magnitude)
 
 
-def dominant_rotation(eigenvalues: np.ndarray, rate_hz: float, min_share: float = 0.9) -> Rotation | None:
+def dominant_rotation(eigenvalues: np.ndarray, rate_hz: float, theta: int = 1,
+                      min_share: float = 0.9) -> Rotation | None:
     """The pair that leads L-bar (|lambda| at least ``min_share`` of the largest eigenvalue), if it turns
     in the motion band; None when the leading eigenvalue is real (no rotation carries the motion)."""
-    found = rotations(eigenvalues, rate_hz)
+    found = rotations(eigenvalues, rate_hz, theta)
     return found[0] if found and found[0].share >= min_share else None
 
 

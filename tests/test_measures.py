@@ -78,9 +78,9 @@ def test_a_phase_locked_pair_has_a_stable_lag_and_independent_noise_does_not():
     assert measures.lag_spread_s(a, b, RATE, 5.0, 0.6) > 0.1
 
 
-def learnt_eigenvalues(x: np.ndarray, tau: float) -> np.ndarray:
+def learnt_eigenvalues(x: np.ndarray, tau: float, theta: int = 1) -> np.ndarray:
     """DEP (M = I) fed with x for its whole length: the eigenvalues of the C it learnt (L-bar)."""
-    dep = DEP(x.shape[1], x.shape[1], kappa=0.5, tau=tau)
+    dep = DEP(x.shape[1], x.shape[1], kappa=0.5, tau=tau, theta=theta)
     for row in x:
         dep.step(row)
     return np.linalg.eigvals(dep.C)
@@ -98,6 +98,16 @@ def test_dep_fed_with_a_circle_learns_one_rotation_at_its_frequency_with_a_long_
     rotation = measures.dominant_rotation(learnt_eigenvalues(x, tau=1000), RATE)
     assert rotation is not None and rotation.frequency_hz == pytest.approx(0.8, rel=0.05)
     assert len([r for r in measures.rotations(learnt_eigenvalues(x, tau=1000), RATE) if r.share > 0.5]) == 1
+
+
+def test_with_a_time_lag_the_circle_turns_by_theta_steps_and_its_frequency_is_the_same():
+    """With theta = 15 L-bar maps the velocities 0.15 s ahead: a 0.8 Hz circle turns 0.75 rad in that
+    time, which read as one step's turn would be 12 Hz."""
+    x = in_sensor_space(circle(0.8, 60))
+    eigenvalues = learnt_eigenvalues(x, tau=1000, theta=15)
+    rotation = measures.dominant_rotation(eigenvalues, RATE, theta=15)
+    assert rotation is not None and rotation.frequency_hz == pytest.approx(0.8, rel=0.05)
+    assert measures.rotations(eigenvalues, RATE, max_hz=50)[0].frequency_hz == pytest.approx(12.0, rel=0.05)
 
 
 def test_with_a_memory_shorter_than_the_period_the_circle_gives_no_leading_rotation():
