@@ -41,7 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", metavar="NAME",
                      help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
     run.add_argument("--scenario", metavar="NAME",
-                     help="sim backends: a scenario from configs/scenarios/ (load, post, hand, schedule)")
+                     help="sim backends: a scenario from configs/scenarios/ (load, post, hand, schedule), "
+                          "or the path of a scenario file of your own (.yaml)")
     run.add_argument("--resume", metavar="FILE.mcap",
                      help="continue from a recording's controller snapshot (and, in simulation, its physics)")
     run.add_argument("--at", type=float, metavar="SECONDS", help="with --resume: the snapshot at or before this time "
@@ -111,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--channel", help="with --interface: its channel, e.g. vcan0")
     sim.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
     sim.add_argument("--seed", type=int, help="override the config's seed")
-    sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/")
+    sim.add_argument("--scenario", metavar="NAME", help="a scenario from configs/scenarios/, or a .yaml path")
     sim.add_argument("--power-on-after", type=float, default=0.0, metavar="SECONDS",
                      help="the boards answer only after this long (boards powered after the PC)")
     sim.add_argument("--stand", type=float, default=None, metavar="SECONDS",

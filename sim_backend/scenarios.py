@@ -344,12 +344,20 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+def scenario_path(name: str) -> Path:
+    """Where scenario NAME lives: configs/scenarios/NAME.yaml, or NAME itself when it is a .yaml path
+    (a scenario of one's own, which may extend a shipped one by name)."""
+    return Path(name) if name.endswith((".yaml", ".yml")) else SCENARIO_DIR / f"{name}.yaml"
+
+
 def load_scenario(name: str, _seen: tuple[str, ...] = ()) -> ScenarioFile:
-    """Read configs/scenarios/NAME.yaml (following ``extends``); errors name the file and the key."""
+    """Read scenario NAME (following ``extends``); errors name the file and the key."""
     from myod.config import ConfigError, describe_errors, read_yaml_file
 
-    path = SCENARIO_DIR / f"{name}.yaml"
+    path = scenario_path(name)
     if not path.is_file():
+        if path != SCENARIO_DIR / f"{name}.yaml":
+            raise ConfigError(f"--scenario: no such file {name!r}")
         raise ConfigError(f"--scenario: unknown scenario {name!r}; there are: {', '.join(scenario_names())}")
     if name in _seen:
         raise ConfigError(f"{path}: extends loops back to {name!r}")
