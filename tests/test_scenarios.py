@@ -77,6 +77,17 @@ def test_a_bad_scenario_file_names_the_file_and_the_key(tmp_path, monkeypatch):
         load_scenario("late")
 
 
+def test_a_scenario_file_of_ones_own_by_path_extends_a_shipped_one(tmp_path):
+    own = tmp_path / "long-string.yaml"
+    own.write_text("description: x\nextends: pendulum\nload: {length_m: 0.7}\nschedule: []\n")
+    scenario = load_scenario(str(own))
+    assert scenario.load == {"type": "pendulum", "mass_kg": 0.3, "length_m": 0.7} and scenario.schedule == []
+    config = apply_scenario(load_config(REPO / "configs" / "sim.yaml"), str(own))
+    assert config.backend.options["scenario"]["load"]["length_m"] == 0.7
+    with pytest.raises(ConfigError, match="no such file '.*missing.yaml'"):
+        load_scenario(str(tmp_path / "missing.yaml"))
+
+
 def test_every_claim_has_a_control_that_differs_only_in_the_thing_under_test():
     claims = {name: load_scenario(name).control for name in scenario_names() if load_scenario(name).control}
     assert PAPER - {"free"} <= set(claims)  # every paper scenario but the free arm has one
@@ -267,3 +278,36 @@ def test_the_report_counts_a_safety_trip_and_runs_a_soak_with_settings(tmp_path)
     states = [m["message"] for topic, _, m in read_messages(tmp_path / "runs" / "free-s0.mcap")
               if topic.endswith("/events") and m["kind"] == "state"]
     assert any("slack at once" in s for s in states), states
+
+
+def _experiments_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("experiments", REPO / "tools" / "experiments.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("follows, slope", [(True, 1.0), (False, 0.0)])
+def test_the_string_sweep_says_whether_the_mode_follows_the_string(tmp_path, follows, slope):
+    """Known answers for the sweep's verdict: a mode at each pendulum's own frequency (locked) has slope
+    1 and locks at every length; a mode at one frequency whatever the string has slope 0."""
+    experiments = _experiments_module()
+    files = experiments.string_sweep_files(tmp_path)
+    rows = []
+    for path in files:
+        f0 = pendulum_frequency(path)
+        for seed in range(3):
+            rows.append({"scenario": path, "seed": seed, "pendulum_hz": f0, "long_hz": f0 if follows else 0.9,
+                         "long_near": 0.9, "long_locked_s": 50.0 if follows else 0.0, "slack_fraction": 0.0})
+    lines, verdict = experiments.sweep_table(rows)
+    assert f"moves by {slope:.2f} Hz per Hz" in verdict
+    assert f"locks to the pendulum at {5 if follows else 0} of 5 string lengths" in verdict
+    assert "| 3 cm (weight held at the hand) | 2.88 |" in lines and len(lines.splitlines()) == 2 + 6
+
+
+def pendulum_frequency(path: str) -> float:
+    from sim_backend.scenarios import Pendulum
+
+    return Pendulum.model_validate(load_scenario(path).load).frequency_hz()

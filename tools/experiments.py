@@ -40,6 +40,10 @@ LOCK_BAND = 0.1  # ... within +-10 % of the load's own frequency
 LAG_SPREAD_S = 0.1  # ... with the force -> command lag this steady over 5 s windows
 ROUND = 0.5  # an orbit is round over 2.5 periods at this minor/major ratio
 KEPT_S = 10.0  # an imposed rhythm kept this long after the release
+# The string sweep: the pendulum with one string length for a whole run each. 3 cm is the weight held at
+# the hand (its own frequency, 2.9 Hz, is far above the arm's band): the mass without the pendulum.
+STRING_SWEEP_M = (0.03, 0.18, 0.25, 0.35, 0.5, 0.7)
+SWEEP_S = 60.0
 
 
 # -- one run ---------------------------------------------------------------------------------------
@@ -47,7 +51,7 @@ def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = 
             duration_s: float | None = None) -> dict:
     """Run and record one scenario with one seed, then measure it (in a worker process); with ``reuse``
     a recording already in ``out`` is measured again instead."""
-    path = out / f"{name}-s{seed}.mcap"
+    path = out / f"{Path(name).stem}-s{seed}.mcap"
     started = time.monotonic()
     if reuse and path.is_file():
         return {"scenario": name, "seed": seed, "path": str(path), "wall_s": 0.0,
@@ -83,7 +87,7 @@ def rotation_share(rec: analyze.Recording, near_hz: float | None = None) -> floa
     """Share of L-bar snapshots led by a rotation in the motion band (within LOCK_BAND of ``near_hz``)."""
     if not rec.lbar:
         return 0.0
-    found = [measures.dominant_rotation(e, rec.rate_hz) for e in rec.lbar]
+    found = [measures.dominant_rotation(e, rec.rate_hz, rec.theta) for e in rec.lbar]
     hits = [r for r in found if r is not None and (near_hz is None or abs(r.frequency_hz / near_hz - 1) <= LOCK_BAND)]
     return len(hits) / len(found)
 
@@ -184,6 +188,52 @@ def handshake_kept(scenario_path: str, control_path: str, family: str) -> tuple[
         kept.append(measures.rhythm_kept_s(measures.principal_signal(after.x), rec.rate_hz, f, 0, amplitude))
     while_imposed = measures.rhythm_kept_s(measures.principal_signal(reference.x), imposed.rate_hz, f, 0, amplitude)
     return kept[0], kept[1], while_imposed
+
+
+def string_sweep_files(out: Path) -> list[str]:
+    """Scenario files (in OUT/strings) of the pendulum with each STRING_SWEEP_M length, kept for the run."""
+    folder = out / "strings"
+    folder.mkdir(parents=True, exist_ok=True)
+    mass = Pendulum.model_validate(load_scenario("pendulum").load).mass_kg
+    paths = []
+    for length in STRING_SWEEP_M:
+        path = folder / f"pendulum-string-{100 * length:g}cm.yaml"
+        path.write_text(yaml.safe_dump({"description": f"the pendulum on a {100 * length:g} cm string, kept",
+                                        "duration_s": SWEEP_S,
+                                        "load": {"type": "pendulum", "mass_kg": mass, "length_m": length}}))
+        paths.append(str(path))
+    return paths
+
+
+def sweep_table(rows: list[dict]) -> tuple[str, str]:
+    """The mode's frequency against the pendulum's, one row per string length; and the verdict line:
+    at how many lengths the mode locks to that pendulum (30 s in 2 of 3 seeds), and the slope of the
+    mode's frequency over the pendulum's (1: it follows the string; 0: the string does not matter)."""
+    by = group(rows)
+    lines = ["| string | pendulum Hz | mode Hz | power near pendulum Hz | locked s | seeds locked | slack fraction |",
+             "|---|---|---|---|---|---|---|"]
+    points, locked_lengths, hanging = [], 0, 0
+    for name in sorted(by, key=lambda n: load_scenario(n).load["length_m"]):
+        good = [r for r in by[name] if "error" not in r]
+        if not good:
+            lines.append(f"| {Path(name).stem} | failed: {by[name][0]['error']} | | | | | |")
+            continue
+        length = load_scenario(name).load["length_m"]
+        hits = sum(r["long_locked_s"] >= LOCK_WINDOW_S for r in good)
+        held = length == STRING_SWEEP_M[0]
+        if not held:
+            hanging += 1
+            locked_lengths += _word(hits, len(good)) == "reproduced"
+            points.append((good[0]["pendulum_hz"], statistics.median(_values(good, "long_hz"))))
+        label = f"{100 * length:g} cm" + (" (weight held at the hand)" if held else "")
+        lines.append(f"| {label} | {good[0]['pendulum_hz']:.2f} | {_stat(_values(good, 'long_hz'))} "
+                     f"| {_stat(_values(good, 'long_near'))} | {_stat(_values(good, 'long_locked_s'), 0)} "
+                     f"| {hits} of {len(good)} | {_stat(_values(good, 'slack_fraction'), 3)} |")
+    slope = round(float(np.polyfit(*zip(*points), 1)[0]), 2) + 0.0 if len(points) >= 2 else math.nan  # no "-0.00"
+    verdict = (f"The mode locks to the pendulum at {locked_lengths} of {hanging} string lengths; its frequency "
+               f"moves by {slope:.2f} Hz per Hz of the pendulum's (1: it follows the string, 0: the string "
+               "does not matter).")
+    return "\n".join(lines) + "\n", verdict
 
 
 # -- the table and the verdicts --------------------------------------------------------------------
@@ -302,7 +352,10 @@ def verdicts(by: dict[str, list[dict]], seeds: int) -> list[tuple[str, str, str,
                             _word(hits, seeds), f"{hits} of {len(run)} seeds locked at the short string's frequency"))
         elif isinstance(load, Bottle) and "changed_at" not in scenario.measure:
             shaking = sum(r["shaking_longest_s"] >= KEPT_S for r in run)
-            hz = _apart(_values(run, "dominant_hz"), _values(ctrl, "dominant_hz"), 2 / 60)
+            control_hz = _values(ctrl, "dominant_hz")
+            # two frequency bins (60 s windows) and 5 %: a 1 % shift of a fast chatter is no resonance
+            hz = _apart(_values(run, "dominant_hz"), control_hz,
+                        max(2 / 60, 0.05 * statistics.median(control_hz)) if control_hz else math.inf)
             life = _apart(_values(run, "shaking_longest_s"), _values(ctrl, "shaking_longest_s"), 10.0)
             verdict = ("not reproduced" if not shaking else "reproduced" if hz or life else "not reproduced")
             why = (f"no shaking mode of {KEPT_S:g} s in any seed" if not shaking else
@@ -370,6 +423,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="run every scenario this long instead of its own duration (a soak)")
     parser.add_argument("--reuse", action="store_true",
                         help="measure the recordings already in --out again instead of running them (same --set)")
+    parser.add_argument("--no-string-sweep", action="store_true",
+                        help="skip the pendulum's string sweep (run with the pendulum by default)")
     parser.add_argument("--table", help="also write the table and the verdicts (markdown) to this file")
     parser.add_argument("--figures", metavar="DIR", help="an overview figure of seed 0 of each scenario: DIR/NAME.png")
     args = parser.parse_args(argv)
@@ -378,7 +433,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     config = with_settings(args.set, out)
-    jobs = [(n, s) for n in names for s in range(args.seeds)]
+    sweep = [] if args.no_string_sweep or "pendulum" not in names else string_sweep_files(out)
+    jobs = [(n, s) for n in names + sweep for s in range(args.seeds)]
     rows = []
     started = time.monotonic()
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
@@ -388,9 +444,11 @@ def main(argv: list[str] | None = None) -> int:
         for future in as_completed(futures):
             row = future.result()
             rows.append(row)
-            progress.console.print(f"{row['scenario']} seed {row['seed']}: "
+            progress.console.print(f"{Path(row['scenario']).stem} seed {row['seed']}: "
                                    + (f"failed: {row['error']}" if "error" in row else f"{row['wall_s']:.0f} s"))
             progress.advance(task)
+    swept = [r for r in rows if r["scenario"] in sweep]
+    rows = [r for r in rows if r["scenario"] not in sweep]
     by = group(rows)
     found = verdicts(by, args.seeds)
     settings = ", ".join(args.set) or "configs/sim.yaml as it is"
@@ -400,6 +458,10 @@ def main(argv: list[str] | None = None) -> int:
     text = (f"# The experiments: verdicts and measures\n\nGenerated by `{command}`. Controller: {settings}. "
             f"{len(jobs)} runs, {took}. How to read it: docs/experiments.md.\n\n"
             f"## Verdicts\n\n{verdict_table(found)}\n## Measures\n\n{table(rows, args.seeds)}")
+    if swept:
+        lines, verdict = sweep_table(swept)
+        text += (f"\n## The pendulum's string sweep\n\nEach string length kept for {SWEEP_S:g} s, measured from "
+                 f"10 s on like the pendulum. {verdict}\n\n{lines}")
     print(text)
     if args.table:
         Path(args.table).write_text(text)
@@ -408,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
             if row["seed"] == 0 and "error" not in row and family_of(row["scenario"]) == row["scenario"]:
                 analyze.overview(analyze.load(row["path"]), Path(args.figures) / f"{row['scenario']}.png",
                                  f"{row['scenario']} (seed 0)")
-    return 0 if all("error" not in r for r in rows) else 1
+    return 0 if all("error" not in r for r in rows + swept) else 1
 
 
 if __name__ == "__main__":
