@@ -281,6 +281,61 @@ def _start_robot(config, snapshot, args):
     return loop
 
 
+class _Reporter:
+    """An observer of ``myod run``'s loop (the ``myod.observer`` protocol; this module keeps its imports
+    light): the systemd watchdog pings (from the loop itself, so a
+    stalled loop stops them), the status line or live table, and the status on SIGUSR1."""
+
+    def __init__(self, loop, config, tracker, notifier, args, live) -> None:  # noqa: ANN001
+        self.loop, self.config, self.tracker, self.notifier, self.live = loop, config, tracker, notifier, live
+        self.lockstep = args.lockstep
+        self.every_s = 0.25 if live is not None else 1.0
+        self.next_report = time.monotonic() + self.every_s
+
+    def on_cycle(self, cycle) -> None:  # noqa: ANN001 - a Cycle
+        from myod.status import status_line, status_table
+
+        self.notifier.tick()
+        if signals.status_requested:
+            signals.status_requested = False
+            log.info("%s", status_line(self.tracker.snapshot()))
+        now = time.monotonic()
+        if now >= self.next_report:
+            self.next_report = now + self.every_s
+            self.notifier.status(f"{cycle.state}: {cycle.reason}")
+            if self.live is not None:
+                self.live.update(status_table(self.tracker.snapshot(), self.config.robot, self.config.backend.name))
+            elif not self.lockstep:
+                log.info("%s", status_line(self.tracker.snapshot()))
+
+    def on_event(self, event) -> None:  # noqa: ANN001
+        pass
+
+    def stop(self) -> None:
+        pass
+
+
+def _observers(loop, config, session, args):
+    """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), the
+    status and the recording, sharing one message builder so that each message is built once per
+    cycle. Returns the status tracker."""
+    from myod.messages import MessageBuilder
+    from myod.status import StatusTracker
+
+    builder = MessageBuilder(loop)
+    if session is not None:
+        from myod.zenoh_api import ZenohInterface
+
+        loop.add_observer(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
+    tracker = StatusTracker(loop, loop.backend)
+    loop.add_observer(tracker)
+    if args.record:
+        from myod.record import LoopRecorder
+
+        loop.add_observer(LoopRecorder(args.record, config, loop, builder))
+    return tracker
+
+
 def _drive(loop, config, session, args) -> int:
     """Run the loop until stopped, ramp to the safe posture, close everything. Returns the exit code."""
     from rich.console import Console
@@ -288,74 +343,41 @@ def _drive(loop, config, session, args) -> int:
 
     from myod.realtime import take_realtime
     from myod.sdnotify import Notifier
-    from myod.status import StatusTracker, status_line, status_table
+    from myod.status import status_table
 
-    backend, telemetry, recorder, live, tracker = loop.backend, None, None, None, None
+    tracker = None
     try:
-        if session is not None:
-            from myod.zenoh_api import ZenohInterface
-
-            telemetry = ZenohInterface(config, loop, session)
-            session = None  # the interface owns it now
-        recorder = _recorder(args, config, loop)
-        tracker = StatusTracker(loop, backend)
+        tracker = _observers(loop, config, session, args)
         notifier = Notifier()
         take_realtime(config.process.realtime_priority)
         console = Console(stderr=True)
         interactive = console.is_terminal and not args.lockstep
-        next_report = time.monotonic() + (0.25 if interactive else 1.0)
-
-        def observe(cycle):  # noqa: ANN001 - a Cycle
-            nonlocal next_report
-            tracker(cycle)
-            if telemetry is not None:
-                telemetry.on_cycle(cycle)
-            if recorder is not None:
-                recorder(cycle)
-            notifier.tick()  # from the control loop itself: a stalled loop stops the pings
-            now = time.monotonic()
-            if signals.status_requested:
-                signals.status_requested = False
-                log.info("%s", status_line(tracker.snapshot()))
-            if now >= next_report:
-                next_report = now + (0.25 if interactive else 1.0)
-                notifier.status(f"{loop.supervisor.state.value}: {loop.supervisor.reason}")
-                if interactive:
-                    live.update(status_table(tracker.snapshot(), config.robot, config.backend.name))
-                elif not args.lockstep:
-                    log.info("%s", status_line(tracker.snapshot()))
-
         log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
                  " (lockstep)" if args.lockstep else "")
 
-        def run_and_stop() -> None:
+        def run_and_stop(live) -> None:  # noqa: ANN001
+            loop.add_observer(_Reporter(loop, config, tracker, notifier, args, live))
             notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
-            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop,
-                     on_cycle=observe)
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop)
             notifier.stopping()
             if loop.link_lost:
                 log.error("stopping: %s", loop.link_lost)
             elif signals.stop:
                 log.info("stopping (%s): ramping to the safe posture", signals.signal_name)
-            loop.shutdown(lockstep=args.lockstep, on_cycle=observe)  # a second signal does not cut it short
+            loop.shutdown(lockstep=args.lockstep)  # a second signal does not cut it short
 
         if interactive:
             with Live(status_table(tracker.snapshot(), config.robot, config.backend.name),
                       console=console, refresh_per_second=4) as live:
-                run_and_stop()
+                run_and_stop(live)
         else:
-            run_and_stop()
+            run_and_stop(None)
     finally:
         loop.requests.close("the daemon has stopped")
         try:
-            if telemetry is not None:
-                telemetry.close()  # the liveliness token goes with it
-            if session is not None:
-                session.close()
-            if recorder is not None:
-                recorder.close()
+            loop.stop_observers()  # Zenoh's liveliness token goes with it; the recording is closed
         finally:
-            backend.close()  # boards: disarm, hold the posture
+            loop.backend.close()  # boards: disarm, hold the posture
     if signals.stop:
         log.info("stopped by %s", signals.signal_name)
     return (EXIT_LINK_LOST if loop.link_lost else EXIT_OK), tracker
@@ -379,12 +401,6 @@ def _resume(loop, snapshot: dict, *, robot: bool) -> None:
         loop.restore(snapshot, robot=robot)
     except (ValueError, KeyError) as exc:
         raise ConfigError(f"--resume: the snapshot does not fit this config: {exc}") from None
-
-
-def _recorder(args, config, loop):
-    from myod.record import LoopRecorder
-
-    return LoopRecorder(args.record, config, loop) if args.record else None
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ from myod.dep import DEP
 from myod.events import Event, EventLog
 from myod.jog import JOG_SPEED_PER_S, jog_request
 from myod.numeric import clip
+from myod.observer import Cycle, Observer, WatchdogFlags
 from myod.requests import RequestQueue
 from myod.supervisor import ACTIONS, CommandRejected, State, Supervisor
 from myod.watchdog import Watchdog
@@ -82,16 +83,6 @@ class LoopStats:
         return self.slack_cycles / self.steps if self.steps else 0.0
 
 
-@dataclass(frozen=True)
-class Cycle:
-    """What one cycle saw and did; handed to observers (status, later telemetry and recording)."""
-
-    index: int
-    measurement: Measurement
-    y: np.ndarray | None
-    command: Command
-
-
 class ControlLoop:
     """read -> (RUNNING: DEP) -> watchdog -> write, with the supervisor deciding what the set points aim at."""
 
@@ -121,6 +112,21 @@ class ControlLoop:
         # While PAUSED, set points an operator jogs towards ({muscle index: l}); cleared on leaving PAUSED.
         self._jog_goals: dict[int, float] = {}
         self._jog_step = JOG_SPEED_PER_S * self.period_s
+        self.observers: list[Observer] = []
+
+    # -- observers (``myod.observer``) -------------------------------------------------------------
+    def add_observer(self, observer: Observer) -> None:
+        """``observer.on_cycle`` after every cycle of ``run``, ``on_event`` for every event."""
+        self.observers.append(observer)
+        self.events.listeners.append(observer.on_event)
+
+    def stop_observers(self) -> None:
+        """Each observer's ``stop``, once; they hear nothing more."""
+        observers, self.observers = self.observers, []
+        for observer in observers:
+            self.events.listeners.remove(observer.on_event)
+        for observer in observers:
+            observer.stop()
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
@@ -225,12 +231,27 @@ class ControlLoop:
 
     # -- the cycle ---------------------------------------------------------------------------------
     def step(self) -> Cycle:
-        """One control cycle. Invalid or non-finite sensors: no learning, set points held."""
+        """One control cycle: read -> controller -> safety -> write. Invalid or non-finite sensors: no
+        learning, set points held."""
         self._serve_requests()
         measurement = self.backend.read()
         now = measurement.time
         self.supervisor.start(now)
         self._check_backend(now)
+        y = self._control(measurement)
+        command, trips = self.watchdog.filter(self._target(y), measurement)
+        for reason in trips:
+            self.supervisor.trip(reason, now)
+        self.backend.write(command)
+        self.backend.advance(self.period_s)
+        self._check_link(now)
+        any_slack = bool((measurement.s[self._connected_idx] <= self._slack_level).any())
+        self.stats.add(measurement.x, any_slack)
+        self.stats.robot_time_s = now
+        return self._record(measurement, y, command)
+
+    def _control(self, measurement: Measurement) -> np.ndarray | None:
+        """The controller's (or an operator source's) output while RUNNING on valid data, else None."""
         x = measurement.x[self._connected_idx]
         y = None
         valid = bool(measurement.valid[self._connected_idx].all())
@@ -242,20 +263,20 @@ class ControlLoop:
         if valid:
             self._invalid_run = 0
         else:
-            self._invalid(measurement, now)
-        command, trips = self.watchdog.filter(self._target(y), measurement)
-        for reason in trips:
-            self.supervisor.trip(reason, now)
-        self.backend.write(command)
-        self.backend.advance(self.period_s)
+            self._invalid(measurement, measurement.time)
+        return y
+
+    def _check_link(self, now: float) -> None:
         lost = self.backend.link_lost()
         if lost is not None and self.link_lost is None:
             self.link_lost = lost
             self.supervisor.fail(lost, now, always=True)  # even with safety off: nothing can be controlled
-        any_slack = bool((measurement.s[self._connected_idx] <= self._slack_level).any())
-        self.stats.add(measurement.x, any_slack)
-        self.stats.robot_time_s = measurement.time
-        return Cycle(self.first_index + self.stats.steps - 1, measurement, y, command)
+
+    def _record(self, measurement: Measurement, y: np.ndarray | None, command: Command) -> Cycle:
+        wd, sup, stats = self.watchdog, self.supervisor, self.stats
+        flags = WatchdogFlags(wd.reflex.copy(), wd.low_tension.copy(), wd.over_tension.copy())
+        return Cycle(self.first_index + stats.steps - 1, measurement, y, command, sup.state.value, sup.reason,
+                     sup.controlling, self.params(), flags, wd.reflex_count, stats.overruns, stats.invalid_cycles)
 
     # -- snapshots: myod run --resume ----------------------------------------------------------------
     def snapshot(self, cycle: Cycle) -> dict:
@@ -342,6 +363,8 @@ class ControlLoop:
         k = 0
         while (max_steps is None or k < max_steps) and not should_stop() and self.link_lost is None:
             cycle = self.step()
+            for observer in self.observers:
+                observer.on_cycle(cycle)
             if on_cycle is not None:
                 on_cycle(cycle)
             k += 1

@@ -9,11 +9,13 @@ from __future__ import annotations
 import json
 import logging
 import time
+from typing import Callable
 
 import numpy as np
 
 from myod.events import Event
-from myod.loop import ControlLoop, Cycle
+from myod.loop import ControlLoop
+from myod.observer import Cycle
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
 SNAPSHOT = "myod.snapshot/1"
@@ -46,46 +48,62 @@ SCHEMAS: dict[str, dict] = {
 }
 
 
+_dumps = json.dumps  # every message is serialised through here (a test counts the calls)
+
+
 class MessageBuilder:
-    """Builds the messages of one loop (per-robot constants computed once)."""
+    """Builds the messages of one loop, each at most once per cycle: Zenoh and the recorder share one
+    builder, so both carry the very same bytes (one ``seq``, the cycle's number from 1)."""
 
     def __init__(self, loop: ControlLoop) -> None:
         self.loop = loop
         self.robot = loop.config.robot
         self.muscles = loop.config.muscle_names
         self.connected = loop.connected
-        self._seq = 0
+        self.rate_hz = loop.config.rate_hz
         self._snapshot_every = max(1, round(loop.config.rate_hz * SNAPSHOT_PERIOD_S))
+        self._last: dict[str, tuple[object, str | None]] = {}
+
+    def _once(self, kind: str, key: object, build: Callable[[], str | None]) -> str | None:
+        """The message ``kind`` for ``key`` (a cycle's number, an event), built on the first call only."""
+        last = self._last.get(kind)
+        if last is None or last[0] != key:
+            last = self._last[kind] = (key, build())
+        return last[1]
 
     def state(self, cycle: Cycle) -> str:
-        loop, m, wd = self.loop, cycle.measurement, self.loop.watchdog
-        self._seq += 1
+        return self._once("state", cycle.index, lambda: self._state(cycle))
+
+    def _state(self, cycle: Cycle) -> str:
+        m, flags = cycle.measurement, cycle.flags
         y = np.full(len(self.muscles), np.nan)
         if cycle.y is not None:
             y[self.connected] = cycle.y
         # One rounding for all five vectors (numpy's per-call cost dominates at this size).
         x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
-        dep = loop.controller
-        return json.dumps({
-            "schema": STATE, "robot": self.robot, "seq": self._seq, "time": round(m.time, 6),
-            "stamp": round(time.time(), 6),
-            "state": loop.supervisor.state.value, "reason": loop.supervisor.reason,
+        return _dumps({
+            "schema": STATE, "robot": self.robot, "seq": cycle.index + 1, "time": round(m.time, 6),
+            "stamp": round(time.time(), 6), "state": cycle.state, "reason": cycle.reason,
             "muscles": self.muscles, "connected": self.connected.tolist(),
             "x": x, "y": [None if v != v else v for v in y], "l": l, "s": s, "setpoint": setpoint,
-            "kappa": dep.kappa, "tau": dep.tau, "rate_hz": loop.config.rate_hz,
-            "overruns": loop.stats.overruns, "invalid_cycles": loop.stats.invalid_cycles,
-            "flags": {"valid": m.valid.tolist(), "reflex": wd.reflex.tolist(),
-                      "release_blocked": wd.low_tension.tolist(), "over_tension": wd.over_tension.tolist()},
-            "reflexes": wd.reflex_count,
+            "kappa": cycle.params["kappa"], "tau": cycle.params["tau"], "rate_hz": self.rate_hz,
+            "overruns": cycle.overruns, "invalid_cycles": cycle.invalid_cycles,
+            "flags": {"valid": m.valid.tolist(), "reflex": flags.reflex.tolist(),
+                      "release_blocked": flags.release_blocked.tolist(), "over_tension": flags.over_tension.tolist()},
+            "reflexes": cycle.reflexes,
         })
 
-    def controller(self) -> str:
+    def controller(self, cycle: Cycle) -> str:
+        """C after ``cycle`` (the controller's matrix is its own, too large to copy into every record)."""
+        return self._once("controller", cycle.index, lambda: self._controller(cycle.measurement.time))
+
+    def _controller(self, time_s: float) -> str:
         dep = self.loop.controller
         used = dep.normalised()  # the matrix that acts; its eigenvalues are on the scale of kappa
         eig = np.linalg.eigvals(used) if np.all(np.isfinite(used)) else np.array([])
         lbar = np.linalg.eigvals(dep.C) if np.all(np.isfinite(dep.C)) else np.array([])  # the paper's L-bar
-        return json.dumps({
-            "schema": CONTROLLER, "robot": self.robot, "time": round(self.loop.stats.robot_time_s, 6),
+        return _dumps({
+            "schema": CONTROLLER, "robot": self.robot, "time": round(time_s, 6),
             "muscles": [n for n, c in zip(self.muscles, self.connected) if c],
             "C": np.round(used, 5).tolist(),
             "eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in eig],
@@ -93,20 +111,22 @@ class MessageBuilder:
         })
 
     def event(self, event: Event) -> str:
-        return json.dumps({
+        return self._once("event", event, lambda: _dumps({
             "schema": EVENT, "robot": self.robot, "time": round(event.time, 6), "kind": event.kind,
             "message": event.message, "muscle": event.muscle, "board": event.board,
-            "level": logging.getLevelName(event.level).lower()})
+            "level": logging.getLevelName(event.level).lower()}))
 
     def snapshot_due(self, cycle: Cycle) -> bool:
-        return cycle.index % self._snapshot_every == 0 and self.loop.supervisor.controlling
+        return cycle.index % self._snapshot_every == 0 and cycle.controlling
 
     def snapshot(self, cycle: Cycle) -> str:
         """Full precision (no rounding): a resumed run continues from exactly these numbers."""
-        return json.dumps({"schema": SNAPSHOT, "robot": self.robot, **self.loop.snapshot(cycle)})
+        return self._once("snapshot", cycle.index,
+                          lambda: _dumps({"schema": SNAPSHOT, "robot": self.robot, **self.loop.snapshot(cycle)}))
 
-    def ground_truth(self) -> str | None:
-        truth = self.loop.backend.ground_truth()
-        if truth is None:
-            return None
-        return json.dumps({"schema": GROUND_TRUTH, "robot": self.robot, **truth})
+    def ground_truth(self, cycle: Cycle) -> str | None:
+        """The simulator's ground truth after ``cycle``; None on a real robot."""
+        def build() -> str | None:
+            truth = self.loop.backend.ground_truth()
+            return None if truth is None else _dumps({"schema": GROUND_TRUTH, "robot": self.robot, **truth})
+        return self._once("ground_truth", cycle.index, build)

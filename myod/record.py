@@ -18,7 +18,9 @@ from mcap.records import Attachment, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from myod.messages import SCHEMAS
+from myod import messages
+from myod.messages import SCHEMAS, MessageBuilder
+from myod.observer import Observer
 
 CHUNK_BYTES = 32 * 1024
 
@@ -118,35 +120,31 @@ def read_attachments(path: str | Path) -> dict[str, bytes]:
     return found
 
 
-class LoopRecorder:
-    """Writes what a running loop publishes (and the simulator's ground truth) into an MCAP file."""
+class LoopRecorder(Observer):
+    """Writes what a running loop publishes (and the simulator's ground truth) into an MCAP file: an
+    observer of the loop, sharing the message builder with Zenoh when both are on."""
 
-    def __init__(self, path: str | Path, config, loop) -> None:
-        from myod import messages
-
+    def __init__(self, path: str | Path, config, loop, builder: MessageBuilder | None = None) -> None:
         self._m = messages
-        self.builder = messages.MessageBuilder(loop)
+        self.builder = builder or MessageBuilder(loop)
         # The effective config (file plus command-line overrides), as YAML.
         effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
         self.recorder = Recorder(path, config.robot, effective)
-        self.loop = loop
         self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
-        loop.events.listeners.append(self._event)
 
-    def _event(self, event) -> None:
+    def on_event(self, event) -> None:
         self.recorder.write("events", self._m.EVENT, self.builder.event(event), event.time)
 
-    def __call__(self, cycle) -> None:
+    def on_cycle(self, cycle) -> None:
         t = cycle.measurement.time
         self.recorder.write("state", self._m.STATE, self.builder.state(cycle), t)
-        truth = self.builder.ground_truth()
+        truth = self.builder.ground_truth(cycle)
         if truth is not None:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
         if cycle.index % self.every == 0:
-            self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(), t)
+            self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(cycle), t)
         if self.builder.snapshot_due(cycle):
             self.recorder.write("snapshot", self._m.SNAPSHOT, self.builder.snapshot(cycle), t)
 
-    def close(self) -> None:
-        self.loop.events.listeners.remove(self._event)
+    def stop(self) -> None:
         self.recorder.close()

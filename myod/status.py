@@ -13,7 +13,8 @@ import numpy as np
 from rich.table import Table
 
 from myod.backend import Backend
-from myod.loop import ControlLoop, Cycle
+from myod.loop import ControlLoop
+from myod.observer import Cycle, Observer
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ class Snapshot:
     dislocations: int | None
 
 
-class StatusTracker:
+class StatusTracker(Observer):
     """Observes the loop; keeps a rate estimate, recent |y| and spring range, and (sim) tip motion."""
 
     def __init__(self, loop: ControlLoop, backend: Backend, ground_truth_every: int = 10) -> None:
@@ -50,7 +51,7 @@ class StatusTracker:
         self._tips: list[list[float]] = []
         self.dislocations: int | None = None
 
-    def __call__(self, cycle: Cycle) -> None:
+    def on_cycle(self, cycle: Cycle) -> None:
         self._window_steps += 1
         if cycle.y is not None:
             self._y_abs = 0.98 * self._y_abs + 0.02 * float(np.abs(cycle.y).mean())

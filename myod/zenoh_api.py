@@ -27,7 +27,8 @@ import zenoh
 from myod import params
 from myod.config import Config, ConfigError, ZenohConfig
 from myod.events import Event
-from myod.loop import ControlLoop, Cycle
+from myod.loop import ControlLoop
+from myod.observer import Cycle, Observer
 from myod.messages import MessageBuilder
 from myod.untrusted import UntrustedInput, bounded_text
 
@@ -126,9 +127,14 @@ def always_answers(callback):
     return guarded
 
 
-class ZenohInterface:
-    def __init__(self, config: Config, loop: ControlLoop, session: zenoh.Session | None = None) -> None:
-        """On ``session`` (from ``open_session``; opened here if None), which it closes at ``close``."""
+class ZenohInterface(Observer):
+    """The daemon on Zenoh: an observer of the loop (state, controller, events, ground truth, snapshots
+    out) and the queryables that take parameters and commands in."""
+
+    def __init__(self, config: Config, loop: ControlLoop, session: zenoh.Session | None = None,
+                 messages: MessageBuilder | None = None) -> None:
+        """On ``session`` (from ``open_session``; opened here if None), which it closes at ``stop``.
+        ``messages``: the builder shared with the recorder (each message built once per cycle)."""
         self.config = config
         self.loop = loop
         self.prefix = f"myod/{config.robot}"
@@ -150,31 +156,24 @@ class ZenohInterface:
             raise
         self._decimation = config.zenoh.state_decimation
         self._controller_every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
-        self.messages = MessageBuilder(loop)
+        self.messages = messages or MessageBuilder(loop)
         self._has_truth = loop.backend.ground_truth() is not None
         self._config_yaml = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
-        loop.events.listeners.append(self._on_event)
         log.info("zenoh: %s on %s", self.prefix, ", ".join(config.zenoh.listen + config.zenoh.connect))
 
     # -- out -----------------------------------------------------------------------------------------
     def on_cycle(self, cycle: Cycle) -> None:
         if cycle.index % self._decimation == 0:
-            self._state.put(self.state_message(cycle))
-            truth = self.messages.ground_truth() if self._has_truth else None
+            self._state.put(self.messages.state(cycle))
+            truth = self.messages.ground_truth(cycle) if self._has_truth else None
             if truth is not None:
                 self._truth.put(truth)
         if cycle.index % self._controller_every == 0:
-            self._controller.put(self.controller_message())
+            self._controller.put(self.messages.controller(cycle))
         if self.messages.snapshot_due(cycle):
             self._snapshot.put(self.messages.snapshot(cycle))
 
-    def state_message(self, cycle: Cycle) -> str:
-        return self.messages.state(cycle)
-
-    def controller_message(self) -> str:
-        return self.messages.controller()
-
-    def _on_event(self, event: Event) -> None:
+    def on_event(self, event: Event) -> None:
         self._events.put(self.messages.event(event))
 
     # -- in (Zenoh threads: parse, validate, queue; the loop does the work) ---------------------------
@@ -237,9 +236,8 @@ class ZenohInterface:
         future.add_done_callback(send_later)
         return DEFERRED
 
-    def close(self) -> None:
+    def stop(self) -> None:
         try:
-            self.loop.events.listeners.remove(self._on_event)
             self._alive.undeclare()
             self._replies.shutdown(wait=True)  # the answers already decided still go out
         finally:

@@ -73,3 +73,49 @@ def test_remote_recorder_over_zenoh(tmp_path):
     assert topics.count("myod/arm/state") >= 200 and "myod/arm/ground_truth" in topics
     assert "myod/arm/controller" in topics
     assert yaml.safe_load(read_attachments(path)["config.yaml"])["backend"]["name"] == "sim-can"
+
+
+def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_path, direct_data, monkeypatch):
+    """``myod run``'s observers (cli._observers: Zenoh, status, recording) share one message builder:
+    200 cycles serialise 200 state messages, not 400, and what a Zenoh subscriber receives is the
+    recording's message byte for byte, one seq for both."""
+    from types import SimpleNamespace
+
+    from conftest import make_config, plain_session, wait_for
+    from myod import cli, messages
+    from myod.backend import create_backend
+    from myod.loop import ControlLoop
+    from myod.zenoh_api import open_session
+
+    port = free_port()
+    config = make_config(direct_data, **{"zenoh.listen": [f"tcp/127.0.0.1:{port}"]})
+    serialised = []
+    real_dumps = messages._dumps
+
+    def counting(obj, *a, **k):
+        serialised.append(obj["schema"])
+        return real_dumps(obj, *a, **k)
+
+    monkeypatch.setattr(messages, "_dumps", counting)
+    loop = ControlLoop(config, create_backend(config))
+    path = tmp_path / "both.mcap"
+    cli._observers(loop, config, open_session(config.zenoh), SimpleNamespace(record=str(path)))
+    client = plain_session(port)
+    published = []
+    client.declare_subscriber("myod/arm/state", lambda s: published.append(s.payload.to_string()))
+    try:
+        assert wait_for(lambda: any(r.ok for r in client.liveliness().get("myod/arm/alive", timeout=0.5)))
+        time.sleep(0.5)  # the subscription reaches the daemon's side
+        loop.run(duration_s=2.0, lockstep=True)
+        assert wait_for(lambda: len(published) >= 150)
+    finally:
+        loop.stop_observers()
+        loop.backend.close()
+        client.close()
+    assert serialised.count(messages.STATE) == 200
+    assert serialised.count(messages.GROUND_TRUTH) == 200  # the simulator's truth: once for both too
+    recorded = {m["seq"]: m for topic, _, m in read_messages(path) if topic.endswith("/state")}
+    assert sorted(recorded) == list(range(1, 201))
+    for text in published:
+        message = json.loads(text)
+        assert message == recorded[message["seq"]]

@@ -132,7 +132,7 @@ def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, flo
 
     loop.run(duration_s=seconds, on_cycle=publish)
     latencies = np.array(json.loads(sub.communicate(timeout=60)[0].strip().splitlines()[-1])) * 1e3
-    iface.close()
+    iface.stop()
     backend.close()
     costs = np.array(costs) * 1e6
     return (float(np.percentile(costs, 50)), float(np.percentile(costs, 99)),
