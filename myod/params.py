@@ -1,6 +1,8 @@
-"""The tunable parameters: names, bounds, validation. One place, used by the loop, Zenoh and the TUI.
+"""The tunable parameters: the one table of their names, bounds, steps and meaning, and the validation.
 
-A change is all-or-nothing: every given value is checked before any is applied.
+The config model (``myod.config.tunable``), the live validation (loop and Zenoh), the Zenoh params
+reply and the TUI's keys all read ``BOUNDS``. A change is all-or-nothing: every given value is checked
+before any is applied.
 """
 
 from __future__ import annotations
@@ -15,14 +17,34 @@ class Bound:
     high: float
     unit: str
     description: str
+    step: float  # one fine step (TUI: + / -)
+    coarse_step: float  # one coarse step (TUI: ] / [, T / t)
+    recommended: tuple[float, float] | None = None  # outside it the TUI warns; the daemon still accepts
 
 
 BOUNDS: dict[str, Bound] = {
-    "kappa": Bound(1e-3, 10.0, "", "loop gain of the row-normalised C"),
-    "tau": Bound(1.0, 100_000.0, "steps", "history time scale of C"),
-    "bias": Bound(-1.0, 1.0, "", "bias h of the motor output"),
-    "r": Bound(1e-12, 1.0, "", "regularisation of 1/|xdot|^2"),
+    # kappa: the free arm stays still below about 0.1; above about 1 the motors sit at their limits and
+    # tendons are slack much of the time (docs/running-on-the-robot.md).
+    "kappa": Bound(1e-3, 10.0, "", "loop gain of the row-normalised C", 0.01, 0.1, (0.1, 1.0)),
+    "tau": Bound(1.0, 100_000.0, "steps", "history time scale of C", 1.0, 10.0),
+    "bias": Bound(-1.0, 1.0, "", "bias h of the motor output", 0.01, 0.1),
+    "r": Bound(1e-12, 1.0, "", "regularisation of 1/|xdot|^2", 1e-4, 1e-3),
 }
+
+
+def stepped(name: str, value: float, steps: int, coarse: bool = False) -> float:
+    """``value`` moved by ``steps`` fine (or coarse) steps of parameter ``name``, rounded to the step:
+    what a key press asks for. Not clipped: a step beyond the bounds is refused by ``validate``."""
+    bound = BOUNDS[name]
+    return round(value + steps * (bound.coarse_step if coarse else bound.step), 6)
+
+
+def outside_recommended(name: str, value: float) -> str | None:
+    """A warning when ``value`` is valid but outside the parameter's recommended range, else None."""
+    recommended = BOUNDS[name].recommended
+    if recommended is None or recommended[0] <= value <= recommended[1]:
+        return None
+    return f"{name} {value:g} is outside the recommended {recommended[0]:g} .. {recommended[1]:g}"
 
 
 class ParamError(ValueError):
@@ -51,5 +73,6 @@ def validate(changes: object) -> dict[str, float]:
 
 def describe(current: dict[str, float]) -> dict:
     """All tunable parameters with their values and bounds (the params reply)."""
-    return {name: {"value": current[name], "min": b.low, "max": b.high, "unit": b.unit, "description": b.description}
+    return {name: {"value": current[name], "min": b.low, "max": b.high, "unit": b.unit, "description": b.description,
+                   "step": b.step, "recommended": None if b.recommended is None else list(b.recommended)}
             for name, b in BOUNDS.items()}

@@ -15,11 +15,10 @@ from textual.css.query import NoMatches
 from textual.containers import Horizontal
 from textual.widgets import Footer, Input, RichLog, Static
 
+from myod import params
 from myod.client import DEFAULT_ENDPOINT, MyodClient, MyodError
 from myod.tui.render import heat_map, muscles_table, state_line
 
-FINE = {"kappa": 0.01, "tau": 1.0}
-COARSE = {"kappa": 0.1, "tau": 10.0}
 JOG_STEP = 0.05  # l units per key press
 
 
@@ -134,11 +133,11 @@ class MyodTui(App):
             log.write(f"[{style}]{event['time']:8.2f}  {event['kind']}: {event['message']}[/{style}]")
 
     # -- actions -------------------------------------------------------------------------------------
-    def _request(self, describe: str, call) -> None:
+    def _request(self, describe: str, call, note: str | None = None) -> None:
         def work() -> None:
             try:
                 call()
-                self.message = f"[green]{describe}: ok[/green]"
+                self.message = f"[green]{describe}: ok[/green]" + (f"  [yellow]{note}[/yellow]" if note else "")
             except MyodError as exc:
                 self.message = f"[bold red]{describe} refused: {exc}[/bold red]"
 
@@ -151,13 +150,19 @@ class MyodTui(App):
         if self.state is None:
             self.message = "[red]no state yet[/red]"
             return
-        step = (COARSE if coarse else FINE)[name] * direction
-        value = round(self.state[name] + step, 6)
-        self._set(name, value)
+        self._set(name, params.stepped(name, self.state[name], direction, bool(coarse)))
 
     def _set(self, name: str, value: float) -> None:
+        """Checked here against the one table of bounds (``myod.params``) the daemon checks against: a
+        value beyond them is refused at once, with the daemon's words, and nothing is sent."""
+        try:
+            params.validate({name: value})
+        except params.ParamError as exc:
+            self.message = f"[bold red]{name} = {value:g} refused: {exc}[/bold red]"
+            return
         self.message = f"{name} -> {value:g} ..."
-        self._request(f"{name} = {value:g}", lambda: self.client.set_params(self.robot, **{name: value}))
+        self._request(f"{name} = {value:g}", lambda: self.client.set_params(self.robot, **{name: value}),
+                      params.outside_recommended(name, value))
 
     def action_command(self, action: str) -> None:
         self._request(action, lambda: self.client.command(self.robot, action))
