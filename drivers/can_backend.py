@@ -26,7 +26,8 @@ from drivers import protocol as proto
 from drivers.motorboard import ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.protocol import Protocol
 from drivers.transport import CanTransport, Waiting, open_bus
-from myod.backend import Backend, BackendEntry, Command, Measurement
+from myod.backend import Backend, Command, Measurement
+from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 

@@ -1,22 +1,15 @@
-"""The small surface every backend implements, and the registry that picks one by name.
+"""The small surface every backend implements: ``Backend``, ``Measurement``, ``Command``.
 
-Modelled on python-can's BusABC and interface registry: the loop only ever sees ``Backend``; a backend
-registers itself under a name with its own options model, and the config selects it with
-``backend.name``. Hardware (``drivers``) and simulation (``sim_backend``) plug in the same way.
+Modelled on python-can's BusABC: the loop only ever sees ``Backend``. Which backend runs is chosen by
+name in ``myod.registry``; hardware (``drivers``) and simulation (``sim_backend``) plug in the same way.
 """
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-from pydantic import BaseModel
-
-if TYPE_CHECKING:
-    from myod.config import Config
 
 
 @dataclass(frozen=True)
@@ -99,50 +92,3 @@ class Backend(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _no_check(config: "Config") -> None:
-    return None
-
-
-@dataclass(frozen=True)
-class BackendEntry:
-    """What a backend registers: its options model, a constructor, and an optional config check
-    (e.g. "the muscles match the model") that raises ``ConfigError`` naming the key."""
-
-    options: type[BaseModel]
-    factory: Callable[["Config"], Backend]
-    check: Callable[["Config"], None] = _no_check
-    drives_hardware: bool = False  # a real robot may be at the other end (config warnings say so louder)
-    describe_bringup: Callable[["Config"], str | None] = lambda config: None  # what start-up waits for
-
-
-# name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).
-_BUILTIN = {
-    "sim": "sim_backend.backend:ENTRY",
-    "sim-can": "sim_backend.sim_can:ENTRY",
-    "sim-motor": "sim_backend.sim_motor:ENTRY",
-    "can": "drivers.can_backend:ENTRY",
-}
-_registry: dict[str, BackendEntry] = {}
-
-
-def register_backend(name: str, entry: BackendEntry) -> None:
-    _registry[name] = entry
-
-
-def backend_names() -> list[str]:
-    return sorted(set(_BUILTIN) | set(_registry))
-
-
-def backend_entry(name: str) -> BackendEntry:
-    if name not in _registry:
-        if name not in _BUILTIN:
-            raise KeyError(f"unknown backend {name!r}; known: {', '.join(backend_names())}")
-        module, attribute = _BUILTIN[name].split(":")
-        _registry[name] = getattr(importlib.import_module(module), attribute)
-    return _registry[name]
-
-
-def create_backend(config: "Config") -> Backend:
-    return backend_entry(config.backend.name).factory(config)

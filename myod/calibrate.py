@@ -51,7 +51,7 @@ class Limits:
         and for the reflex, which shortens at most ``reflex_reach`` half ranges beyond l = -1."""
         alpha, safety = config.sensors.alpha, config.safety
         return cls(low_s=alpha * (min(1.0, 2 * safety.slack_tension_fraction) - 1.0),
-                   high_s=safety.over_tension_s - 0.1 * alpha, travel_m=travel_m, min_half_range_m=0.5 * travel_m)
+                   high_s=safety.over_tension_level - 0.1 * alpha, travel_m=travel_m, min_half_range_m=0.5 * travel_m)
 
 
 def provisional(config: Config, travel_m: float) -> Config:
@@ -166,7 +166,7 @@ class Calibrator:
 
     @property
     def stopped(self) -> bool:
-        return self.should_stop() or self.loop.supervisor.holding or self.loop.link_lost is not None
+        return self.should_stop() or self.loop.supervisor.ramping_home or self.loop.link_lost is not None
 
     def run(self, wait_for_release: Callable[["Calibrator"], str | None]) -> str | None:
         """Both phases; ``wait_for_release`` holds until the arm is off its stand (or says why it cannot).
@@ -183,7 +183,7 @@ class Calibrator:
                 self.ranges()
         if self.loop.link_lost is not None:
             return self.loop.link_lost
-        if self.loop.supervisor.holding:
+        if self.loop.supervisor.ramping_home:
             return f"{self.loop.supervisor.state.value}: {self.loop.supervisor.reason}"
         if self.should_stop():
             return "stopped by the operator"

@@ -32,8 +32,17 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check-config", help="validate a config without touching the robot (exit 2 if bad)")
     check.add_argument("config", metavar="PATH")
+    _add_run(sub, DEFAULT_CONFIG)
+    _add_viewers(sub)
+    _add_robot_tools(sub, DEFAULT_CONFIG)
+    _add_sim(sub, DEFAULT_CONFIG)
+    return parser
+
+
+def _add_run(sub, default_config) -> None:
+    """myod run: the daemon."""
     run = sub.add_parser("run", help="run the control loop (default: the virtual arm, until Ctrl-C)")
-    run.add_argument("--config", help=f"YAML config (default: {DEFAULT_CONFIG}; with --resume: the recording's)")
+    run.add_argument("--config", help=f"YAML config (default: {default_config}; with --resume: the recording's)")
     run.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this much robot time")
     run.add_argument("--lockstep", action="store_true",
                      help="simulation only: advance exactly one period per cycle, as fast as possible")
@@ -53,6 +62,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
+
+
+def _add_viewers(sub) -> None:
+    """The tools that watch a robot or read its recordings: tui, analyze, record."""
     tui = sub.add_parser("tui", help="terminal UI: watch a robot, tune kappa and tau, E-stop")
     tui.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                      help="the daemon's (or router's) Zenoh endpoint (default: %(default)s)")
@@ -66,6 +79,10 @@ def _parser() -> argparse.ArgumentParser:
     record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
     record.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
     record.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+
+
+def _add_robot_tools(sub, default_config) -> None:
+    """The tools that work on the robot itself: guard, jog, check-wiring, calibrate, scan, dbc."""
     guard = sub.add_parser("guard", help="motor-board profile: send duty 0 to every motor when the daemon goes "
                            "quiet (boards without a timeout)")
     guard.add_argument("--config", required=True, help="the daemon's config (backend can, profile motor-board)")
@@ -80,15 +97,15 @@ def _parser() -> argparse.ArgumentParser:
     jog.add_argument("--speed", type=float, default=0.5, help="l units per second (default: %(default)s)")
     jog.add_argument("--hold", type=float, default=2.0, metavar="SECONDS", help="stay there this long, then "
                      "ramp home (default: %(default)s)")
-    jog.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    jog.add_argument("--config", default=str(default_config), help="default: %(default)s")
     jog.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     wiring = sub.add_parser("check-wiring", help="shorten each tendon a little in turn and compare the springs' "
                             "answer with the virtual arm's: swapped IDs or cables, reversed motors, dead sensors")
-    wiring.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    wiring.add_argument("--config", default=str(default_config), help="default: %(default)s")
     wiring.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     calibrate = sub.add_parser("calibrate", help="find each muscle's zero (the arm on its stand) and usable range "
                                "(the arm free), one muscle at a time through the watchdog; write a calibration file")
-    calibrate.add_argument("--config", default=str(DEFAULT_CONFIG), help="default: %(default)s")
+    calibrate.add_argument("--config", default=str(default_config), help="default: %(default)s")
     calibrate.add_argument("--write", required=True, metavar="FILE", help="the calibration file to write (entries of "
                            "muscles not calibrated now are kept); reference it from the config as calibration_file")
     calibrate.add_argument("--muscles", help="comma-separated names (default: every connected muscle)")
@@ -98,14 +115,18 @@ def _parser() -> argparse.ArgumentParser:
                            "it is on its stand until this robot time (its stand_s); default: ask, and wait for Enter")
     calibrate.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
-    scan.add_argument("--config", default=str(DEFAULT_CONFIG), help="a can-backend config (default: %(default)s)")
+    scan.add_argument("--config", default=str(default_config), help="a can-backend config (default: %(default)s)")
     scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
                       "(heartbeats come once a second; default: %(default)s)")
     dbc = sub.add_parser("dbc", help="write the DBC of a config's boards (motor-board profile: for its IDs)")
     dbc.add_argument("--config", required=True)
     dbc.add_argument("--out", metavar="FILE", help="write here (default: standard output)")
+
+
+def _add_sim(sub, default_config) -> None:
+    """myod sim: the virtual arm and its boards as a process of their own."""
     sim = sub.add_parser("sim", help="run the virtual arm and its boards as a process of their own")
-    sim.add_argument("--config", default=str(DEFAULT_CONFIG), help="virtual-arm config (default: %(default)s)")
+    sim.add_argument("--config", default=str(default_config), help="virtual-arm config (default: %(default)s)")
     sim.add_argument("--listen", default="127.0.0.1:29536", metavar="HOST:PORT",
                      help="serve the boards' bus over TCP, socketcand protocol (default: %(default)s)")
     sim.add_argument("--interface", help="use this python-can interface instead, e.g. socketcan")
@@ -120,8 +141,6 @@ def _parser() -> argparse.ArgumentParser:
                           "(backend option stand_s)")
     sim.add_argument("--unplug", action="append", default=[], metavar="MUSCLE",
                      help="this muscle's board sends nothing (its motor board; with myod's profile the whole board)")
-    return parser
-
 
 class Interrupted(KeyboardInterrupt):
     """A stop signal before the control loop runs: start-up ends, and what was armed is disarmed on the
@@ -204,7 +223,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_config(args: argparse.Namespace):
     """The effective config of ``myod run``: file or recording, then the command line's overrides."""
-    from myod.backend import backend_entry
+    from myod.registry import backend_entry
     from myod.config import ConfigError, load_config, parse_config, parse_yaml
 
     snapshot = None
@@ -260,7 +279,7 @@ def _open_zenoh(config, args):
 def _start_robot(config, snapshot, args):
     """Bring the robot up (a ConnectionError if it does not answer) and build the loop around it.
     From here on a stop signal no longer interrupts: the loop ramps to the safe posture instead."""
-    from myod.backend import create_backend
+    from myod.registry import create_backend
     from myod.config import ConfigError
     from myod.loop import ControlLoop
 
@@ -411,7 +430,7 @@ def _check_config(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     for warning in config_warnings(config):
         print(f"WARNING: {warning}", file=sys.stderr)
-    from myod.backend import backend_entry
+    from myod.registry import backend_entry
 
     bringup = backend_entry(config.backend.name).describe_bringup(config)
     connected = sum(m.connected for m in config.muscles)
@@ -565,7 +584,7 @@ def _jog_on(loop, config, args, connected: list[str], goal: float) -> int:
         if jog.arrived and arrived_at[0] is None:
             arrived_at[0] = loop.stats.robot_time_s
         return signals.stop or (arrived_at[0] is not None and loop.stats.robot_time_s - arrived_at[0] >= args.hold) \
-            or loop.supervisor.holding
+            or loop.supervisor.ramping_home
     loop.run(lockstep=args.lockstep, should_stop=done, on_cycle=show)
     loop.shutdown(lockstep=args.lockstep, on_cycle=show)
     return EXIT_LINK_LOST if loop.link_lost else EXIT_OK
@@ -590,7 +609,7 @@ def _operator_tool(config, lockstep: bool, ended: str, summary: bool = True):
 
 
 def _check_wiring(args: argparse.Namespace) -> int:
-    from myod.backend import create_backend
+    from myod.registry import create_backend
     from myod.config import load_config, parse_config
     from myod.loop import ControlLoop
     from myod.wiring import diagnose, responses

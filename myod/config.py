@@ -112,7 +112,7 @@ class SafetyConfig(_Section):
                                      "SAFE_HOLD ...")
     slack_muscles_fault_s: float = Field(default=0.2, ge=0, le=5, description="... when each has been slack this "
                                          "long")
-    over_tension_s: float = Field(default=0.6, gt=0, lt=1, description="a level of s, not seconds: above it the "
+    over_tension_level: float = Field(default=0.6, gt=0, lt=1, description="a level of s: above it the "
                                   "tendon is not shortened further; below the spring's full scale 1 - alpha")
     reflex_rate_per_s: float = Field(default=4.0, gt=0, le=100, description="how fast the reflex takes up "
                                      "(l units/s)")
@@ -212,8 +212,8 @@ class Config(_Section):
     def _meaningful_at_this_rate(self) -> "Config":
         """Limits that only make sense together: a trip that can never fire is safety switched off."""
         safety, problems = self.safety, []
-        if safety.over_tension_s >= 1 - self.sensors.alpha:
-            problems.append(f"safety.over_tension_s: {safety.over_tension_s:g} can never be reached: s ends at "
+        if safety.over_tension_level >= 1 - self.sensors.alpha:
+            problems.append(f"safety.over_tension_level: {safety.over_tension_level:g} can never be reached: s ends at "
                             f"1 - sensors.alpha = {1 - self.sensors.alpha:g} (the spring's full scale)")
         connected = sum(m.connected for m in self.muscles)
         if safety.slack_muscles_fault > connected:
@@ -241,7 +241,7 @@ class Config(_Section):
 
     def backend_options(self) -> BaseModel:
         """The backend's own options model, validated (ConfigError names backend.options.<key>)."""
-        from myod.backend import backend_entry
+        from myod.registry import backend_entry
 
         try:
             entry = backend_entry(self.backend.name)
@@ -281,10 +281,21 @@ def _is_union_branch(part: object) -> bool:
     return isinstance(part, str) and part in ("float", "int", "bool", "str", "literal['auto']")
 
 
+# Keys renamed since they shipped: (section, old) -> new, and why; an old config gets an error naming the new key.
+RENAMED = {("safety", "over_tension_s"): ("over_tension_level", "a level of s, not seconds")}
+
+
+def _check_renamed(data: dict) -> None:
+    for (section, old), (new, why) in RENAMED.items():
+        if isinstance(data.get(section), dict) and old in data[section]:
+            raise ConfigError(f"{section}.{old}: renamed to {section}.{new} ({why}); the value means the same")
+
+
 def parse_config(data: Any, source: str = "config") -> Config:
     """Validate a loaded YAML document, including the backend's own options and muscle set."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of keys at the top level")
+    _check_renamed(data)
     # Top-level keys starting with "x-" hold YAML anchors for reuse (as in compose files): not config.
     data = {key: value for key, value in data.items() if not str(key).startswith("x-")}
     try:
@@ -292,7 +303,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     except ValidationError as exc:
         raise ConfigError(describe_errors(exc)) from None
     config.backend_options()
-    from myod.backend import backend_entry
+    from myod.registry import backend_entry
 
     backend_entry(config.backend.name).check(config)
     return config
@@ -369,7 +380,7 @@ def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = F
 
 def config_warnings(config: Config) -> list[str]:
     """What a valid config switches off that a user must know about, at every start and in check-config."""
-    from myod.backend import backend_entry
+    from myod.registry import backend_entry
 
     warnings = []
     if not config.safety.enabled:

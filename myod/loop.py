@@ -274,7 +274,7 @@ class ControlLoop:
 
     def _record(self, measurement: Measurement, y: np.ndarray | None, command: Command) -> Cycle:
         wd, sup, stats = self.watchdog, self.supervisor, self.stats
-        flags = WatchdogFlags(wd.reflex.copy(), wd.low_tension.copy(), wd.over_tension.copy())
+        flags = WatchdogFlags(wd.reflex.copy(), wd.release_blocked.copy(), wd.over_tension.copy())
         return Cycle(self.first_index + stats.steps - 1, measurement, y, command, sup.state.value, sup.reason,
                      sup.controlling, self.params(), flags, wd.reflex_count, stats.overruns, stats.invalid_cycles)
 
@@ -306,7 +306,7 @@ class ControlLoop:
             self._jog_goals.clear()
         if y is not None:
             last[self._connected_idx] = y
-        elif self.supervisor.holding:  # ramp to the safe posture, l = 0
+        elif self.supervisor.ramping_home:  # ramp to the safe posture, l = 0
             last -= clip(last, -self._hold_step, self._hold_step)
         else:  # PAUSED: where it was, or towards what an operator jogged it to
             for i, goal in self._jog_goals.items():

@@ -18,7 +18,7 @@ from myod.observer import Cycle, Observer
 
 
 @dataclass(frozen=True)
-class Snapshot:
+class StatusFigures:
     robot_time_s: float
     rate_hz: float
     steps: int
@@ -66,10 +66,10 @@ class StatusTracker(Observer):
             self._rate = self._window_steps / (now - self._window_start)
             self._window_start, self._window_steps = now, 0
 
-    def snapshot(self) -> Snapshot:
+    def snapshot(self) -> StatusFigures:
         stats, dep = self.loop.stats, self.loop.controller
         s = self._s[self.loop.connected]
-        return Snapshot(
+        return StatusFigures(
             robot_time_s=stats.robot_time_s, rate_hz=self._rate, steps=stats.steps, overruns=stats.overruns,
             invalid_cycles=stats.invalid_cycles, kappa=dep.kappa, tau=dep.tau, mean_abs_y=self._y_abs,
             spring_min=float(s.min()), spring_max=float(s.max()), slack_fraction=stats.slack_fraction,
@@ -84,7 +84,7 @@ class StatusTracker(Observer):
         return float(np.linalg.norm(np.std(np.array(self._tips), axis=0)))
 
 
-def status_table(snap: Snapshot, robot: str, backend: str) -> Table:
+def status_table(snap: StatusFigures, robot: str, backend: str) -> Table:
     table = Table(title=f"myod: {robot} ({backend})", title_justify="left", show_header=False, box=None)
     table.add_column(style="bold cyan")
     table.add_column()
@@ -101,7 +101,7 @@ def status_table(snap: Snapshot, robot: str, backend: str) -> Table:
     return table
 
 
-def status_line(snap: Snapshot) -> str:
+def status_line(snap: StatusFigures) -> str:
     dislocations = "" if snap.dislocations is None else f" dislocations={snap.dislocations}"
     return (f"state={snap.state} t={snap.robot_time_s:.2f}s rate={snap.rate_hz:.1f}Hz overruns={snap.overruns} "
             f"invalid={snap.invalid_cycles} kappa={snap.kappa:.3g} tau={snap.tau:.3g} "

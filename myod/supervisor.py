@@ -42,8 +42,9 @@ class Supervisor:
         return self.state == State.RUNNING and not self.stopping
 
     @property
-    def holding(self) -> bool:
-        """Set points ramp to the safe posture."""
+    def ramping_home(self) -> bool:
+        """Set points ramp to the safe posture (SAFE_HOLD, ESTOP, FAULT, shutting down). PAUSED (the
+        ``hold`` action) keeps them where they are instead."""
         return self.stopping or self.state in (State.SAFE_HOLD, State.ESTOP, State.FAULT)
 
     def _enter(self, state: State, reason: str, now: float, level: int = logging.INFO) -> None:
@@ -95,12 +96,12 @@ class Supervisor:
             return "paused: controller frozen, set points held"
         if action == "resume":
             if state != State.PAUSED:
-                hint = f": {self.reason}; clear_fault first" if self.holding else ""
+                hint = f": {self.reason}; clear_fault first" if self.ramping_home else ""
                 raise CommandRejected(f"resume: only from PAUSED (state {state.value}{hint})")
             self._enter(State.RUNNING, "operator resume", now)
             return "running"
         if action == "clear_fault":
-            if not self.holding:
+            if not self.ramping_home:
                 raise CommandRejected(f"clear_fault: nothing to clear (state {state.value})")
             self._enter(State.PAUSED, f"operator cleared: {self.reason}", now)
             return "cleared: paused, resume to run"

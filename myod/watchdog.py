@@ -9,7 +9,7 @@ Every cycle, after the controller and before anything goes out, per muscle:
   overriding the controller, until the tension is back above twice that fraction;
 - low tension: a tendon below twice that fraction of pretension may not be paid out further (so no
   command makes a tendon slack in the first place);
-- over-tension: while s is above ``over_tension_s`` the tendon may not be shortened further (its set
+- over-tension: while s is above ``over_tension_level`` the tendon may not be shortened further (its set
   point stops where the motor is, not where it was last told to go);
 - trips for the supervisor: a tendon slack for ``slack_fault_s``, or ``slack_muscles_fault`` slack at once
   for ``slack_muscles_fault_s``.
@@ -50,7 +50,7 @@ class Watchdog:
         self.slack_time = np.zeros(n)
         self.reflex = np.zeros(n, dtype=bool)
         self.over_tension = np.zeros(n, dtype=bool)
-        self.low_tension = np.zeros(n, dtype=bool)
+        self.release_blocked = np.zeros(n, dtype=bool)
         self.reflex_count = 0
         self.slack_cycles = 0  # cycles in which any connected tendon was slack (tension zero or below threshold)
 
@@ -59,15 +59,18 @@ class Watchdog:
         """The set points most recently sent."""
         return self._last.copy()
 
-    _STATE = ("_last", "slack_time", "reflex", "over_tension", "low_tension")
+    _STATE = ("_last", "slack_time", "reflex", "over_tension", "release_blocked")
 
     def state(self) -> dict:
         """What the next cycles depend on (set points sent, slack timers, reflexes), JSON-ready."""
         return {name: getattr(self, name).tolist() for name in self._STATE} | {"reflex_count": self.reflex_count}
 
+    _OLD_NAMES = {"release_blocked": "low_tension"}  # snapshots recorded before the rename
+
     def restore(self, state: dict) -> None:
         for name in self._STATE:
-            value = np.array(state[name], dtype=getattr(self, name).dtype)
+            saved = state[name] if name in state or name not in self._OLD_NAMES else state[self._OLD_NAMES[name]]
+            value = np.array(saved, dtype=getattr(self, name).dtype)
             if value.shape != getattr(self, name).shape:
                 raise ValueError(f"watchdog state {name!r} is for {value.size} muscles, not {len(self.names)}")
             setattr(self, name, value)
@@ -107,16 +110,16 @@ class Watchdog:
         # Relative to where the motor is (l), not where it was told to go: it lags its set point.
         here = np.minimum(self._last, m.l)
         # With a little hysteresis, so a tendon hovering at the level does not flood the event log.
-        low = watched & ((s < self.release_level) | (self.low_tension & (s < self.release_level + self._margin)))
-        for i in np.flatnonzero(low & ~self.low_tension):
+        low = watched & ((s < self.release_level) | (self.release_blocked & (s < self.release_level + self._margin)))
+        for i in np.flatnonzero(low & ~self.release_blocked):
             self._event(m, "release_blocked", f"{self.names[i]} losing tension (s = {s[i]:+.3f}): not paid out "
                         "further", i, logging.DEBUG)
-        self.low_tension = low
+        self.release_blocked = low
         if low.any():  # never pay out a tendon that is already losing its tension
             setpoint[low] = np.minimum(setpoint[low], here[low])
         if self.reflex.any():  # shorten, whatever the controller wanted
             setpoint[self.reflex] = np.minimum(setpoint[self.reflex], here[self.reflex] - self._reflex_step)
-        over = watched & (s > self.safety.over_tension_s)
+        over = watched & (s > self.safety.over_tension_level)
         for i in np.flatnonzero(over & ~self.over_tension):
             self._event(m, "over_tension", f"{self.names[i]} over-tension (s = {s[i]:+.3f}): no further shortening",
                         i, logging.WARNING)

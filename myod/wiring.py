@@ -43,7 +43,7 @@ def responses(loop: ControlLoop, *, lockstep: bool, should_stop=lambda: False) -
     idx = loop._connected_idx
     found: dict[str, Response] = {}
     for k, name in enumerate(names):
-        if should_stop() or loop.supervisor.holding:
+        if should_stop() or loop.supervisor.ramping_home:
             break
         before = _settle(loop, Jog(names, name, 0.0, 1.0, loop.period_s), lockstep, should_stop)
         after = _settle(loop, Jog(names, name, STEP, 1.0, loop.period_s), lockstep, should_stop)
@@ -67,7 +67,7 @@ def _settle(loop: ControlLoop, jog: Jog, lockstep: bool, should_stop) -> list:
             cycles.append(cycle)
 
     def done() -> bool:
-        return should_stop() or loop.supervisor.holding or (
+        return should_stop() or loop.supervisor.ramping_home or (
             arrived[0] is not None and loop.stats.robot_time_s - arrived[0] >= HOLD_S)
 
     loop.run(lockstep=lockstep, should_stop=done, on_cycle=record)

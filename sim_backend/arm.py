@@ -2,7 +2,8 @@
 
 Set points (motor rest lengths, metres) go in; raw sensor readings (quantised motor position and spring
 elongation, metres) and ground truth come out. Nothing here knows about DEP, normalisation or the
-config: the backends (``sim_backend.backend`` in process, the emulated CAN boards later) translate.
+config: the backends (``sim_backend.backend`` in process, the emulated boards of ``sim-can`` and ``sim-motor``)
+translate.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 from pydantic import Field
 
-from myod.backend import Backend, BackendEntry, Command, Measurement
+from myod.backend import Backend, Command, Measurement
+from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
@@ -188,4 +189,4 @@ class SimBackend(Backend):
         self.arm.restore(snapshot)
 
 
-ENTRY = BackendEntry(options=SimOptions, factory=SimBackend, check=check)
+ENTRY = BackendEntry(options=SimOptions, factory=SimBackend, check=check, simulates=True)

@@ -15,6 +15,7 @@ import can
 import numpy as np
 
 from myod.config import Config, ConfigError
+from myod.registry import backend_entry, simulator_names
 from sim_backend.backend import SimOptions, VirtualArmSetup
 from sim_backend.boards import BoardEmulator
 from sim_backend.socketcand import SocketcandServer
@@ -27,8 +28,8 @@ _channels = itertools.count()
 class SimProcess:
     def __init__(self, config: Config, *, listen: tuple[str, int] | None = ("127.0.0.1", 29536),
                  interface: str | None = None, channel: str | None = None) -> None:
-        if config.backend.name not in ("sim", "sim-can", "sim-motor"):
-            raise ConfigError(f"backend.name: myod sim needs a virtual-arm config (sim, sim-can or sim-motor), "
+        if not backend_entry(config.backend.name).simulates:
+            raise ConfigError(f"backend.name: myod sim needs a virtual-arm config ({', '.join(simulator_names())}), "
                               f"got {config.backend.name!r}")
         self.profile = "motor-board" if config.backend.name == "sim-motor" else "myod"
         if self.profile == "motor-board":

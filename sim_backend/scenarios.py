@@ -384,8 +384,11 @@ def apply_scenario(config, name: str):
     cannot hang a weight on the real robot)."""
     from myod.config import ConfigError, parse_config
 
-    if config.backend.name not in ("sim", "sim-can", "sim-motor"):
-        raise ConfigError(f"--scenario: backend {config.backend.name!r} is not a simulator (use sim, sim-can or sim-motor)")
+    from myod.registry import backend_entry, simulator_names
+
+    if not backend_entry(config.backend.name).simulates:
+        raise ConfigError(f"--scenario: backend {config.backend.name!r} is not a simulator "
+                          f"(use {' or '.join(simulator_names())})")
     scenario = load_scenario(name)
     data = config.model_dump()
     data["backend"]["options"]["scenario"] = scenario.physics(name).model_dump()

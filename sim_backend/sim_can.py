@@ -12,7 +12,7 @@ import itertools
 import can
 
 from drivers.can_backend import CanBackend, DriverOptions
-from myod.backend import BackendEntry
+from myod.registry import BackendEntry
 from myod.config import Config
 from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
 from sim_backend.boards import BoardEmulator
@@ -54,4 +54,4 @@ def _check(config: Config) -> None:
     check_driver(config)
 
 
-ENTRY = BackendEntry(options=SimCanOptions, factory=SimCanBackend, check=_check)
+ENTRY = BackendEntry(options=SimCanOptions, factory=SimCanBackend, check=_check, simulates=True)

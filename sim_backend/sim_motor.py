@@ -15,7 +15,7 @@ from pydantic import Field
 from drivers.can_backend import DriverOptions
 from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.transport import CanTransport
-from myod.backend import BackendEntry
+from myod.registry import BackendEntry
 from myod.config import Config, ConfigError
 from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
 from sim_backend.motorboards import DCMotorOptions, MotorBoardEmulator
@@ -86,4 +86,4 @@ def _check(config: Config) -> None:
                           "(xdot = 0 every other step) and the arm would barely move")
 
 
-ENTRY = BackendEntry(options=SimMotorOptions, factory=SimMotorBackend, check=_check)
+ENTRY = BackendEntry(options=SimMotorOptions, factory=SimMotorBackend, check=_check, simulates=True)

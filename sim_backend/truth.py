@@ -13,8 +13,6 @@ placed exactly and the springs' true elongation is read. Same definitions as ``m
 
 from __future__ import annotations
 
-import numpy as np
-
 from myod.config import Config
 from sim_backend.backend import VirtualArmSetup
 

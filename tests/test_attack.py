@@ -30,12 +30,12 @@ def test_the_supervisor_leaves_a_shutdown_only_for_estop():
     for action in ("clear_fault", "resume", "hold", "reset"):
         with pytest.raises(CommandRejected, match="shutting down"):
             supervisor.command(action, 1.1)
-    assert supervisor.state == State.SAFE_HOLD and supervisor.holding and not supervisor.controlling
+    assert supervisor.state == State.SAFE_HOLD and supervisor.ramping_home and not supervisor.controlling
     supervisor.command("estop", 1.2)
     assert supervisor.state == State.ESTOP
     with pytest.raises(CommandRejected, match="shutting down"):
         supervisor.command("clear_fault", 1.3)
-    assert supervisor.holding and not supervisor.controlling
+    assert supervisor.ramping_home and not supervisor.controlling
 
 
 def test_no_zenoh_client_can_cancel_the_shutdown(tmp_path):

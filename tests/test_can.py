@@ -9,7 +9,8 @@ import pytest
 from conftest import make_config
 from drivers import protocol as proto
 from drivers.protocol import FrameError, Protocol
-from myod.backend import Command, create_backend
+from myod.backend import Command
+from myod.registry import create_backend
 from myod.config import ConfigError
 from myod.loop import ControlLoop
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import make_config
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.loop import ControlLoop
 
 

@@ -19,7 +19,7 @@ import yaml
 from conftest import MYOD, REPO, free_port, summary_of, wait_for_port
 from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids, profile_protocol
 from drivers.protocol import FrameError
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.config import ConfigError, load_config, parse_config
 from myod.loop import ControlLoop
 

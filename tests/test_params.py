@@ -7,7 +7,7 @@ import pytest
 
 from conftest import make_config
 from myod import params
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.config import ConfigError, DEPConfig
 from myod.loop import ControlLoop
 

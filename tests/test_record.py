@@ -83,7 +83,7 @@ def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_
 
     from conftest import make_config, plain_session, wait_for
     from myod import cli, messages
-    from myod.backend import create_backend
+    from myod.registry import create_backend
     from myod.loop import ControlLoop
     from myod.zenoh_api import open_session
 

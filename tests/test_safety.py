@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import make_config
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.events import State
 from myod.loop import ControlLoop
 from myod.supervisor import CommandRejected
@@ -343,7 +343,7 @@ def test_the_safe_posture_is_reached_in_hold_ramp_s(direct_data, stop):
     overridden = np.zeros(11, dtype=bool)
 
     def record(cycle):
-        overridden[:] |= loop.watchdog.reflex | loop.watchdog.low_tension
+        overridden[:] |= loop.watchdog.reflex | loop.watchdog.release_blocked
         setpoints.append(np.where(overridden, 0.0, np.abs(cycle.command.setpoint)))
 
     if stop == "estop":
@@ -398,7 +398,7 @@ def test_an_over_tension_tendon_is_never_shortened_further_on_the_arm(direct_dat
     s = 0.29 on this arm: with the level set below that, the block must stop it there. (The shipped
     level, 0.6, is 45 mm of spring: only an outside force, a hand or a load, gets a tendon there.)"""
     level, back = 0.15, 4
-    loop, backend = rig(direct_data, **{"safety.over_tension_s": level})
+    loop, backend = rig(direct_data, **{"safety.over_tension_level": level})
     loop.source = lambda x, m: np.where(np.arange(len(x)) == back, -1.0, 0.0)  # shorten it, hold the rest
     trace = []
     loop.run(duration_s=3.0, lockstep=True,

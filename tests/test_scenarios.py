@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, make_config
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.config import ConfigError, load_config
 from myod.loop import ControlLoop
 from myod.measures import dominant_frequency

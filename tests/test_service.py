@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from conftest import REPO, make_config
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.loop import ControlLoop
 from myod.realtime import take_realtime
 from myod.sdnotify import Notifier

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import make_config
-from myod.backend import Command, create_backend
+from myod.backend import Command
+from myod.registry import create_backend
 from sim_backend.arm import VirtualArm
 
 SHOULDER = ["shoulder_front", "shoulder_front_lat", "shoulder_lat", "shoulder_back_lat", "shoulder_back",

@@ -55,7 +55,7 @@ def test_every_action_in_every_state(state, action):
         s.command(action, 1.0)
         assert s.state == after
     assert s.controlling == (s.state == State.RUNNING)
-    assert s.holding == (s.state in HOLDING)
+    assert s.ramping_home == (s.state in HOLDING)
 
 
 def test_a_refused_resume_from_a_hold_says_to_clear_it_first():
@@ -77,7 +77,7 @@ def test_unknown_actions_are_refused():
 def test_a_trip_holds_from_running_and_paused_and_keeps_its_reason(state):
     s = supervisor_in(state)
     s.trip("3 tendons slack at once", 2.0)
-    assert s.state == State.SAFE_HOLD and s.reason == "3 tendons slack at once" and s.holding
+    assert s.state == State.SAFE_HOLD and s.reason == "3 tendons slack at once" and s.ramping_home
     s.trip("something else", 3.0)  # the first reason stays
     assert s.reason == "3 tendons slack at once"
 
@@ -114,7 +114,7 @@ def test_shutdown_latches_a_hold_and_keeps_an_estop_or_a_fault(state, after):
     s = supervisor_in(state)
     reason = s.reason
     s.shutdown(5.0)
-    assert s.state == after and s.stopping and s.holding and not s.controlling
+    assert s.state == after and s.stopping and s.ramping_home and not s.controlling
     assert s.reason == ("shutdown" if state in (State.RUNNING, State.PAUSED) else reason)
     for action in ("clear_fault", "resume", "hold", "reset"):
         with pytest.raises(CommandRejected, match="shutting down"):
@@ -127,7 +127,7 @@ def test_shutdown_latches_a_hold_and_keeps_an_estop_or_a_fault(state, after):
 
 def test_start_only_leaves_init():
     s = Supervisor(EventLog())
-    assert s.state == State.INIT and not s.controlling and not s.holding
+    assert s.state == State.INIT and not s.controlling and not s.ramping_home
     s.start(0.0)
     assert s.state == State.RUNNING
     s.command("hold", 0.1)
@@ -189,5 +189,5 @@ def test_a_lost_link_is_named_as_the_cause_of_a_fault_already_entered():
 def test_a_fresh_supervisor_is_in_init_with_an_empty_reason_and_not_stopping():
     """What ``myod status`` shows before the first cycle: a string reason (JSON ""), not null."""
     s = Supervisor(EventLog())
-    assert (s.state, s.reason, s.stopping, s.controlling, s.holding) == (State.INIT, "", False, False, False)
+    assert (s.state, s.reason, s.stopping, s.controlling, s.ramping_home) == (State.INIT, "", False, False, False)
 

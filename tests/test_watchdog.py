@@ -65,7 +65,7 @@ def test_set_points_never_move_faster_than_the_rate_limit(config):
 
 def test_an_over_tension_tendon_is_never_shortened_further(config):
     watchdog = watchdog_for(config)
-    level = config.safety.over_tension_s
+    level = config.safety.over_tension_level
     s = np.zeros(N)
     s[0] = level + 0.05  # shoulder_front pulled hard, e.g. by a hand on the arm
     commands, _ = run(watchdog, -1.0, s, 50)  # the controller shortens everything
@@ -83,7 +83,7 @@ def test_over_tension_stops_the_motor_where_it_is_not_where_it_was_told_to_go(co
     watchdog = watchdog_for(config)
     run(watchdog, -1.0, 0.0, 10)  # set points at -1 already ...
     s = np.zeros(N)
-    s[0] = config.safety.over_tension_s + 0.05
+    s[0] = config.safety.over_tension_level + 0.05
     command, _ = watchdog.filter(np.full(N, -1.0), measured(watchdog, s, l=np.full(N, -0.4)))  # ... motors at -0.4
     assert command.setpoint[0] == -0.4  # held where the motor is: it shortens no further
     assert command.setpoint[1] == -1.0  # the others go on
@@ -158,7 +158,7 @@ def test_restored_state_continues_exactly_like_the_uninterrupted_watchdog(config
     s = np.zeros(N)
     s[0] = -alpha  # mid-reflex, its slack timer running
     s[1] = release + 0.05 * alpha  # inside the low-tension hysteresis band (blocked only if it was)
-    s[2] = config.safety.over_tension_s + 0.1
+    s[2] = config.safety.over_tension_level + 0.1
     s_before = s.copy()
     s_before[1] = release - 0.01
     target = np.r_[0.0, 1.0, -1.0, np.full(N - 3, 0.5)]
@@ -233,7 +233,7 @@ def test_an_over_tension_hold_never_commands_beyond_the_range(config):
     watchdog = watchdog_for(config)
     run(watchdog, 1.0, 0.0, 60)  # paid out to the end of the range
     s = np.zeros(N)
-    s[0] = config.safety.over_tension_s + 0.05
+    s[0] = config.safety.over_tension_level + 0.05
     command, _ = watchdog.filter(np.full(N, -1.0), measured(watchdog, s, l=np.full(N, 1.3)))
     assert command.setpoint[0] == 1.0
 
@@ -247,7 +247,7 @@ def test_the_low_tension_and_over_tension_levels_are_strict_and_each_block_is_on
     s[0] = watchdog.release_level + 0.1 * config.sensors.alpha  # the top of the hysteresis band: released
     commands, _ = run(watchdog, 1.0, s, 3)
     assert commands[-1, 0] > 0.0
-    s[0] = config.safety.over_tension_s  # at the over-tension level: not over it, shortening allowed
+    s[0] = config.safety.over_tension_level  # at the over-tension level: not over it, shortening allowed
     commands, _ = run(watchdog, -1.0, s, 3)
     assert np.all(np.diff(commands[:, 0]) < 0) and "over_tension" not in watchdog.events.counts
 

@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from drivers.protocol import Protocol, bus_load
-from myod.backend import create_backend
+from myod.registry import create_backend
 from myod.config import load_config
 from myod.dep import DEP
 from myod.loop import ControlLoop
@@ -139,14 +139,9 @@ def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, flo
             float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99)))
 
 
-def request_flood(seconds: float, per_s: float, kind: str = "params", estops: int = 5, repo: str | None = None) -> dict:
-    """A real ``myod run`` (default config, real time, its log read through a pipe as journald would) in
-    its own process, and from this one a Zenoh client that sends ``per_s`` valid parameter sets (``kind``
-    "params") or ``reset`` commands a second for ``seconds``, with ``estops`` estops
-    (each followed by clear_fault and resume) spread over the flood. Returns the overrun fraction during
-    the flood (from the daemon's state messages), the estop round trips (the loop calls the boards'
-    estop before it answers, so the round trip bounds when the boards got it) and what was answered."""
-    import json
+def _daemon_on(port: int, repo: str):
+    """``myod run`` (the default config, real time, Zenoh on ``port``) in a process of its own, its log
+    read through a pipe as journald would: (process, config data, [log lines so far])."""
     import os
     import subprocess
     import sys
@@ -154,11 +149,7 @@ def request_flood(seconds: float, per_s: float, kind: str = "params", estops: in
     from pathlib import Path
 
     import yaml
-    import zenoh
 
-    repo = repo or str(Path(__file__).resolve().parent.parent)
-    with socket_port() as port:
-        pass
     data = yaml.safe_load((Path(repo) / "configs" / "sim.yaml").read_text())
     data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
@@ -173,11 +164,71 @@ def request_flood(seconds: float, per_s: float, kind: str = "params", estops: in
             log_lines[0] += 1
 
     threading.Thread(target=read_log, daemon=True).start()
+    return daemon, data, log_lines
+
+
+def _client_session(port: int):
+    import json
+
+    import zenoh
+
     zc = zenoh.Config()
     zc.insert_json5("scouting/multicast/enabled", "false")
     zc.insert_json5("listen/endpoints", "[]")
     zc.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    session = zenoh.open(zc)
+    return zenoh.open(zc)
+
+
+def _flood(session, seconds: float, per_s: float, kind: str, estops: int, answers: dict) -> tuple[list[float], float]:
+    """Send the requests at ``per_s`` for ``seconds`` with ``estops`` estop / clear_fault / resume
+    round trips spread over them: (the estop round trips in s, the time the sending took in s)."""
+    import json
+
+    def answered(reply) -> None:
+        if reply.ok is not None:
+            answers["ok"] += 1
+        else:
+            text = json.loads(reply.err.payload.to_string()).get("error", "?")[:40]
+            answers["err"] += 1
+            answers["errors"][text] = answers["errors"].get(text, 0) + 1
+
+    def command(action: str) -> float:
+        start = time.perf_counter()
+        list(session.get("myod/arm/cmd", payload=json.dumps({"action": action}), timeout=5.0))
+        return time.perf_counter() - start
+
+    estop_every = int(seconds * per_s / (estops + 1))
+    round_trips = []
+    start = time.perf_counter()
+    for i in range(int(seconds * per_s)):
+        if kind == "params":
+            session.get("myod/arm/params", answered, payload=json.dumps({"kappa": 0.40 + 0.01 * (i % 2)}),
+                        timeout=10.0)
+        else:
+            session.get("myod/arm/cmd", answered, payload='{"action": "reset"}', timeout=10.0)
+        if i and i % estop_every == 0 and len(round_trips) < estops:
+            round_trips.append(command("estop"))
+            command("clear_fault")
+            command("resume")
+        time.sleep(max(0.0, start + (i + 1) / per_s - time.perf_counter()))
+    return round_trips, time.perf_counter() - start
+
+
+def request_flood(seconds: float, per_s: float, kind: str = "params", estops: int = 5, repo: str | None = None) -> dict:
+    """A real ``myod run`` in its own process, and from this one a Zenoh client that sends ``per_s``
+    valid parameter sets (``kind`` "params") or ``reset`` commands a second for ``seconds``, with
+    ``estops`` estops (each followed by clear_fault and resume) spread over the flood. Returns the overrun
+    fraction during the flood (from the daemon's state messages), the estop round trips (the loop calls
+    the boards' estop before it answers, so the round trip bounds when the boards got it) and what was
+    answered."""
+    import json
+    from pathlib import Path
+
+    repo = repo or str(Path(__file__).resolve().parent.parent)
+    with socket_port() as port:
+        pass
+    daemon, data, log_lines = _daemon_on(port, repo)
+    session = _client_session(port)
     states: list[dict] = []
     answers = {"ok": 0, "err": 0, "errors": {}}
     try:
@@ -187,36 +238,8 @@ def request_flood(seconds: float, per_s: float, kind: str = "params", estops: in
                 raise RuntimeError("the daemon did not come up")
         session.declare_subscriber("myod/arm/state", lambda s: states.append(json.loads(s.payload.to_string())))
         time.sleep(4.0)  # past the soft start
-
-        def answered(reply) -> None:
-            if reply.ok is not None:
-                answers["ok"] += 1
-            else:
-                text = json.loads(reply.err.payload.to_string()).get("error", "?")[:40]
-                answers["err"] += 1
-                answers["errors"][text] = answers["errors"].get(text, 0) + 1
-
-        def command(action: str) -> float:
-            start = time.perf_counter()
-            list(session.get("myod/arm/cmd", payload=json.dumps({"action": action}), timeout=5.0))
-            return time.perf_counter() - start
-
         first = states[-1]
-        estop_every = int(seconds * per_s / (estops + 1))
-        round_trips = []
-        start = time.perf_counter()
-        for i in range(int(seconds * per_s)):
-            if kind == "params":
-                session.get("myod/arm/params", answered, payload=json.dumps({"kappa": 0.40 + 0.01 * (i % 2)}),
-                            timeout=10.0)
-            else:
-                session.get("myod/arm/cmd", answered, payload='{"action": "reset"}', timeout=10.0)
-            if i and i % estop_every == 0 and len(round_trips) < estops:
-                round_trips.append(command("estop"))
-                command("clear_fault")
-                command("resume")
-            time.sleep(max(0.0, start + (i + 1) / per_s - time.perf_counter()))
-        sent_s = time.perf_counter() - start
+        round_trips, sent_s = _flood(session, seconds, per_s, kind, estops, answers)
         last = states[-1]
         lines_during = log_lines[0]
         time.sleep(2.0)  # the last answers
@@ -293,6 +316,25 @@ class socket_port:
         return None
 
 
+def _report_transports(config, quick: bool) -> None:
+    """The CAN path (reaction time, bus load) and the Zenoh path (publish cost, latency)."""
+    protocol = Protocol()
+    ids = [m.id for m in config.muscles]
+    print(f"CAN, {len(ids)} muscles, virtual bus: reaction = newest status in -> last set point out"
+          "   target p99 <= 1 ms")
+    for rate in (100, 200, 500):
+        p50, p99, frames = can_path(config, rate, 2.0 if quick else 10.0)
+        load = bus_load(protocol, ids, rate)
+        print(f"  {rate:3d} Hz: reaction p50 {p50:5.2f} ms  p99 {p99:5.2f} ms   {frames:6.0f} frames/s measured,"
+              f" {load['frames_per_s']:6.0f} computed, worst-case load {100 * load['load']:5.1f} % of 1 Mbit/s"
+              + ("   target <= 45 %" if rate == 200 else ""))
+    print("Zenoh, sim backend in real time, state to a subscriber in another process (loopback)")
+    for rate in (100, 200):
+        c50, c99, l50, l99 = zenoh_path(rate, 2.0 if quick else 8.0)
+        print(f"  {rate:3d} Hz: publish cost in the loop p50 {c50:5.0f} us  p99 {c99:5.0f} us   "
+              f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
+
+
 def main() -> None:
     import logging
 
@@ -312,21 +354,7 @@ def main() -> None:
           "   target >= 50x")
     print(f"  sim-can (through CAN):  {lockstep_rtf(config, seconds / 4, repeats):6.1f}x real time")
     print(f"  physics only:           {physics_rtf(config, seconds):6.1f}x real time   (MuJoCo 1 kHz, no Python)")
-    protocol = Protocol()
-    ids = [m.id for m in config.muscles]
-    print(f"CAN, {len(ids)} muscles, virtual bus: reaction = newest status in -> last set point out"
-          "   target p99 <= 1 ms")
-    for rate in (100, 200, 500):
-        p50, p99, frames = can_path(config, rate, 2.0 if args.quick else 10.0)
-        load = bus_load(protocol, ids, rate)
-        print(f"  {rate:3d} Hz: reaction p50 {p50:5.2f} ms  p99 {p99:5.2f} ms   {frames:6.0f} frames/s measured,"
-              f" {load['frames_per_s']:6.0f} computed, worst-case load {100 * load['load']:5.1f} % of 1 Mbit/s"
-              + ("   target <= 45 %" if rate == 200 else ""))
-    print("Zenoh, sim backend in real time, state to a subscriber in another process (loopback)")
-    for rate in (100, 200):
-        c50, c99, l50, l99 = zenoh_path(rate, 2.0 if args.quick else 8.0)
-        print(f"  {rate:3d} Hz: publish cost in the loop p50 {c50:5.0f} us  p99 {c99:5.0f} us   "
-              f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
+    _report_transports(config, args.quick)
     from drivers.motorboard import motor_board_bus_load
 
     mb_config = load_config("configs/motorboard-sim.yaml")

@@ -410,6 +410,22 @@ def with_settings(settings: list[str], out: Path) -> Path | None:
     return path
 
 
+def run_all(jobs: list[tuple[str, int]], out: Path, config: Path | None, args: argparse.Namespace) -> list[dict]:
+    """Every (scenario, seed) in worker processes, with a progress bar; one row each."""
+    rows = []
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    with Progress(*columns) as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        task = progress.add_task("scenarios x seeds", total=len(jobs))
+        futures = {pool.submit(run_one, n, s, out, config, args.reuse, args.duration): (n, s) for n, s in jobs}
+        for future in as_completed(futures):
+            row = future.result()
+            rows.append(row)
+            progress.console.print(f"{Path(row['scenario']).stem} seed {row['seed']}: "
+                                   + (f"failed: {row['error']}" if "error" in row else f"{row['wall_s']:.0f} s"))
+            progress.advance(task)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
@@ -435,18 +451,8 @@ def main(argv: list[str] | None = None) -> int:
     config = with_settings(args.set, out)
     sweep = [] if args.no_string_sweep or "pendulum" not in names else string_sweep_files(out)
     jobs = [(n, s) for n in names + sweep for s in range(args.seeds)]
-    rows = []
     started = time.monotonic()
-    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
-    with Progress(*columns) as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        task = progress.add_task("scenarios x seeds", total=len(jobs))
-        futures = {pool.submit(run_one, n, s, out, config, args.reuse, args.duration): (n, s) for n, s in jobs}
-        for future in as_completed(futures):
-            row = future.result()
-            rows.append(row)
-            progress.console.print(f"{Path(row['scenario']).stem} seed {row['seed']}: "
-                                   + (f"failed: {row['error']}" if "error" in row else f"{row['wall_s']:.0f} s"))
-            progress.advance(task)
+    rows = run_all(jobs, out, config, args)
     swept = [r for r in rows if r["scenario"] in sweep]
     rows = [r for r in rows if r["scenario"] not in sweep]
     by = group(rows)

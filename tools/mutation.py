@@ -37,7 +37,7 @@ MUTMUT = [sys.executable, "-m", "mutmut"]
 SCOPE: dict[str, list[str]] = {
     "myod.watchdog": ["Watchdog.__init__", "Watchdog.last", "Watchdog.state", "Watchdog.restore",
                       "Watchdog.filter", "Watchdog._tension"],
-    "myod.supervisor": ["Supervisor.__init__", "Supervisor.controlling", "Supervisor.holding", "Supervisor._enter",
+    "myod.supervisor": ["Supervisor.__init__", "Supervisor.controlling", "Supervisor.ramping_home", "Supervisor._enter",
                         "Supervisor.start", "Supervisor.trip", "Supervisor.fail", "Supervisor.shutdown",
                         "Supervisor.command"],
     "myod.loop": ["ControlLoop.submit", "ControlLoop.submit_params", "ControlLoop.submit_jog",
