@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Callable
@@ -23,14 +22,13 @@ from myod.config import Config
 from myod.dep import DEP
 from myod.events import Event, EventLog
 from myod.jog import JOG_SPEED_PER_S, jog_request
-from myod.numeric import clip
 from myod.observer import Cycle, Observer, WatchdogFlags
 from myod.requests import RequestQueue
-from myod.supervisor import ACTIONS, CommandRejected, State, Supervisor
-from myod.watchdog import Watchdog
+from myod.safety.supervisor import ACTIONS, CommandRejected, State, Supervisor
+from myod.safety.trips import LoopTrips, ramp_home
+from myod.safety.watchdog import Watchdog
 
 
-CLEAR_GRACE_CYCLES = 50  # after clear_fault, backend faults have this long to resolve
 STALL_WARNING_S = 0.05  # a cycle this late is logged: boards and guards time out at about twice this
 
 log = logging.getLogger(__name__)
@@ -99,11 +97,8 @@ class ControlLoop:
         self.stats = LoopStats()
         self._slack_level = -config.sensors.alpha
         self._hold_step = self.period_s / config.safety.hold_ramp_s
-        self._invalid_run = 0
-        self._overruns: deque[float] = deque()
-        self._backend_faults: list[str] = []
+        self.trips = LoopTrips(config, self.supervisor, self.events, self._connected_idx)
         self.requests = RequestQueue()
-        self._grace_until = 0
         self.link_lost: str | None = None  # why the robot can no longer be reached; the run ends
         # An operator tool's set points (connected muscles) in place of the controller's, e.g. myod jog:
         # called while RUNNING, filtered by the watchdog like the controller's output.
@@ -186,8 +181,7 @@ class ControlLoop:
             self.backend.estop()
         elif action == "clear_fault":
             self.backend.clear_faults()
-            self._invalid_run = 0
-            self._grace_until = self.stats.steps + CLEAR_GRACE_CYCLES
+            self.trips.cleared(self.stats.steps)
         elif action == "reset":
             self.controller.reset()
             self.events.add(Event(now, "reset", "controller reset: C = 0"))
@@ -237,7 +231,7 @@ class ControlLoop:
         measurement = self.backend.read()
         now = measurement.time
         self.supervisor.start(now)
-        self._check_backend(now)
+        self.trips.backend(self.backend.faults(), now, self.stats.steps)
         y = self._control(measurement)
         command, trips = self.watchdog.filter(self._target(y), measurement)
         for reason in trips:
@@ -261,9 +255,10 @@ class ControlLoop:
             except ValueError:
                 valid = False
         if valid:
-            self._invalid_run = 0
+            self.trips.valid()
         else:
-            self._invalid(measurement, measurement.time)
+            self.stats.invalid_cycles += 1
+            self.trips.invalid(measurement, measurement.time)
         return y
 
     def _check_link(self, now: float) -> None:
@@ -306,44 +301,12 @@ class ControlLoop:
             self._jog_goals.clear()
         if y is not None:
             last[self._connected_idx] = y
-        elif self.supervisor.ramping_home:  # ramp to the safe posture, l = 0
-            last -= clip(last, -self._hold_step, self._hold_step)
+        elif self.supervisor.ramping_home:
+            ramp_home(last, self._hold_step)
         else:  # PAUSED: where it was, or towards what an operator jogged it to
             for i, goal in self._jog_goals.items():
                 last[i] += min(max(goal - last[i], -self._jog_step), self._jog_step)
         return last
-
-    def _invalid(self, measurement: Measurement, now: float) -> None:
-        self.stats.invalid_cycles += 1
-        self._invalid_run += 1
-        limit = self.config.safety.invalid_cycles_fault
-        if self._invalid_run in (limit, 10 * limit):
-            bad = (~measurement.valid | ~np.isfinite(measurement.x))[self._connected_idx]
-            names = [self.config.muscle_names[i] for i, b in zip(self._connected_idx, bad) if b]
-            if self._invalid_run == limit:
-                self.supervisor.trip(f"no valid sensor data from {', '.join(names)} for {limit} cycles", now)
-            elif bad.all():  # nothing at all from the robot, for long
-                self.supervisor.fail(f"no valid sensor data from any muscle for {self._invalid_run} cycles", now)
-
-    def _check_backend(self, now: float) -> None:
-        """Backend faults trip SAFE_HOLD; after clear_fault they get a short grace to resolve
-        (re-arming boards takes a few frames), then trip again if they persist."""
-        faults = self.backend.faults()
-        for fault in faults:
-            if fault not in self._backend_faults:
-                self.events.add(Event(now, "backend", fault, level=logging.ERROR))
-        self._backend_faults = faults
-        if faults and self.stats.steps >= self._grace_until:
-            self.supervisor.trip("; ".join(faults), now)
-
-    def _overrun(self) -> None:
-        self.stats.overruns += 1
-        now = time.monotonic()
-        self._overruns.append(now)
-        while self._overruns and self._overruns[0] < now - 1.0:
-            self._overruns.popleft()
-        if len(self._overruns) == self.config.safety.overruns_fault:
-            self.supervisor.trip(f"{len(self._overruns)} loop overruns within 1 s", self.stats.robot_time_s)
 
     def run(
         self,
@@ -372,7 +335,8 @@ class ControlLoop:
                 deadline += self.period_s
                 now = time.monotonic()
                 if now > deadline:
-                    self._overrun()
+                    self.stats.overruns += 1
+                    self.trips.overrun(self.stats.robot_time_s)
                     if now - deadline > STALL_WARNING_S:
                         log.warning("cycle %d ended %.0f ms after its deadline: the loop stalled", self.stats.steps,
                                     1000 * (now - deadline))

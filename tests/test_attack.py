@@ -19,7 +19,7 @@ import yaml
 from conftest import (MYOD, REPO, free_port, get, plain_session, start_daemon, stop, summary_of, wait_alive, wait_for,
                       wait_for_port)
 from myod.events import EventLog, State
-from myod.supervisor import CommandRejected, Supervisor
+from myod.safety.supervisor import CommandRejected, Supervisor
 
 
 # -- the shutdown latch ------------------------------------------------------------------------------------------

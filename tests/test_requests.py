@@ -12,7 +12,7 @@ from myod.events import State
 from myod.loop import ControlLoop
 from myod.params import ParamError
 from myod.requests import MAX_GROUPS_PER_CYCLE, Busy, RequestQueue
-from myod.supervisor import CommandRejected
+from myod.safety.supervisor import CommandRejected
 
 
 def test_the_queue_is_bounded_and_refuses_at_once():

@@ -17,7 +17,7 @@ from conftest import make_config
 from myod.registry import create_backend
 from myod.events import State
 from myod.loop import ControlLoop
-from myod.supervisor import CommandRejected
+from myod.safety.supervisor import CommandRejected
 
 
 def rig(data, **changes):
@@ -254,7 +254,7 @@ def test_only_the_reflex_may_shorten_beyond_the_controllers_range(direct_data):
     """The controller's set points stay in [-1, 1]; a slack tendon at l = -1 is still taken up, down to
     -1 - safety.reflex_reach (the motor's travel beyond the calibrated range is there for that)."""
     from myod.backend import Measurement
-    from myod.watchdog import Watchdog
+    from myod.safety.watchdog import Watchdog
 
     config = make_config(direct_data, **{"safety.reflex_reach": 0.5})
     watchdog = Watchdog(config)

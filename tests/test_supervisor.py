@@ -8,7 +8,7 @@ import logging
 import pytest
 
 from myod.events import EventLog, State
-from myod.supervisor import ACTIONS, CommandRejected, Supervisor
+from myod.safety.supervisor import ACTIONS, CommandRejected, Supervisor
 
 HOLDING = (State.SAFE_HOLD, State.ESTOP, State.FAULT)
 

@@ -15,7 +15,7 @@ import pytest
 from conftest import make_config
 from myod.backend import Measurement
 from myod.events import EventLog
-from myod.watchdog import Watchdog
+from myod.safety.watchdog import Watchdog
 
 N = 11
 
