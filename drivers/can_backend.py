@@ -58,7 +58,7 @@ class CanOptions(DriverOptions):
                                 "sends it and waits up to sample_wait_ms for this cycle's samples: the command "
                                 "follows a fresh sample, not one up to a period old")
     interface: str = Field(default="socketcan", min_length=1, description="python-can interface name")
-    channel: str = Field(default="can0", min_length=1)
+    channel: str = Field(default="can0", min_length=1, description="python-can channel, e.g. can0, vcan0")
     bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000, description="classic CAN, bit/s")
     bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments (e.g. host, port)")
     profile: Literal["myod", "motor-board"] = Field(default="myod", description="what the boards speak: myod's own "

@@ -50,7 +50,7 @@ class MotorBoardOptions(ConfigModel):
                                      "(overrides the bases)")
     counts_per_rev: int = Field(default=2000, ge=1, le=1_000_000, description="encoder counts per motor turn")
     gear_ratio: float = Field(default=53.0, gt=0, le=1000, description="motor turns per winch turn")
-    winch_radius_m: float = Field(default=0.006, gt=0, le=0.1)
+    winch_radius_m: float = Field(default=0.006, gt=0, le=0.1, description="radius the tendon winds on, m")
     spring_m_per_tick: float = Field(default=2e-5, gt=0, le=1e-2, description="spring displacement per strip tick")
     direction: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where a "
                                             "positive duty shortens the tendon (default +1: lengthens)")
@@ -179,9 +179,9 @@ class ExtraBus(ConfigModel):
     """A further CAN interface and the muscles whose boards are on it (11 motors fill one bus at 100 Hz)."""
 
     interface: str | None = Field(default=None, description="python-can interface (default: the main bus's)")
-    channel: str = Field(min_length=1)
-    bus_kwargs: dict = Field(default_factory=dict)
-    muscles: list[str] = Field(min_length=1)
+    channel: str = Field(min_length=1, description="its python-can channel, e.g. can1")
+    bus_kwargs: dict = Field(default_factory=dict, description="extra python-can arguments for it")
+    muscles: list[str] = Field(min_length=1, description="the muscles whose motor boards are on this bus")
 
 
 def bus_assignment(config: Config, groups: list[list[str]]) -> list[int]:

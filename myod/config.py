@@ -56,15 +56,15 @@ class MuscleCalibration(_Section):
 
 
 class Muscle(_Section):
-    name: str = Field(min_length=1, max_length=64)
+    name: str = Field(min_length=1, max_length=64, description="the muscle's name (the virtual arm: one of its model's 11)")
     id: int = Field(ge=0, le=255, description="muscle index on the bus / in the model")
-    connected: bool = True
+    connected: bool = Field(default=True, description="false: the tendon is detached and left out of the controller")
     calibration: MuscleCalibration | None = Field(
         default=None, description="omit for the virtual arm to use the calibration derived from its model")
 
 
 class Periodicity(_Section):
-    enabled: bool = False
+    enabled: bool = Field(default=False, description="the delay term Cd x_{t-T/2} with model -M")
     period_steps: int = Field(default=100, ge=2, le=100_000, description="T in control steps; the delay is T/2")
 
     @field_validator("period_steps")
@@ -128,10 +128,12 @@ class SafetyConfig(_Section):
 class ZenohConfig(_Section):
     """State, parameters and commands for remote clients (docs/zenoh-api.md)."""
 
-    enabled: bool = True
+    enabled: bool = Field(default=True, description="false: no Zenoh interface (as --no-zenoh)")
     mode: Literal["peer", "client"] = Field(default="peer", description="client: connect to a zenohd router")
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], max_length=16)
-    connect: list[str] = Field(default_factory=list, max_length=16)
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], max_length=16,
+                              description="endpoints PROTOCOL/HOST:PORT to listen on, opened before the robot is armed")
+    connect: list[str] = Field(default_factory=list, max_length=16,
+                               description="endpoints to connect to (a router, other machines)")
     config_file: str | None = Field(default=None, description="a Zenoh JSON5 config (TLS, user/password), "
                                     "applied first; the keys above override it")
     state_decimation: int = Field(default=1, ge=1, le=1000, description="publish state every N-th cycle")
@@ -177,14 +179,15 @@ class ProcessConfig(_Section):
 
 
 class BackendConfig(_Section):
-    name: str = "sim"
+    name: str = Field(default="sim", description="which backend drives the robot: sim, sim-can, sim-motor or can")
     options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
 
 
 class Config(_Section):
-    robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$", max_length=64)
+    robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$", max_length=64,
+                       description="the robot's name (letters, digits, _ and -): its Zenoh keys are myod/<robot>/...")
     rate_hz: float = Field(default=100.0, ge=10, le=1000, description="control rate; the watchdog needs >= 10 Hz")
-    seed: int = Field(default=0, ge=0, le=2**32 - 1)
+    seed: int = Field(default=0, ge=0, le=2**32 - 1, description="seeds the simulator (start tilt, sensor noise)")
     backend: BackendConfig = BackendConfig()
     dep: DEPConfig = DEPConfig()
     sensors: Sensors = Sensors()
@@ -193,7 +196,7 @@ class Config(_Section):
     process: ProcessConfig = ProcessConfig()
     calibration_file: str | None = Field(default=None, description="the muscles' calibration as written by myod "
                                          "calibrate, a path relative to this config")
-    muscles: list[Muscle] = Field(min_length=1)
+    muscles: list[Muscle] = Field(min_length=1)  # each muscle's keys are listed one by one
 
     @model_validator(mode="after")
     def _unique_muscles(self) -> "Config":

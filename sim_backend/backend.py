@@ -31,10 +31,10 @@ class SimOptions(ConfigModel):
     two_joint_half_range_m: float = Field(default=0.03, gt=0, le=0.1, description="the same for muscles spanning "
                                           "shoulder and elbow, whose path lengths change more")
     spring_max_m: float = Field(default=0.05, gt=0, le=0.2, description="default calibration: spring full scale")
-    speed_limit_m_s: float = Field(default=0.2, gt=0, le=5)
-    encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3)
-    spring_quantum_m: float = Field(default=1e-4, gt=0, le=1e-2)
-    spring_noise_m: float = Field(default=2e-5, ge=0, le=1e-2)
+    speed_limit_m_s: float = Field(default=0.2, gt=0, le=5, description="the virtual motors' speed limit, m/s of tendon")
+    encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3, description="motor encoder resolution, m of tendon")
+    spring_quantum_m: float = Field(default=1e-4, gt=0, le=1e-2, description="spring sensor resolution, m")
+    spring_noise_m: float = Field(default=2e-5, ge=0, le=1e-2, description="spring sensor noise (standard deviation, seeded), m")
     mechanical_half_range_m: float = Field(default=0.04, gt=0, le=0.1, description="motors' travel either side of the "
                                            "neutral rest length (boards may use it all to hold tension)")
     initial_tilt_deg: float = Field(default=2.0, ge=0, le=30, description="random (seeded) start pose")
@@ -43,7 +43,9 @@ class SimOptions(ConfigModel):
                                          "powered up anywhere would; 0: from the neutral rest length")
     stand_s: float = Field(default=0.0, ge=0, le=3600, description="the arm rests on its calibration stand, held "
                            "in the neutral posture, for this long after start (myod calibrate); no tilt then")
-    scenario: ScenarioPhysics | None = Field(default=None, description="set by myod run --scenario NAME")
+    scenario: ScenarioPhysics | None = Field(default=None, json_schema_extra={"reference": "summary"},
+                                             description="set by --scenario NAME (configs/scenarios/, docs/experiments.md), "
+                                             "not written by hand")
 
 
 def check(config: Config) -> None:

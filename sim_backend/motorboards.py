@@ -30,15 +30,15 @@ TICK_S = 0.001
 class DCMotorOptions(ConfigModel):
     """A small brushed DC motor with a planetary gearbox (Myorobotics-like numbers)."""
 
-    supply_v: float = Field(default=24.0, gt=0, le=60)
-    resistance_ohm: float = Field(default=2.0, gt=0, le=100)
+    supply_v: float = Field(default=24.0, gt=0, le=60, description="motor supply voltage (duty 4000 applies all of it)")
+    resistance_ohm: float = Field(default=2.0, gt=0, le=100, description="winding resistance")
     torque_constant_nm_a: float = Field(default=0.0135, gt=0, le=1, description="also the back-EMF constant, V s/rad "
                                         "(with 24 V, 53:1 and a 6 mm winch: 0.2 m/s of tendon at no load)")
     inertia_kg_m2: float = Field(default=2e-6, gt=0, le=1e-2, description="rotor and gearbox, at the motor")
     friction_nm: float = Field(default=0.004, ge=0, le=1, description="Coulomb friction at the motor (holds the "
                                "tendon at pretension with duty 0)")
-    viscous_nm_s: float = Field(default=1e-5, ge=0, le=1e-2)
-    current_limit_a: float = Field(default=4.0, gt=0, le=50)
+    viscous_nm_s: float = Field(default=1e-5, ge=0, le=1e-2, description="viscous friction at the motor shaft, N m s/rad")
+    current_limit_a: float = Field(default=4.0, gt=0, le=50, description="the driver's current limit")
     status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
 
 

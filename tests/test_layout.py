@@ -104,3 +104,20 @@ def test_no_function_over_60_lines(package):
         long += [f"{path.relative_to(REPO)}:{n.lineno} {n.name} ({size} lines)"
                  for n, size in functions(ast.parse(path.read_text())) if size > 60]
     assert long == []
+
+
+def test_the_configuration_reference_is_generated_from_the_models():
+    """docs/configuration.md's key tables are tools/config_reference.py's output for the models as they
+    are: a field added, renamed or re-described without regenerating fails here."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("config_reference", REPO / "tools" / "config_reference.py")
+    reference = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reference)
+    text = (REPO / "docs" / "configuration.md").read_text()
+    assert reference.written(text) == text, "run: python tools/config_reference.py --write docs/configuration.md"
+    generated = reference.reference()
+    for key in ("`dep.kappa`", "`safety.over_tension_level`", "`backend.options.host_timeout_ms`",
+                "`muscles[].calibration.spring_max_m`", "`backend.options.motor_board.winch_radius_m`"):
+        assert key in generated, key
+    assert "|  |\n" not in generated  # every key has a meaning
