@@ -228,7 +228,7 @@ def _run_config(args: argparse.Namespace):
 
     snapshot = None
     if args.resume:
-        from myod.record import read_attachments, read_snapshot
+        from myod.interfaces.record import read_attachments, read_snapshot
 
         try:
             snapshot = read_snapshot(args.resume, args.at)
@@ -271,7 +271,7 @@ def _run_config(args: argparse.Namespace):
 def _open_zenoh(config, args):
     if not config.zenoh.enabled or args.no_zenoh:
         return None
-    from myod.zenoh_api import open_session
+    from myod.interfaces.zenoh_api import open_session
 
     return open_session(config.zenoh)  # ConfigError naming zenoh.listen / connect / config_file
 
@@ -281,7 +281,7 @@ def _start_robot(config, snapshot, args):
     From here on a stop signal no longer interrupts: the loop ramps to the safe posture instead."""
     from myod.registry import create_backend
     from myod.config import ConfigError
-    from myod.loop import ControlLoop
+    from myod.control.loop import ControlLoop
 
     backend = None
     try:
@@ -301,7 +301,7 @@ def _start_robot(config, snapshot, args):
 
 
 class _Reporter:
-    """An observer of ``myod run``'s loop (the ``myod.observer`` protocol; this module keeps its imports
+    """An observer of ``myod run``'s loop (the ``myod.control.observer`` protocol; this module keeps its imports
     light): the systemd watchdog pings (from the loop itself, so a
     stalled loop stops them), the status line or live table, and the status on SIGUSR1."""
 
@@ -312,7 +312,7 @@ class _Reporter:
         self.next_report = time.monotonic() + self.every_s
 
     def on_cycle(self, cycle) -> None:  # noqa: ANN001 - a Cycle
-        from myod.status import status_line, status_table
+        from myod.interfaces.status import status_line, status_table
 
         self.notifier.tick()
         if signals.status_requested:
@@ -338,18 +338,18 @@ def _observers(loop, config, session, args):
     """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), the
     status and the recording, sharing one message builder so that each message is built once per
     cycle. Returns the status tracker."""
-    from myod.messages import MessageBuilder
-    from myod.status import StatusTracker
+    from myod.interfaces.messages import MessageBuilder
+    from myod.interfaces.status import StatusTracker
 
     builder = MessageBuilder(loop)
     if session is not None:
-        from myod.zenoh_api import ZenohInterface
+        from myod.interfaces.zenoh_api import ZenohInterface
 
         loop.add_observer(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
     tracker = StatusTracker(loop, loop.backend)
     loop.add_observer(tracker)
     if args.record:
-        from myod.record import LoopRecorder
+        from myod.interfaces.record import LoopRecorder
 
         loop.add_observer(LoopRecorder(args.record, config, loop, builder))
     return tracker
@@ -360,9 +360,9 @@ def _drive(loop, config, session, args) -> int:
     from rich.console import Console
     from rich.live import Live
 
-    from myod.realtime import take_realtime
-    from myod.sdnotify import Notifier
-    from myod.status import status_table
+    from myod.service.realtime import take_realtime
+    from myod.service.sdnotify import Notifier
+    from myod.interfaces.status import status_table
 
     tracker = None
     try:
@@ -403,7 +403,7 @@ def _drive(loop, config, session, args) -> int:
 
 
 def _summary(loop, tracker) -> dict:
-    from myod.status import summary
+    from myod.interfaces.status import summary
 
     figures = summary(loop, tracker)
     health = loop.backend.health()
@@ -451,7 +451,7 @@ def _with_backend_name(config, name: str):
 
 
 def _print_summary(figures: dict) -> None:
-    from myod.status import plain
+    from myod.interfaces.status import plain
 
     figures = plain(figures)
     width = max(len(k) for k in figures)
@@ -461,7 +461,7 @@ def _print_summary(figures: dict) -> None:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from myod.analyze import analyze, load
+    from myod.analysis.analyze import analyze, load
     from myod.config import ConfigError
 
     indices = None
@@ -486,8 +486,8 @@ def _record(args: argparse.Namespace) -> int:
     """A Zenoh subscriber writing MCAP: a remote machine can record a robot."""
     import queue
 
-    from myod.client import MyodClient, MyodError
-    from myod.record import Recorder
+    from myod.interfaces.client import MyodClient, MyodError
+    from myod.interfaces.record import Recorder
 
     signals.running = True
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # Zenoh threads only enqueue; this thread writes
@@ -518,7 +518,7 @@ def _record(args: argparse.Namespace) -> int:
 def _guard(args: argparse.Namespace) -> int:
     from drivers.guard import guard_for
     from myod.config import ConfigError, load_config
-    from myod.sdnotify import Notifier
+    from myod.service.sdnotify import Notifier
 
     if not 5.0 <= args.silence_ms <= 1000.0:
         raise ConfigError(f"--silence-ms: between 5 and 1000 (got {args.silence_ms:g})")
@@ -542,9 +542,9 @@ def _guard(args: argparse.Namespace) -> int:
 
 
 def _jog(args: argparse.Namespace) -> int:
-    """One tendon moved by hand: the loop of ``myod run`` with a jog in place of DEP (``myod.jog``)."""
+    """One tendon moved by hand: the loop of ``myod run`` with a jog in place of DEP (``myod.control.jog``)."""
     from myod.config import ConfigError, config_warnings, load_config
-    from myod.jog import jog_goal
+    from myod.control.jog import jog_goal
 
     config = load_config(args.config)
     connected = [m.name for m in config.muscles if m.connected]
@@ -563,7 +563,7 @@ def _jog(args: argparse.Namespace) -> int:
 
 
 def _jog_on(loop, config, args, connected: list[str], goal: float) -> int:
-    from myod.jog import Jog
+    from myod.control.jog import Jog
 
     jog = loop.source = Jog(connected, args.muscle, goal, args.speed, config.period_s)
     k = config.muscle_names.index(args.muscle)
@@ -596,7 +596,7 @@ def _operator_tool(config, lockstep: bool, ended: str, summary: bool = True):
     afterwards waiting requests are refused, the backend closed (boards hold), the summary printed."""
     from types import SimpleNamespace
 
-    from myod.status import StatusTracker
+    from myod.interfaces.status import StatusTracker
 
     loop = _start_robot(config, None, SimpleNamespace(lockstep=lockstep, controller_only=False))
     try:
@@ -611,8 +611,8 @@ def _operator_tool(config, lockstep: bool, ended: str, summary: bool = True):
 def _check_wiring(args: argparse.Namespace) -> int:
     from myod.registry import create_backend
     from myod.config import load_config, parse_config
-    from myod.loop import ControlLoop
-    from myod.wiring import diagnose, responses
+    from myod.control.loop import ControlLoop
+    from myod.bringup.wiring import diagnose, responses
 
     config = load_config(args.config)
     model_data = config.model_dump()
@@ -641,9 +641,9 @@ def _check_wiring(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    """``myod.calibrate`` on the robot brought up with wide provisional ranges; a before/after table, the
+    """``myod.bringup.calibrate`` on the robot brought up with wide provisional ranges; a before/after table, the
     file written only when every chosen muscle was measured."""
-    from myod.calibrate import Calibrator, Limits, provisional
+    from myod.bringup.calibrate import Calibrator, Limits, provisional
     from myod.config import ConfigError, load_config
 
     config = load_config(args.config, calibration_may_be_missing=True)
@@ -813,7 +813,7 @@ def _dbc(args: argparse.Namespace) -> int:
 
 
 def _tui(args: argparse.Namespace) -> int:
-    from myod.tui.app import MyodTui
+    from myod.interfaces.tui.app import MyodTui
 
     signals.restore()  # the app has its own keys; a signal ends it as usual
 
@@ -879,13 +879,13 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     finally:
         signals.restore()
-        from myod import logs
+        from myod.service import logs
 
         logs.flush()
 
 
 def _main(argv: list[str] | None) -> int:
-    from myod import logs
+    from myod.service import logs
 
     args = _parser().parse_args(argv)
     logs.setup(args.log_level)

@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from myod import params
+from myod.control import params
 from myod.yaml_safe import YamlError, load_yaml
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim.yaml"
@@ -38,7 +38,7 @@ _Section = ConfigModel
 
 
 def tunable(name: str, default: float, description: str) -> Any:
-    """A field bounded like the live parameter of that name (``myod.params``): one set of bounds."""
+    """A field bounded like the live parameter of that name (``myod.control.params``): one set of bounds."""
     bound = params.BOUNDS[name]
     return Field(default=default, ge=bound.low, le=bound.high, description=description)
 

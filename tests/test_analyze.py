@@ -8,9 +8,9 @@ import sys
 
 import numpy as np
 
-from myod.analyze import Recording, analyze, longest_shaking, slack_fraction, time_until_motion
-from myod.messages import CONTROLLER, STATE
-from myod.record import Recorder
+from myod.analysis.analyze import Recording, analyze, longest_shaking, slack_fraction, time_until_motion
+from myod.interfaces.messages import CONTROLLER, STATE
+from myod.interfaces.record import Recorder
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 

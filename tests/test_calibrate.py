@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from conftest import MYOD, REPO, summary_of
-from myod.calibrate import Limits
+from myod.bringup.calibrate import Limits
 from myod.config import parse_config, read_calibration_file
 from sim_backend.truth import true_calibration
 from test_can_processes import virtual_robot

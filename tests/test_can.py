@@ -12,7 +12,7 @@ from drivers.protocol import FrameError, Protocol
 from myod.backend import Command
 from myod.registry import create_backend
 from myod.config import ConfigError
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 
 
 # -- the protocol ------------------------------------------------------------------------------------

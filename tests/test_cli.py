@@ -77,7 +77,7 @@ def test_safety_off_is_warned_about_at_every_start(tmp_path):
 def test_repeated_library_warnings_are_rate_limited():
     import logging
 
-    from myod.logs import RepeatFilter
+    from myod.service.logs import RepeatFilter
 
     kept = RepeatFilter(every_s=10.0)
     records = [logging.LogRecord("can.interfaces.socketcand.socketcand", logging.WARNING, __file__, 1,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from myod.dep import DEP
+from myod.control.dep import DEP
 
 
 def test_first_steps_learn_nothing_and_output_tanh_of_bias():

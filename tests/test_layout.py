@@ -91,7 +91,7 @@ def functions(tree: ast.Module):
 
 
 def test_the_loop_step_reads_as_its_docstring_says():
-    tree = modules()["myod.loop"]
+    tree = modules()["myod.control.loop"]
     step = next(n for n, _ in functions(tree) if n.name == "step")
     assert step.end_lineno - step.lineno + 1 <= 25
     assert "read -> controller -> safety -> write" in ast.get_docstring(step)

@@ -9,7 +9,7 @@ import pytest
 
 from conftest import make_config
 from myod.registry import create_backend
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 
 
 def lockstep(config, seconds, observe=None):
@@ -104,7 +104,7 @@ def test_a_stalled_cycle_is_logged_with_how_late_it_was(direct_data, caplog):
     """Boards and guards time out on a silent host: the operator should see the stall that caused it."""
     config = make_config(direct_data)
     loop = ControlLoop(config, create_backend(config))
-    with caplog.at_level("WARNING", logger="myod.loop"):
+    with caplog.at_level("WARNING", logger="myod.control.loop"):
         loop.run(duration_s=0.1, on_cycle=lambda c: time.sleep(0.12) if c.index == 4 else None)
     stalls = [r.getMessage() for r in caplog.records if "the loop stalled" in r.getMessage()]
     assert len(stalls) >= 1 and stalls[0].startswith("cycle 5 ended "), stalls

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from myod import measures
-from myod.dep import DEP
+from myod.analysis import measures
+from myod.control.dep import DEP
 
 RATE = 100.0
 

@@ -21,7 +21,7 @@ from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids, pr
 from drivers.protocol import FrameError
 from myod.registry import create_backend
 from myod.config import ConfigError, load_config, parse_config
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 
 SIM = REPO / "configs" / "motorboard-sim.yaml"
 TCP = REPO / "configs" / "motorboard-tcp.yaml"

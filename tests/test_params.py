@@ -1,4 +1,4 @@
-"""One table of tunables (myod.params.BOUNDS): the config, a resumed snapshot, the live validation and
+"""One table of tunables (myod.control.params.BOUNDS): the config, a resumed snapshot, the live validation and
 the TUI's keys all stop at the same limits, with the same words."""
 
 from __future__ import annotations
@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 
 from conftest import make_config
-from myod import params
+from myod.control import params
 from myod.registry import create_backend
 from myod.config import ConfigError, DEPConfig
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 
 
 @pytest.mark.parametrize("name", sorted(params.BOUNDS))
@@ -42,7 +42,7 @@ def test_a_snapshot_beyond_the_table_is_refused_and_changes_nothing(direct_data)
 
 
 def test_a_tui_step_beyond_the_table_is_refused_without_sending():
-    from myod.tui.app import MyodTui
+    from myod.interfaces.tui.app import MyodTui
 
     app = MyodTui(connect="tcp/127.0.0.1:9")  # never mounted: nothing may be sent
     app.robot, app.state = "arm", {"kappa": 9.95, "tau": 1.0}

@@ -13,7 +13,7 @@ import yaml
 from mcap.reader import make_reader
 
 from conftest import REPO, free_port, wait_for_port
-from myod.record import read_attachments, read_messages
+from myod.interfaces.record import read_attachments, read_messages
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 
@@ -82,10 +82,11 @@ def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_
     from types import SimpleNamespace
 
     from conftest import make_config, plain_session, wait_for
-    from myod import cli, messages
+    from myod import cli
+    from myod.interfaces import messages
     from myod.registry import create_backend
-    from myod.loop import ControlLoop
-    from myod.zenoh_api import open_session
+    from myod.control.loop import ControlLoop
+    from myod.interfaces.zenoh_api import open_session
 
     port = free_port()
     config = make_config(direct_data, **{"zenoh.listen": [f"tcp/127.0.0.1:{port}"]})

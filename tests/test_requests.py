@@ -9,9 +9,9 @@ import pytest
 from conftest import make_config
 from myod.registry import create_backend
 from myod.events import State
-from myod.loop import ControlLoop
-from myod.params import ParamError
-from myod.requests import MAX_GROUPS_PER_CYCLE, Busy, RequestQueue
+from myod.control.loop import ControlLoop
+from myod.control.params import ParamError
+from myod.control.requests import MAX_GROUPS_PER_CYCLE, Busy, RequestQueue
 from myod.safety.supervisor import CommandRejected
 
 
@@ -139,7 +139,7 @@ def test_a_lost_link_ends_the_run_in_fault_even_with_safety_off(direct_data):
 def test_wiring_diagnosis_on_synthetic_patterns_with_a_known_answer():
     """Random 'model' patterns; the 'robot' is the model (no finding), the model with two muscles swapped
     (jogs and readings relabelled: the swap is named), or with one pattern negated (a reversed motor)."""
-    from myod.wiring import STEP, Response, diagnose
+    from myod.bringup.wiring import STEP, Response, diagnose
 
     rng = np.random.default_rng(7)
     names = [f"m{i}" for i in range(6)]
@@ -231,7 +231,7 @@ def test_a_change_that_is_not_a_mapping_of_parameters_is_refused(loop, changes):
 
 
 def test_the_bounds_themselves_are_accepted():
-    from myod.params import BOUNDS, validate
+    from myod.control.params import BOUNDS, validate
 
     for name, bound in BOUNDS.items():
         assert validate({name: bound.low}) == {name: bound.low}
@@ -243,7 +243,7 @@ def test_the_bounds_themselves_are_accepted():
 def test_myod_jog_moves_one_muscle_at_its_speed_and_holds_the_others_home(loop):
     """``myod jog``'s set-point source in the loop: one muscle to its goal at the given speed, every other
     muscle at the safe posture (l = 0), arrived when it is there."""
-    from myod.jog import Jog, jog_goal
+    from myod.control.jog import Jog, jog_goal
 
     names = loop.config.muscle_names
     goal = jog_goal(None, -0.4)

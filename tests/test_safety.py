@@ -16,7 +16,7 @@ import pytest
 from conftest import make_config
 from myod.registry import create_backend
 from myod.events import State
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 from myod.safety.supervisor import CommandRejected
 
 

@@ -14,9 +14,9 @@ import pytest
 from conftest import REPO, make_config
 from myod.registry import create_backend
 from myod.config import ConfigError, load_config
-from myod.loop import ControlLoop
-from myod.measures import dominant_frequency
-from myod.record import read_messages
+from myod.control.loop import ControlLoop
+from myod.analysis.measures import dominant_frequency
+from myod.interfaces.record import read_messages
 from sim_backend.scenarios import Bottle, apply_scenario, load_scenario, scenario_names
 
 MYOD = [sys.executable, "-m", "myod.cli"]

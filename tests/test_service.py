@@ -19,9 +19,9 @@ import yaml
 
 from conftest import REPO, make_config
 from myod.registry import create_backend
-from myod.loop import ControlLoop
-from myod.realtime import take_realtime
-from myod.sdnotify import Notifier
+from myod.control.loop import ControlLoop
+from myod.service.realtime import take_realtime
+from myod.service.sdnotify import Notifier
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 

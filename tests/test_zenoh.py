@@ -1,5 +1,5 @@
 """The Zenoh interface against a real daemon in a subprocess on loopback, a plain zenoh-python client
-(no myod imports in what it checks), myod.client, and the TUI driven headless by textual's Pilot."""
+(no myod imports in what it checks), myod.interfaces.client, and the TUI driven headless by textual's Pilot."""
 
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def test_read_only_daemon_refuses_changes_but_takes_estop(tmp_path):
     port = free_port()
     proc = start_daemon(tmp_path, port, read_only=True)
     try:
-        from myod.client import MyodClient, MyodError
+        from myod.interfaces.client import MyodClient, MyodError
 
         with MyodClient(f"tcp/127.0.0.1:{port}") as client:
             assert wait_for(lambda: client.robots() == ["arm"])
@@ -124,7 +124,7 @@ def waiter(pilot):
 
 
 def test_tui_tunes_kappa_shows_errors_estops_and_survives_a_restart(tmp_path):
-    from myod.tui.app import MyodTui
+    from myod.interfaces.tui.app import MyodTui
 
     port = free_port()
     proc = start_daemon(tmp_path, port)
@@ -165,8 +165,8 @@ def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
     through the watchdog), the others stay; jogging while RUNNING is refused with a word why."""
     from rich.console import Console
 
-    from myod.tui.app import MyodTui
-    from myod.tui.render import muscles_table
+    from myod.interfaces.tui.app import MyodTui
+    from myod.interfaces.tui.render import muscles_table
 
     port = free_port()
     proc = start_daemon(tmp_path, port)

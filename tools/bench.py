@@ -22,8 +22,8 @@ import numpy as np
 from drivers.protocol import Protocol, bus_load
 from myod.registry import create_backend
 from myod.config import load_config
-from myod.dep import DEP
-from myod.loop import ControlLoop
+from myod.control.dep import DEP
+from myod.control.loop import ControlLoop
 
 
 def dep_step_us(n: int, steps: int, repeats: int) -> float:
@@ -108,7 +108,7 @@ def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, flo
     import subprocess
     import sys
 
-    from myod.zenoh_api import ZenohInterface
+    from myod.interfaces.zenoh_api import ZenohInterface
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -6,7 +6,7 @@ markdown table of the measures and a verdict per claim (reproduced only where it
         --figures docs/experiments
 
 Each run is ``myod run --scenario NAME --backend sim --lockstep --seed S --record ...`` in a process of its
-own (the very command a user types), then measured with ``myod.measures`` (each measure has a known answer
+own (the very command a user types), then measured with ``myod.analysis.measures`` (each measure has a known answer
 in tests/test_measures.py). ``--set dep.tau=100`` runs every scenario with another controller setting (the
 same one for all). The measures and verdict rules are explained in docs/experiments.md.
 """
@@ -31,7 +31,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from myod import analyze, measures  # noqa: E402
+from myod.analysis import analyze, measures  # noqa: E402
 from sim_backend.scenarios import Bottle, Pendulum, StringLength, load_scenario, scenario_names  # noqa: E402
 
 WINDOW_S = 15.0  # the windows before and after a scheduled change

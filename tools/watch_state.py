@@ -6,7 +6,7 @@
 import sys
 import time
 
-from myod.client import MyodClient
+from myod.interfaces.client import MyodClient
 
 endpoint = sys.argv[1] if len(sys.argv) > 1 else "tcp/127.0.0.1:7447"
 robot = sys.argv[2] if len(sys.argv) > 2 else "arm"

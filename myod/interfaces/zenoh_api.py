@@ -6,7 +6,7 @@ config: ``myod/<robot>/state``, ``/controller``, ``/events``, ``/params`` (query
 
 Never in the robot's way: publishers use congestion control DROP (a slow or dead subscriber loses
 messages, the loop loses nothing); query callbacks on Zenoh's threads only parse, validate and queue
-work for the loop (``ControlLoop.submit``, bounded and coalesced by ``myod.requests``), and the reply is
+work for the loop (``ControlLoop.submit``, bounded and coalesced by ``myod.control.requests``), and the reply is
 sent when the loop has carried it out. Every query gets an answer: a payload that is too large, not
 UTF-8, not JSON, or JSON that Python cannot hold (nested too deeply, integers of thousands of digits)
 gets ``reply_err`` with the reason, as does anything unexpected inside a callback.
@@ -24,17 +24,17 @@ from pathlib import Path
 import yaml
 import zenoh
 
-from myod import params
+from myod.control import params
 from myod.config import Config, ConfigError, ZenohConfig
 from myod.events import Event
-from myod.loop import ControlLoop
-from myod.observer import Cycle, Observer
-from myod.messages import MessageBuilder
+from myod.control.loop import ControlLoop
+from myod.control.observer import Cycle, Observer
+from myod.interfaces.messages import MessageBuilder
 from myod.untrusted import UntrustedInput, bounded_text
 
 log = logging.getLogger(__name__)
 
-PARAMS_SCHEMA = "myod.params/1"
+PARAMS_SCHEMA = "myod.control.params/1"
 CMD_SCHEMA = "myod.cmd_reply/1"
 ERROR_SCHEMA = "myod.error/1"
 MAX_PAYLOAD_BYTES = 64 * 1024  # a params or cmd request is a few dozen bytes

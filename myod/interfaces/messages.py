@@ -14,8 +14,8 @@ from typing import Callable
 import numpy as np
 
 from myod.events import Event
-from myod.loop import ControlLoop
-from myod.observer import Cycle
+from myod.control.loop import ControlLoop
+from myod.control.observer import Cycle
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
 SNAPSHOT = "myod.snapshot/1"

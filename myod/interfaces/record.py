@@ -18,9 +18,9 @@ from mcap.records import Attachment, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from myod import messages
-from myod.messages import SCHEMAS, MessageBuilder
-from myod.observer import Observer
+from myod.interfaces import messages
+from myod.interfaces.messages import SCHEMAS, MessageBuilder
+from myod.control.observer import Observer
 
 CHUNK_BYTES = 32 * 1024
 

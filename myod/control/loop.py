@@ -16,14 +16,14 @@ from typing import Callable
 
 import numpy as np
 
-from myod import params
+from myod.control import params
 from myod.backend import Backend, Command, Measurement
 from myod.config import Config
-from myod.dep import DEP
+from myod.control.dep import DEP
 from myod.events import Event, EventLog
-from myod.jog import JOG_SPEED_PER_S, jog_request
-from myod.observer import Cycle, Observer, WatchdogFlags
-from myod.requests import RequestQueue
+from myod.control.jog import JOG_SPEED_PER_S, jog_request
+from myod.control.observer import Cycle, Observer, WatchdogFlags
+from myod.control.requests import RequestQueue
 from myod.safety.supervisor import ACTIONS, CommandRejected, State, Supervisor
 from myod.safety.trips import LoopTrips, ramp_home
 from myod.safety.watchdog import Watchdog
@@ -109,7 +109,7 @@ class ControlLoop:
         self._jog_step = JOG_SPEED_PER_S * self.period_s
         self.observers: list[Observer] = []
 
-    # -- observers (``myod.observer``) -------------------------------------------------------------
+    # -- observers (``myod.control.observer``) -------------------------------------------------------------
     def add_observer(self, observer: Observer) -> None:
         """``observer.on_cycle`` after every cycle of ``run``, ``on_event`` for every event."""
         self.observers.append(observer)
@@ -189,7 +189,7 @@ class ControlLoop:
         return reply
 
     def _serve_requests(self) -> None:
-        """What other threads asked for, bounded per cycle (``myod.requests``); estop first."""
+        """What other threads asked for, bounded per cycle (``myod.control.requests``); estop first."""
         estops, groups = self.requests.take()
         if estops:
             self._answer(estops, lambda: self._carry_out("estop"))

@@ -26,7 +26,7 @@ import numpy as np
 
 from myod.calibration import Calibration
 from myod.config import Config, Muscle, MuscleCalibration
-from myod.loop import ControlLoop
+from myod.control.loop import ControlLoop
 
 SPEED_M_S = 0.005  # the fastest a set point moves while seeking
 GAIN_PER_S = 3.0  # seek: metres/s of set-point speed per metre of spring elongation error

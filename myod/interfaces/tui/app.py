@@ -15,9 +15,9 @@ from textual.css.query import NoMatches
 from textual.containers import Horizontal
 from textual.widgets import Footer, Input, RichLog, Static
 
-from myod import params
-from myod.client import DEFAULT_ENDPOINT, MyodClient, MyodError
-from myod.tui.render import heat_map, muscles_table, state_line
+from myod.control import params
+from myod.interfaces.client import DEFAULT_ENDPOINT, MyodClient, MyodError
+from myod.interfaces.tui.render import heat_map, muscles_table, state_line
 
 JOG_STEP = 0.05  # l units per key press
 
@@ -153,7 +153,7 @@ class MyodTui(App):
         self._set(name, params.stepped(name, self.state[name], direction, bool(coarse)))
 
     def _set(self, name: str, value: float) -> None:
-        """Checked here against the one table of bounds (``myod.params``) the daemon checks against: a
+        """Checked here against the one table of bounds (``myod.control.params``) the daemon checks against: a
         value beyond them is refused at once, with the daemon's words, and nothing is sent."""
         try:
             params.validate({name: value})

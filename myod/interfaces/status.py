@@ -13,8 +13,8 @@ import numpy as np
 from rich.table import Table
 
 from myod.backend import Backend
-from myod.loop import ControlLoop
-from myod.observer import Cycle, Observer
+from myod.control.loop import ControlLoop
+from myod.control.observer import Cycle, Observer
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ output y per muscle over time (sliding cross-correlation); (c) |Im| of the eigen
 learnt C) averaged over 1 s, cumulatively (1, 1+2, 1+2+3, ...); (d) the C matrix at chosen times; (e) the
 dominant frequency over time; (f) the orbit seen from above (ground truth, when recorded): the pendulum's
 weight about the hand that holds its string when there is one, else the hand. The measures themselves
-are in ``myod.measures``.
+are in ``myod.analysis.measures``.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from myod import measures
-from myod.record import read_attachments, read_messages
+from myod.analysis import measures
+from myod.interfaces.record import read_attachments, read_messages
 
 WINDOW_S = 5.0  # sliding windows for frequency and lag
 

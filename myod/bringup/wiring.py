@@ -13,7 +13,7 @@ is compared with all of them (correlation):
 - the host's length reading did not follow the set point: the motor does not move;
 - its own spring reading did not change at all where the model's changes: a dead spring sensor.
 
-Each jog goes through the loop and watchdog of ``myod run`` (``myod.jog``), the others holding the safe
+Each jog goes through the loop and watchdog of ``myod run`` (``myod.control.jog``), the others holding the safe
 posture.
 """
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from myod.jog import Jog
-from myod.loop import ControlLoop
+from myod.control.jog import Jog
+from myod.control.loop import ControlLoop
 
 STEP = -0.2  # l units: shorten by a fifth of the half range
 HOLD_S = 0.6

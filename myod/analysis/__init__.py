@@ -1,0 +1,1 @@
+"""Offline: the paper's analyses of a recording and the measures behind every claim."""

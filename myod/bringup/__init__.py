@@ -1,0 +1,1 @@
+"""Bringing a robot up: calibration and the wiring check."""

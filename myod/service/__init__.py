@@ -1,0 +1,1 @@
+"""Running as a service: systemd notify, journald-friendly logs, real-time priority."""
