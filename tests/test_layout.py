@@ -1,5 +1,5 @@
 """The shape a newcomer relies on, checked: no import circle, concrete backends known only to the
-composition root (myod/cli.py), the loop's step short enough to read, no function over 60 lines."""
+composition root (the myod.cli package), the loop's step short enough to read, no function over 60 lines."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from conftest import REPO
 
 PACKAGES = ("myod", "drivers", "sim_backend")
-COMPOSITION_ROOT = "myod.cli"  # the one module that wires concrete backends, Zenoh and recording together
+COMPOSITION_ROOT = "myod.cli"  # the one package that wires concrete backends, Zenoh and recording together
 
 
 def modules() -> dict[str, ast.Module]:
@@ -80,7 +80,8 @@ def test_only_the_composition_root_imports_a_concrete_backend():
     found = modules()
     concrete = {n for n in found if n.startswith(("drivers", "sim_backend"))}
     offenders = {name: sorted(imports(tree, concrete)) for name, tree in found.items()
-                 if name.startswith("myod") and name != COMPOSITION_ROOT and imports(tree, concrete)}
+                 if name.startswith("myod") and not (name == COMPOSITION_ROOT or name.startswith(COMPOSITION_ROOT + "."))
+                 and imports(tree, concrete)}
     assert offenders == {}
 
 

@@ -76,15 +76,15 @@ def test_remote_recorder_over_zenoh(tmp_path):
 
 
 def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_path, direct_data, monkeypatch):
-    """``myod run``'s observers (cli._observers: Zenoh, status, recording) share one message builder:
+    """``myod run``'s observers (myod.cli.run.observers: Zenoh, status, recording) share one message builder:
     200 cycles serialise 200 state messages, not 400, and what a Zenoh subscriber receives is the
     recording's message byte for byte, one seq for both."""
     from types import SimpleNamespace
 
     from conftest import make_config, plain_session, wait_for
-    from myod import cli
     from myod.interfaces import messages
     from myod.registry import create_backend
+    from myod.cli.run import observers
     from myod.control.loop import ControlLoop
     from myod.interfaces.zenoh_api import open_session
 
@@ -100,7 +100,7 @@ def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_
     monkeypatch.setattr(messages, "_dumps", counting)
     loop = ControlLoop(config, create_backend(config))
     path = tmp_path / "both.mcap"
-    cli._observers(loop, config, open_session(config.zenoh), SimpleNamespace(record=str(path)))
+    observers(loop, config, open_session(config.zenoh), SimpleNamespace(record=str(path)))
     client = plain_session(port)
     published = []
     client.declare_subscriber("myod/arm/state", lambda s: published.append(s.payload.to_string()))

@@ -1,0 +1,290 @@
+"""The commands that work on the robot itself, through the loop and watchdog: guard, jog, check-wiring,
+calibrate, scan, dbc."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from myod.cli.common import EXIT_LINK_LOST, EXIT_NO_ROBOT, EXIT_OK, log, operator_tool, print_summary, signals
+
+
+def guard(args: argparse.Namespace) -> int:
+    from drivers.guard import guard_for
+    from myod.config import ConfigError, load_config
+    from myod.service.sdnotify import Notifier
+
+    if not 5.0 <= args.silence_ms <= 1000.0:
+        raise ConfigError(f"--silence-ms: between 5 and 1000 (got {args.silence_ms:g})")
+    config = load_config(args.config)
+    with signals.interruptible():
+        guard = guard_for(config, silence_s=args.silence_ms / 1000.0)
+    signals.running = True
+    notifier = Notifier()
+    notifier.ready(f"guarding {len(config.muscles)} motors: duty 0 after {args.silence_ms:g} ms of silence")
+    start = time.monotonic()
+    log.info("guarding %d motors on %s: duty 0 after %g ms without a command", len(config.muscles),
+             config.backend_options().channel, args.silence_ms)
+    try:
+        guard.run(lambda: signals.stop or (args.duration is not None and time.monotonic() - start > args.duration),
+                  tick=notifier.tick)
+    finally:
+        guard.transport.close()
+    print_summary({"took_over": guard.episodes, "zero_frames_sent": guard.zero_frames,
+                    "link_lost": guard.transport.lost})
+    return EXIT_LINK_LOST if guard.transport.lost else EXIT_OK
+
+
+def jog(args: argparse.Namespace) -> int:
+    """One tendon moved by hand: the loop of ``myod run`` with a jog in place of DEP (``myod.control.jog``)."""
+    from myod.config import ConfigError, config_warnings, load_config
+    from myod.control.jog import jog_goal
+
+    config = load_config(args.config)
+    connected = [m.name for m in config.muscles if m.connected]
+    if args.muscle not in connected:
+        raise ConfigError(f"jog: {args.muscle!r} is not a connected muscle; one of {', '.join(connected)}")
+    try:
+        goal = jog_goal(args.by, args.to)
+    except ValueError as exc:
+        raise ConfigError(f"jog: {exc}") from None
+    if not 0.01 <= args.speed <= 5.0 or not 0 <= args.hold <= 600:
+        raise ConfigError("jog: --speed 0.01 .. 5 l units/s, --hold 0 .. 600 s")
+    for warning in config_warnings(config):
+        log.warning("%s", warning)
+    with operator_tool(config, args.lockstep, "the jog has ended") as loop:
+        return _jog_on(loop, config, args, connected, goal)
+
+
+def _jog_on(loop, config, args, connected: list[str], goal: float) -> int:
+    from myod.control.jog import Jog
+
+    jog = loop.source = Jog(connected, args.muscle, goal, args.speed, config.period_s)
+    k = config.muscle_names.index(args.muscle)
+    alpha = config.sensors.alpha
+
+    def show(cycle) -> None:  # noqa: ANN001 - a Cycle, ten lines a second
+        if cycle.index % max(1, round(config.rate_hz / 10)):
+            return
+        m, setpoint = cycle.measurement, cycle.command.setpoint[k]
+        held = abs(setpoint - jog.target[jog.index]) > 0.02 and loop.supervisor.controlling
+        print(f"t {m.time:6.2f} s  {args.muscle} l {m.l[k]:+.3f} (set {setpoint:+.3f})  "
+              f"s {m.s[k]:+.3f}  tension {100 * (m.s[k] + alpha) / alpha:4.0f} % of pretension  "
+              f"{loop.supervisor.state.value}" + ("  held back by the watchdog" if held else ""), flush=True)
+
+    arrived_at = [None]
+
+    def done() -> bool:
+        if jog.arrived and arrived_at[0] is None:
+            arrived_at[0] = loop.stats.robot_time_s
+        return signals.stop or (arrived_at[0] is not None and loop.stats.robot_time_s - arrived_at[0] >= args.hold) \
+            or loop.supervisor.ramping_home
+    loop.run(lockstep=args.lockstep, should_stop=done, on_cycle=show)
+    loop.shutdown(lockstep=args.lockstep, on_cycle=show)
+    return EXIT_LINK_LOST if loop.link_lost else EXIT_OK
+
+
+def check_wiring(args: argparse.Namespace) -> int:
+    from myod.registry import create_backend
+    from myod.config import load_config, parse_config
+    from myod.control.loop import ControlLoop
+    from myod.bringup.wiring import diagnose, responses
+
+    config = load_config(args.config)
+    model_data = config.model_dump()
+    model_data["backend"] = {"name": "sim", "options": {}}
+    model_config = parse_config(model_data, "the model of this arm")
+    model_backend = create_backend(model_config)
+    try:
+        model_loop = ControlLoop(model_config, model_backend)
+        log.info("the virtual arm's answer to each jog (the model)")
+        expected = responses(model_loop, lockstep=True, should_stop=lambda: signals.stop)
+    finally:
+        model_backend.close()
+    with operator_tool(config, args.lockstep, "the wiring check has ended", summary=False) as loop:
+        log.info("the robot's answer to each jog")
+        measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+        loop.shutdown(lockstep=args.lockstep)
+    findings = diagnose(measured, expected, loop._connected_idx)
+    for finding in findings:
+        print(finding)
+    if signals.stop:
+        print(f"stopped by {signals.signal_name}: not every muscle was checked", file=sys.stderr)
+        return EXIT_OK
+    if not findings:
+        print(f"wiring ok: each of the {len(expected)} muscles answered as its model does")
+    return EXIT_NO_ROBOT if findings else EXIT_OK
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    """``myod.bringup.calibrate`` on the robot brought up with wide provisional ranges; a before/after table, the
+    file written only when every chosen muscle was measured."""
+    from myod.bringup.calibrate import Calibrator, Limits, provisional
+    from myod.config import ConfigError, load_config
+
+    config = load_config(args.config, calibration_may_be_missing=True)
+    connected = [m.name for m in config.muscles if m.connected]
+    chosen = connected if not args.muscles else [n.strip() for n in args.muscles.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in connected]
+    if unknown or not chosen:
+        raise ConfigError(f"--muscles: not connected muscles: {', '.join(unknown) or '(none given)'}; "
+                          f"one or more of {', '.join(connected)}")
+    if not 0.002 <= args.travel <= 0.2:
+        raise ConfigError(f"--travel: 0.002 to 0.2 m (got {args.travel:g})")
+    if args.stand_until is None:
+        _ask("Put the arm on its stand (held in its neutral posture, hanging), then press Enter")
+    with operator_tool(provisional(config, args.travel), args.lockstep, "the calibration has ended",
+                        summary=False) as loop:
+        if args.stand_until is not None and not loop.backend.supports_lockstep:
+            raise ConfigError("--stand-until: only for the virtual arm in this process, whose clock is the loop's; "
+                              "with boards on a bus, answer the prompts (myod sim: SIGUSR1 takes the arm off)")
+        if args.stand_until is not None and loop.stats.robot_time_s >= args.stand_until:
+            raise ConfigError(f"--stand-until: robot time is already {loop.stats.robot_time_s:.1f} s")
+        calibrator = Calibrator(loop, Limits.from_config(config, args.travel), chosen, lockstep=args.lockstep,
+                                should_stop=lambda: signals.stop, report=lambda text: print(text, flush=True))
+        problem = calibrator.run(_stand_timer(args.stand_until) if args.stand_until is not None else _ask_release)
+        loop.shutdown(lockstep=args.lockstep)
+    found = calibrator.calibration_of(config)
+    _calibration_table(config, found, calibrator)
+    if problem:
+        print(f"calibration incomplete ({problem}): {args.write} not written", file=sys.stderr)
+    else:
+        _write_calibration(args.write, config, found, calibrator, args)
+    print_summary({"complete": problem is None, **calibrator.measurements_mm()})
+    if problem:
+        return EXIT_LINK_LOST if loop.link_lost else 1
+    return EXIT_OK
+
+
+def _stand_timer(stand_until: float):
+    """The arm leaves its stand at robot time ``stand_until`` (the virtual arm's stand_s)."""
+    def wait(calibrator) -> str | None:  # noqa: ANN001
+        now = calibrator.loop.stats.robot_time_s
+        if now >= stand_until:
+            return f"the zeros took until robot time {now:.1f} s, past --stand-until {stand_until:g}: not trusted"
+        calibrator.hold(stand_until - now)
+        return None
+    return wait
+
+
+def _ask_release(calibrator) -> str | None:  # noqa: ANN001
+    """Ask the operator to take the arm off its stand, holding every tendon at its zero meanwhile."""
+    import threading
+
+    answer: list[str] = []
+    print("Take the arm off its stand, then press Enter", end=": ", flush=True)
+    reader = threading.Thread(target=lambda: answer.append(sys.stdin.readline()), daemon=True)
+    reader.start()
+    while reader.is_alive() and calibrator.hold(0.5):
+        pass
+    print(flush=True)
+    return "standard input closed before the arm was taken off its stand" if answer == [""] else None
+
+
+def _ask(prompt: str) -> None:
+    """A question answered with Enter; standard input closed is no answer."""
+    print(prompt, end=": ", flush=True)
+    with signals.interruptible():
+        answer = sys.stdin.readline()
+    if not answer:
+        from myod.config import ConfigError
+
+        raise ConfigError("calibrate: standard input is closed, so nobody can confirm the stand; for the virtual "
+                          "arm in this process use --stand-until")
+
+
+def _calibration_table(config, found: dict, calibrator) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="calibration (mm): before -> after")
+    for column in ("muscle", "zero before", "zero after", "half range before", "half range after", "pays out",
+                   "shortens", "notes"):
+        table.add_column(column, justify="left" if column in ("muscle", "notes") else "right")
+    for muscle in config.muscles:
+        result = calibrator.results.get(muscle.name)
+        if result is None:
+            continue
+        c, new = muscle.calibration, found.get(muscle.name)
+
+        def mm(value) -> str:  # noqa: ANN001
+            return "-" if value is None else f"{1000 * value:+.2f}"
+        table.add_row(muscle.name,
+                      mm(None if c is None else 0.5 * (c.length_min_m + c.length_max_m)),
+                      mm(result.zero_m if new else None),
+                      mm(None if c is None else 0.5 * (c.length_max_m - c.length_min_m)),
+                      mm(None if new is None else 0.5 * (new["length_max_m"] - new["length_min_m"])),
+                      mm(result.reach_out_m if new else None), mm(result.reach_in_m if new else None),
+                      "; ".join(result.notes))
+    Console(width=140).print(table)
+
+
+def _write_calibration(path: str, config, found: dict, calibrator, args) -> None:
+    """The calibration file: entries of muscles not calibrated now are kept; a header says how it was made."""
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    from myod.config import read_calibration_file
+
+    target = Path(path)
+    entries = {name: c.model_dump() for name, c in read_calibration_file(target).items()} if target.exists() else {}
+    entries.update(found)
+    limits = calibrator.limits
+    lines = [f"# myod calibrate, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
+             "# zero: where the spring showed pretension with the arm on its stand; half range: the smaller of",
+             f"# the reaches to the release level (s = {limits.low_s:+.3f}) and to s = {limits.high_s:+.3f}, at most "
+             f"{1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
+             "# spring_max_m is the spring's full scale from its data sheet (kept as configured).",
+             "muscles:"]
+    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if
+                                                                        n not in config.muscle_names]:
+        e = entries[name]
+        lines.append(f"  {name}: {{length_min_m: {e['length_min_m']:.6f}, length_max_m: {e['length_max_m']:.6f}, "
+                     f"spring_max_m: {e['spring_max_m']}}}")
+    target.write_text("\n".join(lines) + "\n")
+    read_calibration_file(target)  # what was written reads back
+    print(f"wrote {target} ({len(found)} muscles calibrated now, {len(entries)} in the file)")
+    config_path = Path(args.config)
+    if config.calibration_file is None or \
+            (config_path.parent / config.calibration_file).resolve() != target.resolve():
+        print(f"to use it, add to {config_path}:  calibration_file: "
+              f"{os.path.relpath(target.resolve(), config_path.parent.resolve())}"
+              "  (and remove the muscles' own calibration: entries)")
+
+
+def scan(args: argparse.Namespace) -> int:
+    from drivers.scan import scan
+    from myod.config import ConfigError, load_config
+
+    if not 1.2 <= args.listen <= 60:
+        raise ConfigError(f"--listen: 1.2 to 60 s (got {args.listen:g}); heartbeats come once a second")
+    config = load_config(args.config)
+    with signals.interruptible():
+        report = scan(config, args.listen)
+    print("\n".join(report.lines()))
+    if report.missing:
+        print(f"missing: {', '.join(report.missing)}", file=sys.stderr)
+        return EXIT_NO_ROBOT
+    return EXIT_OK
+
+
+def dbc(args: argparse.Namespace) -> int:
+    from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids
+    from drivers.protocol import DBC_PATH
+    from myod.config import load_config
+
+    config = load_config(args.config)
+    options = config.backend_options()
+    if getattr(options, "motor_board", None) is not None or getattr(options, "profile", None) == "motor-board":
+        board = options.motor_board or MotorBoardOptions()
+        text = motor_board_dbc(config.muscle_names, motor_ids(config, board))
+    else:
+        text = DBC_PATH.read_text()  # myod's own protocol: one DBC for every config
+    if args.out:
+        with open(args.out, "w") as out:
+            out.write(text)
+    else:
+        sys.stdout.write(text)
+    return 0

@@ -1,0 +1,187 @@
+"""``myod run``: the daemon. The composition root: the one place that wires the backend, Zenoh, the
+recording and the status together as observers of the loop."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from myod.cli.common import (
+    EXIT_LINK_LOST, EXIT_OK, log, print_summary, signals, start_robot, summary_figures, with_backend_name,
+)
+
+
+def run(args: argparse.Namespace) -> int:
+    from myod.config import config_warnings
+
+    config, snapshot, scenario = _run_config(args)
+    for warning in config_warnings(config):
+        log.warning("%s", warning)
+    signals.checkpoint()
+    session = _open_zenoh(config, args)  # before the robot is armed: a bad endpoint is a config error
+    try:
+        loop = start_robot(config, snapshot, args)
+    except BaseException:
+        if session is not None:
+            session.close()
+        raise
+    code, tracker = _drive(loop, config, session, args)
+    print_summary(summary_figures(loop, tracker))
+    return code
+
+
+def _run_config(args: argparse.Namespace):
+    """The effective config of ``myod run``: file or recording, then the command line's overrides."""
+    from myod.registry import backend_entry
+    from myod.config import ConfigError, load_config, parse_config, parse_yaml
+
+    snapshot = None
+    if args.resume:
+        from myod.interfaces.record import read_attachments, read_snapshot
+
+        try:
+            snapshot = read_snapshot(args.resume, args.at)
+            recorded = read_attachments(args.resume).get("config.yaml")
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--resume: {exc}") from None
+        if args.config is None:
+            if recorded is None:
+                raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
+            config = parse_config(parse_yaml(recorded, args.resume), f"{args.resume} (config.yaml)")
+        else:
+            config = load_config(args.config)
+    elif args.at is not None or args.controller_only:
+        raise ConfigError("--at and --controller-only: only with --resume")
+    else:
+        config = load_config(args.config)
+    if args.seed is not None:
+        config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
+    if args.backend is not None:
+        config = with_backend_name(config, args.backend)
+    scenario = None
+    if args.scenario:
+        from sim_backend.scenarios import apply_scenario, load_scenario
+
+        config, scenario = apply_scenario(config, args.scenario), load_scenario(args.scenario)
+    if args.can_log:
+        if "can_log" not in backend_entry(config.backend.name).options.model_fields:
+            raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
+        options = dict(config.backend.options, can_log=args.can_log)
+        config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
+    if args.duration is not None and not 0 < args.duration <= 1e7:
+        raise ConfigError(f"--duration: must be > 0 and at most 1e7 s (got {args.duration})")
+    if args.lockstep and args.duration is None:
+        if scenario is None:
+            raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
+        args.duration = scenario.duration_s
+    return config, snapshot, scenario
+
+
+def _open_zenoh(config, args):
+    if not config.zenoh.enabled or args.no_zenoh:
+        return None
+    from myod.interfaces.zenoh_api import open_session
+
+    return open_session(config.zenoh)  # ConfigError naming zenoh.listen / connect / config_file
+
+
+class _Reporter:
+    """An observer of ``myod run``'s loop (the ``myod.control.observer`` protocol; this module keeps its imports
+    light): the systemd watchdog pings (from the loop itself, so a
+    stalled loop stops them), the status line or live table, and the status on SIGUSR1."""
+
+    def __init__(self, loop, config, tracker, notifier, args, live) -> None:  # noqa: ANN001
+        self.loop, self.config, self.tracker, self.notifier, self.live = loop, config, tracker, notifier, live
+        self.lockstep = args.lockstep
+        self.every_s = 0.25 if live is not None else 1.0
+        self.next_report = time.monotonic() + self.every_s
+
+    def on_cycle(self, cycle) -> None:  # noqa: ANN001 - a Cycle
+        from myod.interfaces.status import status_line, status_table
+
+        self.notifier.tick()
+        if signals.status_requested:
+            signals.status_requested = False
+            log.info("%s", status_line(self.tracker.snapshot()))
+        now = time.monotonic()
+        if now >= self.next_report:
+            self.next_report = now + self.every_s
+            self.notifier.status(f"{cycle.state}: {cycle.reason}")
+            if self.live is not None:
+                self.live.update(status_table(self.tracker.snapshot(), self.config.robot, self.config.backend.name))
+            elif not self.lockstep:
+                log.info("%s", status_line(self.tracker.snapshot()))
+
+    def on_event(self, event) -> None:  # noqa: ANN001
+        pass
+
+    def stop(self) -> None:
+        pass
+
+
+def observers(loop, config, session, args):
+    """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), the
+    status and the recording, sharing one message builder so that each message is built once per
+    cycle. Returns the status tracker."""
+    from myod.interfaces.messages import MessageBuilder
+    from myod.interfaces.status import StatusTracker
+
+    builder = MessageBuilder(loop)
+    if session is not None:
+        from myod.interfaces.zenoh_api import ZenohInterface
+
+        loop.add_observer(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
+    tracker = StatusTracker(loop, loop.backend)
+    loop.add_observer(tracker)
+    if args.record:
+        from myod.interfaces.record import LoopRecorder
+
+        loop.add_observer(LoopRecorder(args.record, config, loop, builder))
+    return tracker
+
+
+def _drive(loop, config, session, args) -> int:
+    """Run the loop until stopped, ramp to the safe posture, close everything. Returns the exit code."""
+    from rich.console import Console
+    from rich.live import Live
+
+    from myod.service.realtime import take_realtime
+    from myod.service.sdnotify import Notifier
+    from myod.interfaces.status import status_table
+
+    tracker = None
+    try:
+        tracker = observers(loop, config, session, args)
+        notifier = Notifier()
+        take_realtime(config.process.realtime_priority)
+        console = Console(stderr=True)
+        interactive = console.is_terminal and not args.lockstep
+        log.info("running %s on backend %r at %g Hz%s", config.robot, config.backend.name, config.rate_hz,
+                 " (lockstep)" if args.lockstep else "")
+
+        def run_and_stop(live) -> None:  # noqa: ANN001
+            loop.add_observer(_Reporter(loop, config, tracker, notifier, args, live))
+            notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+            notifier.stopping()
+            if loop.link_lost:
+                log.error("stopping: %s", loop.link_lost)
+            elif signals.stop:
+                log.info("stopping (%s): ramping to the safe posture", signals.signal_name)
+            loop.shutdown(lockstep=args.lockstep)  # a second signal does not cut it short
+
+        if interactive:
+            with Live(status_table(tracker.snapshot(), config.robot, config.backend.name),
+                      console=console, refresh_per_second=4) as live:
+                run_and_stop(live)
+        else:
+            run_and_stop(None)
+    finally:
+        loop.requests.close("the daemon has stopped")
+        try:
+            loop.stop_observers()  # Zenoh's liveliness token goes with it; the recording is closed
+        finally:
+            loop.backend.close()  # boards: disarm, hold the posture
+    if signals.stop:
+        log.info("stopped by %s", signals.signal_name)
+    return (EXIT_LINK_LOST if loop.link_lost else EXIT_OK), tracker

@@ -1,0 +1,54 @@
+"""``myod sim``: the virtual arm and its boards as a process of their own."""
+
+from __future__ import annotations
+
+import argparse
+
+from myod.cli.common import log, print_summary, signals
+
+
+def sim(args: argparse.Namespace) -> int:
+    from myod.config import ConfigError, load_config, parse_config
+    from sim_backend.process import SimProcess
+
+    config = load_config(args.config)
+    if args.seed is not None:
+        config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
+    if args.scenario:
+        from sim_backend.scenarios import apply_scenario
+
+        config = apply_scenario(config, args.scenario)
+    if args.stand is not None:
+        data = config.model_dump()
+        data["backend"]["options"]["stand_s"] = args.stand
+        config = parse_config(data, "--stand")
+    if not 0 <= args.power_on_after <= 600:
+        raise ConfigError(f"--power-on-after: 0 to 600 s (got {args.power_on_after:g})")
+    if (args.interface is None) != (args.channel is None):
+        raise ConfigError("--interface and --channel: give both or neither")
+    host, _, port = args.listen.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--listen: expected HOST:PORT, got {args.listen!r}")
+    unknown = [name for name in args.unplug if name not in config.muscle_names]
+    if unknown:
+        raise ConfigError(f"--unplug: no such muscle {', '.join(unknown)}")
+    process = SimProcess(config, listen=(host, int(port)), interface=args.interface, channel=args.channel)
+    process.unplug([config.muscle_names.index(name) for name in args.unplug])
+    try:
+        log.info("virtual arm boards on %s", process.where)
+        signals.running = True
+        process.run(should_stop=lambda: _sim_signals(process), duration_s=args.duration,
+                    power_on_after_s=args.power_on_after)
+    finally:
+        process.close()
+    print_summary({"tip_motion_std_m": process.tip_motion_std_m(), "dislocations": process.setup.arm.dislocations,
+                    **process.boards_summary()})
+    return 0
+
+
+def _sim_signals(process) -> bool:  # noqa: ANN001
+    """For ``myod sim``, each tick: SIGUSR1 takes the arm off its stand; True when a stop signal came."""
+    if signals.status_requested:
+        signals.status_requested = False
+        process.take_off_stand()
+    return signals.stop

@@ -1,0 +1,93 @@
+"""The commands that read: check-config, analyze, record (over Zenoh), tui."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from myod.cli.common import log, signals
+
+
+def check_config(args: argparse.Namespace) -> int:
+    """For ExecStartPre: everything load_config checks (keys, types, bounds, the backend's options and
+    muscles), nothing that touches the robot."""
+    from myod.config import config_warnings, load_config
+
+    config = load_config(args.config)
+    for warning in config_warnings(config):
+        print(f"WARNING: {warning}", file=sys.stderr)
+    from myod.registry import backend_entry
+
+    bringup = backend_entry(config.backend.name).describe_bringup(config)
+    connected = sum(m.connected for m in config.muscles)
+    if bringup:
+        print(bringup)
+    print(f"{args.config}: ok (robot {config.robot}, backend {config.backend.name}, {len(config.muscles)} muscles, "
+          f"{connected} connected, {config.rate_hz:g} Hz)")
+    return 0
+
+
+def analyze(args: argparse.Namespace) -> int:
+    from myod.analysis.analyze import analyze, load
+    from myod.config import ConfigError
+
+    indices = None
+    if args.muscles:
+        names = load(args.file).muscles
+        wanted = [n.strip() for n in args.muscles.split(",")]
+        unknown = [n for n in wanted if n not in names]
+        if unknown:
+            raise ConfigError(f"--muscles: unknown {', '.join(unknown)}; the recording has {', '.join(names)}")
+        indices = [names.index(n) for n in wanted]
+    try:
+        with signals.interruptible():  # the imports are done: Ctrl-C ends a long analysis at once
+            summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty())
+    except (OSError, ValueError) as exc:
+        print(f"myod analyze: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in summary.items() if k != "dominant_frequency_per_window_hz"}, indent=2))
+    return 0
+
+
+def record(args: argparse.Namespace) -> int:
+    """A Zenoh subscriber writing MCAP: a remote machine can record a robot."""
+    import queue
+
+    from myod.interfaces.client import MyodClient, MyodError
+    from myod.interfaces.record import Recorder
+
+    signals.running = True
+    inbox: queue.SimpleQueue = queue.SimpleQueue()  # Zenoh threads only enqueue; this thread writes
+    with MyodClient(args.connect) as client:
+        try:
+            config_text = client.config_yaml(args.robot)
+        except MyodError as exc:
+            print(f"myod record: {exc}", file=sys.stderr)
+            return 1
+        recorder = Recorder(args.file, args.robot, config_text)
+        for topic in ("state", "controller", "events", "ground_truth", "snapshot"):
+            client.subscribe(args.robot, topic, lambda m, topic=topic: inbox.put((topic, m)))
+        log.info("recording %s into %s", args.robot, args.file)
+        start = time.monotonic()
+        try:
+            while not signals.stop and (args.duration is None or time.monotonic() - start < args.duration):
+                try:
+                    topic, message = inbox.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                recorder.write(topic, message["schema"], json.dumps(message), message.get("time", 0.0))
+        finally:
+            recorder.close()
+    print(f"recorded {recorder.messages} messages into {args.file}")
+    return 0
+
+
+def tui(args: argparse.Namespace) -> int:
+    from myod.interfaces.tui.app import MyodTui
+
+    signals.restore()  # the app has its own keys; a signal ends it as usual
+
+    MyodTui(connect=args.connect, robot=args.robot).run()
+    return 0
