@@ -123,6 +123,11 @@ class SimProcess:
         return {"boards": {b.index: {"state": STATE_NAMES[b.state], "latched": b.latched}
                            for b in self.emulator.boards}}
 
+    def summary(self) -> dict:
+        """What ``myod sim`` prints at the end: the hand's motion, dislocations, the boards."""
+        return {"tip_motion_std_m": self.tip_motion_std_m(), "dislocations": self.setup.arm.dislocations,
+                **self.boards_summary()}
+
     def tip_motion_std_m(self) -> float | None:
         if len(self.tips) < 2:
             return None

@@ -41,8 +41,7 @@ def sim(args: argparse.Namespace) -> int:
                     power_on_after_s=args.power_on_after)
     finally:
         process.close()
-    print_summary({"tip_motion_std_m": process.tip_motion_std_m(), "dislocations": process.setup.arm.dislocations,
-                    **process.boards_summary()})
+    print_summary(process.summary())
     return 0
 
 
