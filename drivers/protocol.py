@@ -16,7 +16,9 @@ from pathlib import Path
 import can
 import cantools
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "configs" / "myoarm.dbc"
+from myod.shipped import SHIPPED
+
+DBC_PATH = SHIPPED / "myoarm.dbc"
 SLOTS_PER_BOARD = 4
 
 @functools.lru_cache(maxsize=4)

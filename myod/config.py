@@ -18,9 +18,10 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from myod.control import params
+from myod.shipped import SHIPPED
 from myod.yaml_safe import YamlError, load_yaml
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim.yaml"
+DEFAULT_CONFIG = SHIPPED / "sim.yaml"
 MAX_QUOTED = 60  # characters of a bad value quoted in an error message
 
 

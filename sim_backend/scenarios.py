@@ -22,8 +22,9 @@ import numpy as np
 from pydantic import BeforeValidator, Field, ValidationError, model_validator
 
 from myod.config import ConfigModel
+from myod.shipped import SHIPPED
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_DIR = SHIPPED / "scenarios"
 GRAVITY = 9.81
 SLOSH_XI = 1.841  # first root of J1': the first sloshing mode of an upright cylinder
 NO_CONTACT = {"contype": 0, "conaffinity": 0}  # loads pass through the arm (and the water through its bottle)

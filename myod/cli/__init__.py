@@ -26,12 +26,23 @@ COMMANDS = {
 }
 
 
+def _version() -> str:
+    """The installed distribution's version, or the checkout's (not installed: pyproject's)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("myod")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
 def _parser() -> argparse.ArgumentParser:
     from myod.config import DEFAULT_CONFIG
 
     parser = argparse.ArgumentParser(prog="myod", description="Self-organised DEP control for tendon-driven robots.")
     parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
                         help="(before the command) default: %(default)s")
+    parser.add_argument("--version", action="version", version=f"myod {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check-config", help="validate a config without touching the robot (exit 2 if bad)")
     check.add_argument("config", metavar="PATH")
