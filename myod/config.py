@@ -10,8 +10,10 @@ NaN and infinity are refused, duplicate YAML keys and alias bombs are refused (`
 
 from __future__ import annotations
 
+import difflib
 import re
 import reprlib
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
@@ -254,7 +256,7 @@ class Config(_Section):
         try:
             return entry.options.model_validate(self.backend.options)
         except ValidationError as exc:
-            raise ConfigError(describe_errors(exc, prefix=("backend", "options"))) from None
+            raise ConfigError(describe_errors(exc, prefix=("backend", "options"), model=entry.options)) from None
 
 
 def _quote(value: object) -> str:
@@ -265,20 +267,45 @@ def _quote(value: object) -> str:
     return text if len(text) <= MAX_QUOTED else text[:MAX_QUOTED - 3] + "..."
 
 
-def describe_errors(exc: ValidationError, prefix: tuple = ()) -> str:
-    """One line per problem, each starting with the dotted key, for a ConfigError."""
+def describe_errors(exc: ValidationError, prefix: tuple = (), model: type[BaseModel] | None = None) -> str:
+    """One line per problem, each starting with the dotted key, for a ConfigError. With ``model`` (what
+    was validated) an unknown key gets the nearest known one suggested."""
     lines = []
     for error in exc.errors():
         loc = prefix + tuple(part for part in error["loc"] if not _is_union_branch(part))
         key = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in loc).lstrip(".")
         message = error["msg"].removeprefix("Value error, ")
         if error["type"] == "extra_forbidden":
-            message = "unknown key"
+            message = "unknown key" + _nearest_key(model, error["loc"])
         elif error["type"] not in ("missing", "value_error"):
             message += f" (got {_quote(error['input'])})"
         for line in message.splitlines():
             lines.append(line if key == "" and ":" in line.split()[0] else f"{key or 'config'}: {line}")
     return "\n".join(lines)
+
+
+def _nearest_key(model: type[BaseModel] | None, loc: tuple) -> str:
+    """" (did you mean 'kappa'?)" for a misspelt key at ``loc`` of ``model``, or ""."""
+    for part in loc[:-1]:  # down to the section the key is in (list indices and union branches skipped)
+        if model is None or isinstance(part, int) or _is_union_branch(part):
+            continue
+        field = model.model_fields.get(part)
+        model = _model_of(field.annotation) if field is not None else None
+    if model is None or not isinstance(loc[-1], str):
+        return ""
+    near = difflib.get_close_matches(loc[-1], list(model.model_fields), n=1, cutoff=0.6)
+    return f" (did you mean {near[0]!r}?)" if near else ""
+
+
+def _model_of(annotation: object) -> type[BaseModel] | None:
+    """The config section inside an annotation (Model, Model | None, list[Model])."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_of(arg)
+        if found is not None:
+            return found
+    return None
 
 
 def _is_union_branch(part: object) -> bool:
@@ -305,12 +332,32 @@ def parse_config(data: Any, source: str = "config") -> Config:
     try:
         config = Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(describe_errors(exc)) from None
+        errors = [describe_errors(exc, model=Config), _backend_option_errors(data)]
+        raise ConfigError("\n".join(e for e in errors if e)) from None
     config.backend_options()
     from myod.registry import backend_entry
 
     backend_entry(config.backend.name).check(config)
     return config
+
+
+def _backend_option_errors(data: dict) -> str:
+    """The backend options' own errors, when the rest of the config has errors too: every problem is
+    reported at once, not the options' only after the others are fixed."""
+    from myod.registry import backend_entry
+
+    backend = data.get("backend")
+    if not isinstance(backend, dict) or not isinstance(backend.get("options", {}), dict):
+        return ""
+    try:
+        options = backend_entry(str(backend.get("name", BackendConfig().name))).options
+    except KeyError:
+        return ""  # the unknown name is among the errors already
+    try:
+        options.model_validate(backend.get("options", {}))
+    except ValidationError as exc:
+        return describe_errors(exc, prefix=("backend", "options"), model=options)
+    return ""
 
 
 def read_yaml_file(path: Path, what: str = "config") -> Any:

@@ -213,7 +213,8 @@ def test_zenoh_problems_are_config_errors_before_the_robot_is_armed(tmp_path):
         holder.bind(("127.0.0.1", 0))
         holder.listen()
         taken = holder.getsockname()[1]
-        for listen, hint in ((f"tcp/127.0.0.1:{taken}", "another myod"), ("tcp/10.255.255.1:7447", "")):
+        for listen, hint in ((f"tcp/127.0.0.1:{taken}", "another program listens there: give this daemon another "
+                              "endpoint with --zenoh-listen"), ("tcp/10.255.255.1:7447", "")):
             data = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
             data["zenoh"] = {"listen": [listen]}
             path = tmp_path / "zenoh.yaml"
@@ -223,6 +224,29 @@ def test_zenoh_problems_are_config_errors_before_the_robot_is_armed(tmp_path):
             assert proc.returncode == 2, proc.stderr
             assert "zenoh.listen: cannot open the Zenoh session" in proc.stderr and hint in proc.stderr
             assert "running arm" not in proc.stderr and ".rs:" not in proc.stderr
+
+
+def test_a_second_daemon_on_the_same_port_names_the_first_and_runs_with_zenoh_listen(tmp_path):
+    port = free_port()
+    first = start_daemon(tmp_path, port)
+    try:
+        session = plain_session(port)
+        try:
+            assert wait_alive(session), "the first daemon did not come up"
+        finally:
+            session.close()
+        config = tmp_path / f"daemon-{port}.yaml"
+        second = subprocess.run(MYOD + ["run", "--config", str(config), "--duration", "1"], capture_output=True,
+                                text=True, timeout=60)
+        assert second.returncode == 2
+        assert f"tcp/127.0.0.1:{port}" in second.stderr and "another myod (robot 'arm') listens there" in second.stderr
+        assert "--zenoh-listen" in second.stderr and ".rs:" not in second.stderr
+        other = f"tcp/127.0.0.1:{free_port()}"
+        moved = subprocess.run(MYOD + ["--log-level", "error", "run", "--config", str(config), "--duration", "1",
+                                       "--lockstep", "--zenoh-listen", other], capture_output=True, text=True, timeout=120)
+        assert moved.returncode == 0, moved.stderr
+    finally:
+        stop(first)
 
 
 # -- signals -----------------------------------------------------------------------------------------------------

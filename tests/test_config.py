@@ -244,3 +244,32 @@ def test_calibrate_may_start_before_its_file_exists(tmp_path, default_data):
     with pytest.raises(ConfigError, match="cannot read calibration file"):
         load_config(path)
     assert load_config(path, calibration_may_be_missing=True).calibration_file == "arm.cal.yaml"
+
+
+def test_check_config_lists_every_error_at_once_and_suggests_the_nearest_key(tmp_path, capsys, default_data):
+    """Misspelt keys at three depths, a bound broken and a bad backend option: all reported in one go (the
+    backend's options no longer wait for the rest to be fixed), each misspelling with the key it meant."""
+    data = deep_merge(default_data, {"dep": {"kapa": 0.4}, "safety": {"slack_fault_s": 100},
+                                     "backend": {"options": {"motor_half_rnage_m": 0.012, "speed_limit_m_s": -1}}})
+    data["muscles"][0]["conected"] = False
+    path = tmp_path / "typos.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err
+    for line in ("dep.kapa: unknown key (did you mean 'kappa'?)",
+                 "safety.slack_fault_s: Input should be less than or equal to 30 (got 100)",
+                 "muscles[0].conected: unknown key (did you mean 'connected'?)",
+                 "backend.options.speed_limit_m_s: Input should be greater than 0 (got -1)",
+                 "backend.options.motor_half_rnage_m: unknown key (did you mean 'motor_half_range_m'?)"):
+        assert line in err, err
+    path.write_text(yaml.safe_dump(deep_merge(default_data, {"dep": {"zzz": 1}})))
+    assert main(["check-config", str(path)]) == 2
+    assert "dep.zzz: unknown key\n" in capsys.readouterr().err  # nothing near: no guess
+
+
+def test_a_wrong_flag_gets_the_commands_own_usage(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--lockstp"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: myod run ") and "myod run: error: unrecognized arguments: --lockstp" in err

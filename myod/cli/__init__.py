@@ -44,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="(before the command) default: %(default)s")
     parser.add_argument("--version", action="version", version=f"myod {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    parser.commands = sub.choices  # name -> its parser: a wrong flag gets that command's usage
     check = sub.add_parser("check-config", help="validate a config without touching the robot (exit 2 if bad)")
     check.add_argument("config", metavar="PATH")
     _add_run(sub, DEFAULT_CONFIG)
@@ -73,6 +74,9 @@ def _add_run(sub, default_config) -> None:
     run.add_argument("--controller-only", action="store_true",
                      help="with --resume: restore the controller's history only, not the simulated arm")
     run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
+    run.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                     help="listen here instead of zenoh.listen, e.g. tcp/127.0.0.1:7448 for a second daemon "
+                          "(repeatable)")
     run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
@@ -176,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     from myod.service import logs
 
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # the command's own usage, not the top level's
+        parser.commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     logs.setup(args.log_level)
     from myod.config import ConfigError
 

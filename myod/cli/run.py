@@ -58,6 +58,10 @@ def _run_config(args: argparse.Namespace):
         config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
     if args.backend is not None:
         config = with_backend_name(config, args.backend)
+    if args.zenoh_listen:
+        data = config.model_dump()
+        data["zenoh"]["listen"] = args.zenoh_listen
+        config = parse_config(data, "--zenoh-listen")
     scenario = None
     if args.scenario:
         from sim_backend.scenarios import apply_scenario, load_scenario

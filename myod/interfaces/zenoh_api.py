@@ -69,11 +69,32 @@ def open_session(zc: ZenohConfig) -> zenoh.Session:
         raise
     except Exception as exc:  # zenoh.ZError: the endpoint cannot be used
         reason = zenoh_reason(exc)
-        hint = " (another myod on this port? choose another in zenoh.listen, or run with --no-zenoh)" \
-            if "in use" in reason else ""
+        hint = _port_in_use_hint(zc) if "in use" in reason else ""
         keys = "zenoh.listen" if zc.listen else "zenoh.connect"
         raise ConfigError(f"{keys}: cannot open the Zenoh session on {zc.listen + zc.connect}: {reason}{hint}") \
             from None
+
+
+def robots_at(endpoints: list[str], timeout_s: float = 1.0) -> list[str]:
+    """The myod robots alive behind these endpoints (their liveliness tokens), asked as a plain client."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("client"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(endpoints))
+    config.insert_json5("connect/timeout_ms", json.dumps(int(1000 * timeout_s)))
+    try:
+        with zenoh.open(config) as session:
+            replies = session.liveliness().get("myod/*/alive", timeout=timeout_s)
+            return sorted({str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None})
+    except Exception:  # nothing that speaks Zenoh there
+        return []
+
+
+def _port_in_use_hint(zc: ZenohConfig) -> str:
+    robots = robots_at(zc.listen)
+    who = (f"another myod (robot {', '.join(repr(r) for r in robots)}) listens there" if robots
+           else "another program listens there")
+    return f" ({who}: give this daemon another endpoint with --zenoh-listen or zenoh.listen, or run with --no-zenoh)"
 
 
 def zenoh_reason(exc: BaseException) -> str:
