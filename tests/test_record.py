@@ -13,7 +13,7 @@ import yaml
 from mcap.reader import make_reader
 
 from conftest import REPO, free_port, wait_for_port
-from myod.interfaces.record import read_attachments, read_messages
+from myod.interfaces.record import SIM_EPOCH_S, read_attachments, read_messages
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 
@@ -37,6 +37,10 @@ def test_run_records_every_channel_with_schemas_and_the_config(tmp_path):
     assert len(truths[0]["tip_position_m"]) == 3
     config = yaml.safe_load(read_attachments(path)["config.yaml"])
     assert config["seed"] == 4 and config["robot"] == "arm"  # the effective config, overrides included
+    assert {index.compression for index in summary.chunk_indexes} == {"zstd"}
+    with path.open("rb") as f:  # lockstep: epoch times from the documented simulation epoch, reproducible
+        first = next(m for _, channel, m in make_reader(f).iter_messages() if channel.topic == "myod/arm/state")
+    assert first.log_time == round((SIM_EPOCH_S + states[0]["time"]) * 1e9)
 
 
 def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
@@ -50,6 +54,11 @@ def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
     assert len(states) >= 250  # ~4 s of the ~4.5 s that ran; a 32 KiB chunk holds well under 1 s
     assert [s["seq"] for s in states] == list(range(1, len(states) + 1))  # nothing lost in between
     assert "config.yaml" in read_attachments(path)
+    with path.open("rb") as f:  # the standard reader too: a valid MCAP file up to its last chunk
+        standard = [(m.log_time, json.loads(m.data)) for _, channel, m in make_reader(f).iter_messages()
+                    if channel.topic == "myod/arm/state"]
+    assert [m["seq"] for _, m in standard] == [s["seq"] for s in states]
+    assert abs(standard[-1][0] / 1e9 - time.time()) < 120  # a real-time run: wall-clock epoch times
 
 
 def test_remote_recorder_over_zenoh(tmp_path):

@@ -138,9 +138,10 @@ def observers(loop, config, session, args):
     tracker = StatusTracker(loop, loop.backend)
     loop.add_observer(tracker)
     if args.record:
-        from myod.interfaces.record import LoopRecorder
+        from myod.interfaces.record import SIM_EPOCH_S, LoopRecorder
 
-        loop.add_observer(LoopRecorder(args.record, config, loop, builder))
+        epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
+        loop.add_observer(LoopRecorder(args.record, config, loop, builder, epoch))
     return tracker
 
 

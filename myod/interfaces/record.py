@@ -1,9 +1,13 @@
 """Recordings: MCAP files with JSON messages and a JSON Schema per channel (they open in Foxglove).
 
 One channel per Zenoh key (``myod/<robot>/state``, ``/controller``, ``/events``) plus the simulator's
-``/ground_truth``; the config goes in as an attachment at the start. Chunks are small (32 KiB) and the
-file is flushed after every chunk, so a recording cut off by SIGKILL or power loss keeps everything up
-to its last chunk; ``read_messages`` reads such a file (it streams, it does not need the summary).
+``/ground_truth``; the config goes in as an attachment at the start. Chunks are small (32 KiB) and
+zstd-compressed. Each chunk reaches the disk in one write together with a provisional footer (no
+summary), which the next write overwrites: a recording cut off by SIGKILL or power loss is a valid MCAP
+file up to its last chunk, which the standard ``mcap`` reader reads (linearly, as a file without a
+summary). Message times are epoch nanoseconds: the wall clock at the recording's first message plus
+robot time, or, for lockstep simulation, ``SIM_EPOCH_S`` plus simulated time (runs reproduce byte for
+byte in their messages).
 """
 
 from __future__ import annotations
@@ -14,45 +18,71 @@ from pathlib import Path
 from typing import IO, Iterator
 
 import yaml
-from mcap.records import Attachment, Message
+from mcap.data_stream import RecordBuilder
+from mcap.records import Attachment, Footer, Message
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from myod.interfaces import messages
 from myod.interfaces.messages import SCHEMAS, MessageBuilder
 from myod.control.observer import Observer
 
 CHUNK_BYTES = 32 * 1024
+SIM_EPOCH_S = 946_684_800.0  # 2000-01-01T00:00:00Z: simulated (lockstep) time 0 in recordings
 
 
-class _FlushingFile:
-    """A binary file that is flushed to the OS whenever the MCAP writer hands it a chunk."""
+def _provisional_end() -> bytes:
+    """A footer without a summary, and the closing magic: what makes a file cut here a valid MCAP."""
+    builder = RecordBuilder()
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + MCAP0_MAGIC
+
+
+PROVISIONAL_END = _provisional_end()
+
+
+class _ChunkedFile:
+    """The MCAP writer's file: small records wait in memory; a chunk (or an attachment) goes to disk with
+    everything before it and a provisional end in one write, which the next write overwrites."""
 
     def __init__(self, path: Path) -> None:
-        self._file: IO[bytes] = path.open("wb")
+        self._file: IO[bytes] = path.open("wb", buffering=0)
+        self._pending = bytearray()
+        self._written = 0  # bytes of the recording proper on disk (the provisional end not counted)
 
     def write(self, data: bytes) -> int:
-        n = self._file.write(data)
+        self._pending += data
         if len(data) >= 1024:  # chunks and attachments, not the small records in between
-            self._file.flush()
-        return n
+            self._commit(PROVISIONAL_END)
+        return len(data)
+
+    def _commit(self, end: bytes) -> None:
+        self._file.seek(self._written)
+        self._file.write(bytes(self._pending) + end)
+        self._written += len(self._pending)
+        self._pending.clear()
 
     def tell(self) -> int:
-        return self._file.tell()
+        return self._written + len(self._pending)
 
     def flush(self) -> None:
-        self._file.flush()
+        self._commit(PROVISIONAL_END)
 
     def close(self) -> None:
+        self._commit(b"")  # the writer's own summary and footer are the end now
+        self._file.truncate(self._written)
         self._file.close()
 
 
 class Recorder:
-    def __init__(self, path: str | Path, robot: str, config_text: str | None = None) -> None:
+    def __init__(self, path: str | Path, robot: str, config_text: str | None = None,
+                 epoch_s: float | None = None) -> None:
+        """``epoch_s``: the epoch time of robot time 0 (None: the wall clock, fixed at the first message)."""
         self.path = Path(path)
         self.prefix = f"myod/{robot}"
-        self._file = _FlushingFile(self.path)
-        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.NONE)
+        self.epoch_s = epoch_s
+        self._file = _ChunkedFile(self.path)
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="myod")
         self._channels: dict[str, int] = {}
         self.messages = 0
@@ -72,8 +102,10 @@ class Recorder:
         return channel
 
     def write(self, topic: str, schema: str, payload: str, log_time_s: float) -> None:
-        """``topic``: state, controller, events or ground_truth; ``log_time_s``: control time."""
-        ns = int(log_time_s * 1e9)
+        """``topic``: state, controller, events or ground_truth; ``log_time_s``: robot time."""
+        if self.epoch_s is None:
+            self.epoch_s = time.time() - log_time_s
+        ns = round((self.epoch_s + log_time_s) * 1e9)
         self._writer.add_message(self._channel(topic, schema), log_time=ns, data=payload.encode(), publish_time=ns)
         self.messages += 1
 
@@ -124,12 +156,13 @@ class LoopRecorder(Observer):
     """Writes what a running loop publishes (and the simulator's ground truth) into an MCAP file: an
     observer of the loop, sharing the message builder with Zenoh when both are on."""
 
-    def __init__(self, path: str | Path, config, loop, builder: MessageBuilder | None = None) -> None:
+    def __init__(self, path: str | Path, config, loop, builder: MessageBuilder | None = None,
+                 epoch_s: float | None = None) -> None:
         self._m = messages
         self.builder = builder or MessageBuilder(loop)
         # The effective config (file plus command-line overrides), as YAML.
         effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
-        self.recorder = Recorder(path, config.robot, effective)
+        self.recorder = Recorder(path, config.robot, effective, epoch_s)
         self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
 
     def on_event(self, event) -> None:
