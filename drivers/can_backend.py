@@ -95,7 +95,9 @@ class BoardLink:
 
 class CanBackend(Backend):
     def __init__(self, config: Config, bus: can.BusABC | None = None, options: DriverOptions | None = None,
-                 calibration: Calibration | None = None) -> None:
+                 calibration: Calibration | None = None, log_clock: Callable[[], float] | None = None) -> None:
+        """``bus``, ``calibration``, ``log_clock``: given by a simulator (its virtual bus, the model's
+        calibration, simulated time for the traffic log); else from the config and the wall clock."""
         self.config = config
         self.options = options or config.backend_options()
         self.protocol = Protocol()
@@ -104,7 +106,7 @@ class CanBackend(Backend):
             bus = open_bus(self.options.interface, self.options.channel, self.options.bitrate,
                            self.options.bus_kwargs, self.options.bringup_timeout_s)
         self.transport = CanTransport(bus, channel_name=getattr(self.options, "channel", "can0"),
-                                      can_log=self.options.can_log,
+                                      can_log=self.options.can_log, clock=log_clock,
                                       lost_means="the boards hold on their own after host_timeout_ms")
         self.bus, self.counters, self._warn = bus, self.transport.counters, self.transport.warn
         self.ids = np.array([m.id for m in config.muscles])

@@ -14,7 +14,7 @@ import logging
 import socket
 import time
 from collections import Counter
-from typing import Iterator
+from typing import Callable, Iterator
 
 import can
 
@@ -114,9 +114,12 @@ def open_bus(interface: str, channel: str, bitrate: int, bus_kwargs: dict, wait_
 
 class CanTransport:
     def __init__(self, bus: can.BusABC, *, channel_name: str = "can0", can_log: str | None = None,
-                 lost_means: str = "the boards are on their own") -> None:
+                 lost_means: str = "the boards are on their own", clock: Callable[[], float] | None = None) -> None:
+        """``clock``: the time frames are logged at (a simulator's: SIM_EPOCH_S + simulated time); None: the
+        wall clock for sent frames and the bus's own timestamps for received ones."""
         self.bus = bus
-        self.channel_name = channel_name  # as sent frames appear in traffic logs
+        self.channel_name = channel_name  # both directions appear under this channel in traffic logs
+        self._clock = clock
         self.counters: Counter[str] = Counter()
         self.warn = RateLimitedLog()
         self.bus_off = False
@@ -138,9 +141,16 @@ class CanTransport:
             self.warn("send_error", "CAN send failed: %s", short_error(exc))
             return False
         if self._logger is not None:
-            msg.timestamp, msg.is_rx, msg.channel = time.time(), False, self.channel_name
-            self._logger.on_message_received(msg)
+            self._log(msg, rx=False)
         return True
+
+    def _log(self, msg: can.Message, *, rx: bool) -> None:
+        """A copy of the frame into the traffic log, on this bus's one channel name, at the log's clock."""
+        stamp = self._clock() if self._clock is not None else (msg.timestamp if rx else time.time())
+        self._logger.on_message_received(can.Message(
+            timestamp=stamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+            is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame, dlc=msg.dlc,
+            data=msg.data, is_rx=rx, channel=self.channel_name))
 
     def receive(self) -> Iterator[can.Message]:
         """Every data frame waiting now (at most MAX_FRAMES_PER_READ), without waiting. Error frames are
@@ -160,7 +170,7 @@ class CanTransport:
             if msg is None:
                 return
             if self._logger is not None:
-                self._logger.on_message_received(msg)
+                self._log(msg, rx=True)
             if msg.is_error_frame:
                 self.counters["error_frames"] += 1
                 if msg.arbitration_id & CAN_ERR_BUSOFF and not self.bus_off:

@@ -11,6 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Simulated time 0 as an epoch time, in recordings and CAN traffic logs: 2000-01-01T00:00:00Z. Simulated
+# runs reproduce their logs exactly, and no tool mistakes them for today's.
+SIM_EPOCH_S = 946_684_800.0
+
 
 @dataclass(frozen=True)
 class Measurement:

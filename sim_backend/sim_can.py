@@ -12,6 +12,7 @@ import itertools
 import can
 
 from drivers.can_backend import CanBackend, DriverOptions
+from myod.backend import SIM_EPOCH_S
 from myod.registry import BackendEntry
 from myod.config import Config
 from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
@@ -37,7 +38,8 @@ class SimCanBackend(EmulatedBoardsMixin, CanBackend):
         for muscle, model_index in zip(config.muscles, self.setup.order):
             bus_ids[model_index] = muscle.id
         self.emulator = BoardEmulator(arm, board_bus, bus_ids, self.setup.encoder_zero_m, seed=config.seed)
-        super().__init__(config, bus=host_bus, options=options, calibration=self.setup.calibration)
+        super().__init__(config, bus=host_bus, options=options, calibration=self.setup.calibration,
+                         log_clock=lambda: SIM_EPOCH_S + arm.time)
         self.emulator.start()
         try:
             self.start(pump=self.emulator.process)

@@ -15,6 +15,7 @@ from pydantic import Field
 from drivers.can_backend import DriverOptions
 from drivers.motorboard import MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids
 from drivers.transport import CanTransport
+from myod.backend import SIM_EPOCH_S
 from myod.registry import BackendEntry
 from myod.config import Config, ConfigError
 from sim_backend.backend import EmulatedBoardsMixin, SimOptions, VirtualArmSetup, check as check_sim_muscles
@@ -55,7 +56,7 @@ class SimMotorBackend(EmulatedBoardsMixin, MotorBoardBackend):
             host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             transports.append(CanTransport(host_bus, channel_name=f"can{i}", can_log=options.can_log if i == 0 else None,
                                            lost_means="the motor boards keep their last duty: myod guard must stop "
-                                           "them"))
+                                           "them", clock=lambda: SIM_EPOCH_S + self.setup.arm.time))
         super().__init__(config, transports, options.motor_board, self.setup.calibration, bus_of=bus_of,
                          stale_after_cycles=options.stale_after_cycles, bringup_timeout_s=options.bringup_timeout_s,
                          max_length_excursion=options.max_length_excursion)

@@ -36,6 +36,24 @@ def test_can_log_is_decoded_by_cantools_with_the_dbc(tmp_path):
     assert "Unknown" not in out
 
 
+def test_a_lockstep_can_log_has_one_channel_and_simulated_time(tmp_path):
+    """Sent and received frames under one channel name (a per-channel filter keeps them all), stamped with
+    simulated time from the simulation epoch: 5 simulated seconds span 5 s of the log, not the run's
+    wall-clock second."""
+    from myod.backend import SIM_EPOCH_S
+
+    path = tmp_path / "run.log"
+    proc = subprocess.run(MYOD + ["run", "--duration", "5", "--lockstep", "--can-log", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    frames = list(can.LogReader(str(path)))
+    assert {f.channel for f in frames} == {"can0"}
+    assert {f.is_rx for f in frames} == {True, False}  # both directions
+    times = [f.timestamp - SIM_EPOCH_S for f in frames]
+    assert 0.0 <= min(times) < 0.1 and 5.0 <= max(times) < 6.5  # the run and its 1.2 s ramp home
+    assert all(b >= a for a, b in zip(times, times[1:]))
+
+
 def test_can_log_in_asc_and_blf(tmp_path):
     for suffix in (".asc", ".blf"):
         path = tmp_path / f"run{suffix}"

@@ -13,7 +13,8 @@ import yaml
 from mcap.reader import make_reader
 
 from conftest import REPO, free_port, wait_for_port
-from myod.interfaces.record import SIM_EPOCH_S, read_attachments, read_messages
+from myod.backend import SIM_EPOCH_S
+from myod.interfaces.record import read_attachments, read_messages
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 

@@ -138,7 +138,8 @@ def observers(loop, config, session, args):
     tracker = StatusTracker(loop, loop.backend)
     loop.add_observer(tracker)
     if args.record:
-        from myod.interfaces.record import SIM_EPOCH_S, LoopRecorder
+        from myod.backend import SIM_EPOCH_S
+        from myod.interfaces.record import LoopRecorder
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
         loop.add_observer(LoopRecorder(args.record, config, loop, builder, epoch))

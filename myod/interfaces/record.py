@@ -6,7 +6,7 @@ zstd-compressed. Each chunk reaches the disk in one write together with a provis
 summary), which the next write overwrites: a recording cut off by SIGKILL or power loss is a valid MCAP
 file up to its last chunk, which the standard ``mcap`` reader reads (linearly, as a file without a
 summary). Message times are epoch nanoseconds: the wall clock at the recording's first message plus
-robot time, or, for lockstep simulation, ``SIM_EPOCH_S`` plus simulated time (runs reproduce byte for
+robot time, or, for lockstep simulation, ``myod.backend.SIM_EPOCH_S`` plus simulated time (runs reproduce byte for
 byte in their messages).
 """
 
@@ -28,7 +28,6 @@ from myod.interfaces.messages import SCHEMAS, MessageBuilder
 from myod.control.observer import Observer
 
 CHUNK_BYTES = 32 * 1024
-SIM_EPOCH_S = 946_684_800.0  # 2000-01-01T00:00:00Z: simulated (lockstep) time 0 in recordings
 
 
 def _provisional_end() -> bytes:
