@@ -13,24 +13,32 @@ from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.css.query import NoMatches
 from textual.containers import Horizontal
-from textual.widgets import Footer, Input, RichLog, Static
+from textual.widgets import Input, RichLog, Static
 
 from myod.control import params
 from myod.interfaces.client import DEFAULT_ENDPOINT, MyodClient, MyodError
-from myod.interfaces.tui.render import heat_map, muscles_table, state_line
+from myod.interfaces.tui.render import BAR_WIDTH, NARROW_BAR_WIDTH, WIDE_COLUMNS, heat_map, muscles_table, state_line
 
 JOG_STEP = 0.05  # l units per key press
+_K, _T = params.BOUNDS["kappa"], params.BOUNDS["tau"]
+KEYS = (f"[b]+[/b]/[b]-[/b] kappa ±{_K.step:g}  [b]][/b]/[b]\\[[/b] ±{_K.coarse_step:g}  [b]T[/b]/[b]t[/b] tau "
+        f"±{_T.coarse_step:g}  [b]k[/b]/[b]u[/b] type kappa/tau  [b]e[/b] E-STOP  [b]h[/b] hold  [b]r[/b] resume  "
+        "[b]c[/b] clear fault  [b]n[/b]/[b]N[/b] muscle  [b]j[/b]/[b]J[/b] jog  [b]q[/b] quit")
 
 
 class MyodTui(App):
+    # Below WIDE_COLUMNS ("narrow"): the muscles with short labels and narrow bars fill the width and the
+    # heat map of C is left out; from WIDE_COLUMNS it stands beside them. The keys line wraps, never cut.
     CSS = """
     #robots { height: 1; color: $text-muted; }
-    #state { height: 1; }
+    #state { height: auto; }
     #message { height: 1; }
-    #main { height: 1fr; }
-    #muscles { width: 96; }
-    #heat { width: 1fr; min-width: 40; }
-    #events { height: 8; border-top: solid $accent; }
+    #main { height: auto; }
+    #muscles { width: 1fr; height: auto; }
+    #heat { width: 44; height: auto; }
+    .narrow #heat { display: none; }
+    #keys { height: auto; color: $text-muted; }
+    #events { height: 1fr; min-height: 2; border-top: solid $accent; }
     #entry { display: none; }
     #entry.visible { display: block; }
     """
@@ -79,8 +87,8 @@ class MyodTui(App):
         # Disabled (so never focused) until asked for: a focused Input would swallow the key bindings.
         yield Input(id="entry", placeholder="value, Enter to apply, Esc to cancel", disabled=True)
         yield Static(id="message")
+        yield Static(KEYS, id="keys")
         yield RichLog(id="events", max_lines=200, markup=True)
-        yield Footer()
 
     def on_mount(self) -> None:
         self.client = MyodClient(self.connect)
@@ -121,7 +129,10 @@ class MyodTui(App):
         self.query_one("#state", Static).update(state_line(self.state, robot in self.alive))
         if self.state is not None and self.state["state"] != "PAUSED":
             self._jog_goals.clear()
-        self.query_one("#muscles", Static).update(muscles_table(self.state, self.selected))
+        narrow = self.size.width < WIDE_COLUMNS
+        self.screen.set_class(narrow, "narrow")
+        self.query_one("#muscles", Static).update(
+            muscles_table(self.state, self.selected, NARROW_BAR_WIDTH if narrow else BAR_WIDTH, short=True))
         self.query_one("#heat", Static).update(heat_map(self.controller))
         self.query_one("#message", Static).update(self.message)
         log = self.query_one("#events", RichLog)

@@ -6,6 +6,22 @@ from rich.table import Table
 from rich.text import Text
 
 BAR_WIDTH = 12
+NARROW_BAR_WIDTH = 7  # below WIDE_COLUMNS: everything essential in 80 columns
+WIDE_COLUMNS = 120  # from here the heat map of C stands beside the muscles
+ABBREVIATIONS = (("shoulder", "sh"), ("front", "fr"), ("back", "bk"), ("lateral", "lat"), ("medial", "med"),
+                 ("biarticular", "biart"))
+
+
+def short_labels(names: list[str], width: int = 9) -> list[str]:
+    """Short, unambiguous muscle labels (shoulder_back_med -> sh.bk-med); the full names where shortening
+    would make two alike."""
+    labels = []
+    for name in names:
+        label = name
+        for long, short in ABBREVIATIONS:
+            label = label.replace(long, short)
+        labels.append(label.replace("_", ".", 1).replace("_", "-")[:width])
+    return labels if len(set(labels)) == len(labels) else list(names)
 
 
 def bar(value: float | None, low: float, high: float, width: int = BAR_WIDTH) -> Text:
@@ -23,8 +39,9 @@ def bar(value: float | None, low: float, high: float, width: int = BAR_WIDTH) ->
     return Text("".join(cells), style="cyan")
 
 
-def muscles_table(state: dict | None, selected: int | None = None) -> Table:
-    """One row a muscle; ``selected`` (the one the jog keys move) is marked."""
+def muscles_table(state: dict | None, selected: int | None = None, bar_width: int = BAR_WIDTH,
+                  short: bool = False) -> Table:
+    """One row a muscle; ``selected`` (the one the jog keys move) is marked. ``short``: short labels."""
     table = Table(title="muscles", title_justify="left", expand=True, pad_edge=False, box=None)
     for column in ("muscle", "x", "y", "s (tension)", ""):
         table.add_column(column, no_wrap=True)
@@ -32,7 +49,8 @@ def muscles_table(state: dict | None, selected: int | None = None) -> Table:
         table.add_row("[dim]no state yet[/dim]", "", "", "", "")
         return table
     alpha_floor = -1.0
-    for i, name in enumerate(state["muscles"]):
+    names = short_labels(state["muscles"]) if short else state["muscles"]
+    for i, name in enumerate(names):
         flags = state["flags"]
         marks = " ".join(mark for mark, on in (("[red]reflex[/red]", flags["reflex"][i]),
                                                ("[yellow]blocked[/yellow]", flags["release_blocked"][i]),
@@ -42,8 +60,8 @@ def muscles_table(state: dict | None, selected: int | None = None) -> Table:
             marks = "[dim]disconnected[/dim]"
         s = state["s"][i]
         label = Text(f"> {name}", style="bold reverse") if i == selected else Text(f"  {name}")
-        table.add_row(label, bar(state["x"][i], -2.0, 2.0), bar(state["y"][i], -1.0, 1.0),
-                      Text.assemble(bar(s, alpha_floor, 1.0), f" {s:+.2f}"), marks)
+        table.add_row(label, bar(state["x"][i], -2.0, 2.0, bar_width), bar(state["y"][i], -1.0, 1.0, bar_width),
+                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), f" {s:+.2f}"), marks)
     return table
 
 
@@ -59,26 +77,40 @@ def heat_map(controller: dict | None) -> Table:
     table.add_column("")
     for _ in C[0]:
         table.add_column("", width=2)
-    for name, row in zip(controller["muscles"], C):
-        cells = []
-        for v in row:
-            level = int(round(255 * min(1.0, abs(v) / scale)))
-            colour = f"rgb({level},0,0)" if v > 0 else f"rgb(0,0,{level})"
-            cells.append(Text("  ", style=f"on {colour}"))
-        table.add_row(f"{name[:12]:<13}", *cells)
+    table.add_row("", *[Text(f"{k + 1:>2}", style="dim") for k in range(len(C[0]))])  # column k: muscle k
+    for k, (name, row) in enumerate(zip(short_labels(controller["muscles"]), C)):
+        table.add_row(f"{k + 1:>2} {name:<9} ", *[Text("  ", style=f"on {_colour(v / scale)}") for v in row])
+    table.add_row("", *_scale_row(len(C[0])))
     eig = controller.get("eigenvalues") or []
     pairs = sorted((abs(im) for _, im in eig), reverse=True)
-    table.caption = f"largest |Im eig|: {', '.join(f'{p:.3f}' for p in pairs[:3]) or '-'}"
+    table.caption = (f"scale: blue -{scale:.2g} .. 0 .. red +{scale:.2g}   "
+                     f"largest |Im eig|: {', '.join(f'{p:.3f}' for p in pairs[:3]) or '-'}")
     return table
 
 
+def _colour(fraction: float) -> str:
+    """-1 (full blue) .. 0 (black) .. +1 (full red)."""
+    level = int(round(255 * min(1.0, abs(fraction))))
+    return f"rgb({level},0,0)" if fraction > 0 else f"rgb(0,0,{level})"
+
+
+def _scale_row(columns: int) -> list[Text]:
+    """The colour scale under the map, from -1 to +1 across the columns."""
+    steps = [(-1.0 + 2.0 * k / max(1, columns - 1)) for k in range(columns)]
+    return [Text("  ", style=f"on {_colour(f)}") for f in steps]
+
+
 def state_line(state: dict | None, alive: bool) -> Text:
+    """The safety state and why, robot time, kappa (yellow outside its recommended range), tau, counters."""
+    from myod.control.params import outside_recommended
+
     if not state:
         return Text("waiting for state ...", style="dim")
     colour = {"RUNNING": "green", "PAUSED": "yellow"}.get(state["state"], "bold red")
-    text = Text.assemble((f"{state['state']}", colour), f"  {state['reason']}   ",
-                         f"t {state['time']:.2f} s   kappa {state['kappa']:.4g}   tau {state['tau']:.4g}   "
-                         f"reflexes {state['reflexes']}   overruns {state['overruns']}")
+    kappa_style = "bold yellow" if outside_recommended("kappa", state["kappa"]) else ""
+    text = Text.assemble((f"{state['state']}", colour), f"  {state['reason']}  ", f"t {state['time']:.2f} s  ",
+                         (f"kappa {state['kappa']:.4g}", kappa_style), f"  tau {state['tau']:.4g}  ",
+                         f"reflexes {state['reflexes']}  overruns {state['overruns']}")
     if not alive:
         text.append("   (daemon gone: showing its last state)", style="bold red")
     return text
