@@ -96,11 +96,15 @@ def load(path: str | Path, progress=None) -> Recording:
               if "lbar_eigenvalues" in m])
 
 
-def windows(rec: Recording) -> tuple[int, range]:
+FIGURE_STEP_S = 0.5  # the figures' curves slide their windows this far: enough points to read a curve
+
+
+def windows(rec: Recording, step_s: float | None = None) -> tuple[int, range]:
     """The sliding windows of the per-window analyses: their length in samples and their starts (half
-    overlapping)."""
+    overlapping, or ``step_s`` apart)."""
     n = max(8, int(WINDOW_S * rec.rate_hz))
-    return n, range(0, max(1, len(rec.t) - n + 1), max(1, n // 2))
+    step = max(1, n // 2 if step_s is None else int(step_s * rec.rate_hz))
+    return n, range(0, max(1, len(rec.t) - n + 1), step)
 
 
 def spread(values: np.ndarray) -> float:
@@ -108,17 +112,17 @@ def spread(values: np.ndarray) -> float:
     return float(np.nanmean(np.nanstd(values, axis=0))) if len(values) > 1 else 0.0
 
 
-def frequency_over_time(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
-    n, starts = windows(rec)
+def frequency_over_time(rec: Recording, step_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    n, starts = windows(rec, step_s)
     centres = np.array([rec.t[min(i + n // 2, len(rec.t) - 1)] for i in starts])
     freqs = np.array([measures.dominant_frequency(measures.principal_signal(rec.x[i:i + n]), rec.rate_hz)
                       for i in starts])
     return centres, freqs
 
 
-def lag_over_time(rec: Recording, muscle: int) -> tuple[np.ndarray, np.ndarray]:
+def lag_over_time(rec: Recording, muscle: int, step_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Lag (s) of the motor output y behind the spring tension s, per window (positive: y follows s)."""
-    n, starts = windows(rec)
+    n, starts = windows(rec, step_s)
     centres, lags = [], []
     for i in starts:
         lag = measures.lag_s(rec.s[i:i + n, muscle], rec.y[i:i + n, muscle], rec.rate_hz, WINDOW_S / 4)
@@ -220,23 +224,42 @@ def summarise(rec: Recording) -> dict:
     }
 
 
+def _shade_states(ax, rec: Recording) -> None:
+    """Grey spans where the robot was not RUNNING (held, paused, stopped), labelled once each."""
+    states = np.array(rec.states)
+    if not len(states):
+        return
+    changes = np.flatnonzero(states[1:] != states[:-1]) + 1
+    starts, ends = np.r_[0, changes], np.r_[changes, len(states) - 1]
+    labelled = set()
+    for a, b in zip(starts, ends):
+        if states[a] != "RUNNING":
+            label = None if states[a] in labelled else states[a]
+            labelled.add(states[a])
+            ax.axvspan(rec.t[a], rec.t[b], color="0.85", zorder=0, label=label)
+
+
 def _plot_sensor_motor(ax, rec: Recording, i: int, legend: bool = True, every: int = 1) -> None:
+    _shade_states(ax, rec)
     ax.plot(rec.t[::every], rec.x[::every, i], label="x (sensor)")
     ax.plot(rec.t[::every], rec.y[::every, i], label="y (motor)", alpha=0.8)
-    ax.set_ylabel(rec.muscles[i])
+    ax.set_ylabel(f"{rec.muscles[i]}\n(normalised)")
     if legend:
         ax.legend(loc="upper right")
 
 
 def _plot_lags(ax, rec: Recording, muscles: list[int]) -> None:
+    _shade_states(ax, rec)
     for i in muscles:
-        centres, lags = lag_over_time(rec, i)
-        ax.plot(centres, lags, marker=".", label=rec.muscles[i])
-    ax.set(xlabel="time (s)", ylabel="lag of y behind s (s)", title="spring force -> motor signal lag")
+        centres, lags = lag_over_time(rec, i, FIGURE_STEP_S)
+        ax.plot(centres, lags, lw=1, label=rec.muscles[i])
+    ax.set(xlabel="time (s)", ylabel="lag (seconds)",
+           title=f"lag of the motor signal y behind the spring tension ({WINDOW_S:g} s windows)")
     ax.legend(loc="upper right")
 
 
 def _plot_eigenvalues(ax, rec: Recording) -> None:
+    _shade_states(ax, rec)
     seconds, ims = imaginary_parts_per_second(rec)
     if len(seconds):
         cumulative = np.cumsum(ims, axis=1)
@@ -247,9 +270,10 @@ def _plot_eigenvalues(ax, rec: Recording) -> None:
 
 
 def _plot_frequency(ax, rec: Recording) -> None:
-    centres, freqs = frequency_over_time(rec)
-    ax.plot(centres, freqs, marker="o")
-    ax.set(xlabel="time (s)", ylabel="Hz", title=f"dominant frequency ({WINDOW_S:g} s windows)")
+    _shade_states(ax, rec)
+    centres, freqs = frequency_over_time(rec, FIGURE_STEP_S)
+    ax.plot(centres, freqs, lw=1)
+    ax.set(xlabel="time (s)", ylabel="frequency (Hz)", title=f"dominant frequency of the sensors ({WINDOW_S:g} s windows)")
 
 
 def _plot_orbit(ax, rec: Recording, every: int = 1) -> bool:
@@ -257,9 +281,26 @@ def _plot_orbit(ax, rec: Recording, every: int = 1) -> bool:
     if not len(xy):
         return False
     ax.plot(xy[::every, 0], xy[::every, 1], lw=0.6)
+    ax.plot(*xy[0], "o", color="tab:green", label="start")
+    ax.plot(*xy[-1], "s", color="tab:red", label="end")
+    ax.legend(loc="upper right")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{what} seen from above")
     ax.set_aspect("equal", adjustable="datalim")
     return True
+
+
+def _plot_matrix(fig, ax, rec: Recording, k: int) -> None:
+    """C at snapshot k with its colour bar and the muscles' short labels."""
+    from myod.interfaces.tui.render import short_labels
+
+    limit = max(1e-9, float(np.abs(rec.C[k]).max()))
+    image = ax.imshow(rec.C[k], cmap="RdBu_r", vmin=-limit, vmax=limit)
+    names = rec.muscles if len(rec.muscles) == len(rec.C[k]) else [str(j + 1) for j in range(len(rec.C[k]))]
+    labels = short_labels(names)
+    ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set_title(f"C at {rec.controller_t[k]:.1f} s")
+    fig.colorbar(image, ax=ax, shrink=0.8)
 
 
 def _pyplot():
@@ -300,13 +341,9 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
 
     if rec.C:
         picks = sorted({int(round(q * (len(rec.C) - 1))) for q in (0.25, 0.5, 0.75, 1.0)})
-        fig, axes = plt.subplots(1, len(picks), figsize=(3.2 * len(picks), 3.2), squeeze=False)
+        fig, axes = plt.subplots(1, len(picks), figsize=(4.2 * len(picks), 4.0), squeeze=False)
         for ax, k in zip(axes[0], picks):
-            limit = max(1e-9, float(np.abs(rec.C[k]).max()))
-            ax.imshow(rec.C[k], cmap="RdBu_r", vmin=-limit, vmax=limit)
-            ax.set_title(f"C at {rec.controller_t[k]:.1f} s")
-            ax.set_xticks([])
-            ax.set_yticks([])
+            _plot_matrix(fig, ax, rec, k)
         save(fig, "d_C_matrices.png")
 
     fig, ax = plt.subplots(figsize=(10, 3))
