@@ -21,7 +21,7 @@ STATE = {"schema": "myod.state/1", "state": "RUNNING", "reason": "started", "tim
 CONTROLLER = {"muscles": MUSCLES, "C": [[((i * j) % 7 - 3) / 3 for j in range(N)] for i in range(N)],
               "eigenvalues": [[0.3, 0.1], [0.3, -0.1]]}
 KEYS = ("kappa ±0.01", "±0.1", "tau ±10", "type kappa/tau", "E-STOP", "hold", "resume", "clear fault", "muscle",
-        "jog", "quit")
+        "jog", "write params", "quit")
 
 
 def screen_text(size: tuple[int, int]) -> str:
@@ -69,3 +69,9 @@ def test_kappa_outside_its_recommended_range_is_marked():
         return next((str(span.style) for span in line.spans if line.plain[span.start:span.end].startswith("kappa")),
                     "")  # no span: plain text
     assert kappa_style(7.0) == "bold yellow" and kappa_style(0.4) == ""
+
+
+def test_the_write_key_without_a_config_file_says_how():
+    app = MyodTui(connect="tcp/127.0.0.1:9")
+    app.action_write_params()
+    assert "start the TUI with --config FILE" in app.message

@@ -202,3 +202,23 @@ def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
         asyncio.run(scenario())
     finally:
         stop(proc)
+
+
+def test_params_save_writes_the_live_tuning_into_the_config_file(daemon, tmp_path):
+    """Tuning done live (here through the params key, as the TUI does) survives a restart: myod params
+    save writes it into the daemon's config file, which then loads with it."""
+    import subprocess
+    import sys
+
+    from myod.config import load_config
+
+    port, proc, session = daemon
+    ok, _ = get(session, "myod/arm/params", json.dumps({"kappa": 0.55, "tau": 30}))
+    assert ok
+    config = tmp_path / f"daemon-{port}.yaml"
+    saved = subprocess.run([sys.executable, "-m", "myod.cli", "params", "save", str(config),
+                            "--connect", f"tcp/127.0.0.1:{port}"], capture_output=True, text=True, timeout=60)
+    assert saved.returncode == 0, saved.stderr
+    assert "dep.kappa = 0.55" in saved.stdout and "dep.tau = 30" in saved.stdout
+    loaded = load_config(config)
+    assert (loaded.dep.kappa, loaded.dep.tau) == (0.55, 30.0)

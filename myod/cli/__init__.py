@@ -22,7 +22,7 @@ COMMANDS = {
     "run": ("run", "run"), "check-config": ("viewers", "check_config"), "analyze": ("viewers", "analyze"),
     "record": ("viewers", "record"), "tui": ("viewers", "tui"), "guard": ("robot", "guard"), "jog": ("robot", "jog"),
     "check-wiring": ("robot", "check_wiring"), "calibrate": ("robot", "calibrate"), "scan": ("robot", "scan"),
-    "dbc": ("robot", "dbc"), "sim": ("sim", "sim"),
+    "dbc": ("robot", "dbc"), "sim": ("sim", "sim"), "params": ("viewers", "params"),
 }
 
 
@@ -88,6 +88,14 @@ def _add_viewers(sub) -> None:
     tui.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                      help="the daemon's (or router's) Zenoh endpoint (default: %(default)s)")
     tui.add_argument("--robot", help="robot name (default: the first one alive)")
+    tui.add_argument("--config", metavar="PATH", help="the daemon's config file: the w key writes the live "
+                     "parameters back into it (comments kept)")
+    params = sub.add_parser("params", help="save: write a running daemon's live parameters back into its config "
+                            "file (comments and layout kept)")
+    params.add_argument("action", choices=["save"])
+    params.add_argument("config", metavar="PATH", help="the config file to update")
+    params.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
+    params.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
     analyze = sub.add_parser("analyze", help="figures (PNG) and a JSON summary of a recording")
     analyze.add_argument("file", metavar="FILE.mcap")
     analyze.add_argument("--out", required=True, metavar="DIR")

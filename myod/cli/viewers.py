@@ -89,5 +89,25 @@ def tui(args: argparse.Namespace) -> int:
 
     signals.restore()  # the app has its own keys; a signal ends it as usual
 
-    MyodTui(connect=args.connect, robot=args.robot).run()
+    MyodTui(connect=args.connect, robot=args.robot, config_path=args.config).run()
+    return 0
+
+
+def params(args: argparse.Namespace) -> int:
+    """myod params save: the daemon's live parameters into its config file."""
+    from myod.config import ConfigError
+    from myod.interfaces.client import MyodClient, MyodError
+    from myod.interfaces.params_file import ParamsFileError, write_params
+
+    with MyodClient(args.connect) as client:
+        try:
+            values = {name: p["value"] for name, p in client.params(args.robot).items()}
+        except MyodError as exc:
+            print(f"myod params: {exc}", file=sys.stderr)
+            return 1
+    try:
+        write_params(args.config, values)
+    except ParamsFileError as exc:
+        raise ConfigError(str(exc)) from None
+    print(f"{args.config}: " + ", ".join(f"dep.{name} = {value:g}" for name, value in values.items()))
     return 0

@@ -23,7 +23,7 @@ JOG_STEP = 0.05  # l units per key press
 _K, _T = params.BOUNDS["kappa"], params.BOUNDS["tau"]
 KEYS = (f"[b]+[/b]/[b]-[/b] kappa ±{_K.step:g}  [b]][/b]/[b]\\[[/b] ±{_K.coarse_step:g}  [b]T[/b]/[b]t[/b] tau "
         f"±{_T.coarse_step:g}  [b]k[/b]/[b]u[/b] type kappa/tau  [b]e[/b] E-STOP  [b]h[/b] hold  [b]r[/b] resume  "
-        "[b]c[/b] clear fault  [b]n[/b]/[b]N[/b] muscle  [b]j[/b]/[b]J[/b] jog  [b]q[/b] quit")
+        "[b]c[/b] clear fault  [b]n[/b]/[b]N[/b] muscle  [b]j[/b]/[b]J[/b] jog  [b]w[/b] write params  [b]q[/b] quit")
 
 
 class MyodTui(App):
@@ -60,13 +60,17 @@ class MyodTui(App):
         Binding("j", "jog(-1)", "jog shorter"),
         Binding("J", "jog(1)", "jog longer"),
         Binding("escape", "cancel_entry", show=False),
+        Binding("w", "write_params", "write params"),
         Binding("q", "quit", "quit"),
     ]
 
-    def __init__(self, connect: str = DEFAULT_ENDPOINT, robot: str | None = None) -> None:
+    def __init__(self, connect: str = DEFAULT_ENDPOINT, robot: str | None = None,
+                 config_path: str | None = None) -> None:
+        """``config_path``: the daemon's config file, which the w key writes the live parameters into."""
         super().__init__()
         self.connect = connect
         self.robot = robot
+        self.config_path = config_path
         self.client: MyodClient | None = None
         self.alive: set[str] = set()
         self.state: dict | None = None
@@ -149,7 +153,7 @@ class MyodTui(App):
             try:
                 call()
                 self.message = f"[green]{describe}: ok[/green]" + (f"  [yellow]{note}[/yellow]" if note else "")
-            except MyodError as exc:
+            except (MyodError, ValueError) as exc:  # refused by the daemon, or a file not written (unchanged)
                 self.message = f"[bold red]{describe} refused: {exc}[/bold red]"
 
         if self.robot is None:
@@ -174,6 +178,20 @@ class MyodTui(App):
         self.message = f"{name} -> {value:g} ..."
         self._request(f"{name} = {value:g}", lambda: self.client.set_params(self.robot, **{name: value}),
                       params.outside_recommended(name, value))
+
+    def action_write_params(self) -> None:
+        """The live parameters into the config file given with --config (comments kept)."""
+        if self.config_path is None:
+            self.message = "[red]w: start the TUI with --config FILE to write the parameters back[/red]"
+            return
+
+        def write() -> None:
+            from myod.interfaces.params_file import write_params
+
+            values = {name: p["value"] for name, p in self.client.params(self.robot).items()}
+            write_params(self.config_path, values)
+
+        self._request(f"parameters written to {self.config_path}", write)
 
     def action_command(self, action: str) -> None:
         self._request(action, lambda: self.client.command(self.robot, action))
