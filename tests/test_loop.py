@@ -166,3 +166,35 @@ def test_a_resume_restores_the_robot_only_when_asked(direct_data, robot):
     third = ControlLoop(config, create_backend(config))
     third.restore(nothing)
     assert third.controller.state() == snapshot["controller"]
+
+
+def test_every_observer_is_stopped_even_when_one_fails(direct_data):
+    """A Zenoh session that will not close must not leave the recording open: each observer's stop runs,
+    then the first failure is raised."""
+    from myod.control.observer import Observer
+
+    class Failing(Observer):
+        def stop(self) -> None:
+            raise RuntimeError("will not close")
+
+    class Counting(Observer):
+        stopped = 0
+        events = 0
+
+        def on_event(self, event) -> None:  # noqa: ANN001
+            self.events += 1
+
+        def stop(self) -> None:
+            self.stopped += 1
+
+    config = make_config(direct_data)
+    loop = ControlLoop(config, create_backend(config))
+    counting = Counting()
+    loop.add_observer(Failing())
+    loop.add_observer(counting)
+    loop.run(duration_s=0.1, lockstep=True)
+    assert counting.events >= 1  # the start's state event reached it
+    with pytest.raises(RuntimeError, match="will not close"):
+        loop.stop_observers()
+    assert counting.stopped == 1 and loop.observers == [] and loop.events.listeners == []
+    loop.backend.close()

@@ -16,14 +16,14 @@ from typing import Callable
 
 import numpy as np
 
-from myod.control import params
 from myod.backend import Backend, Command, Measurement
 from myod.config import Config
+from myod.control import params
 from myod.control.dep import DEP
-from myod.events import Event, EventLog
 from myod.control.jog import JOG_SPEED_PER_S, jog_request
 from myod.control.observer import Cycle, Observer, WatchdogFlags
 from myod.control.requests import RequestQueue
+from myod.events import Event, EventLog
 from myod.safety.supervisor import ACTIONS, CommandRejected, State, Supervisor
 from myod.safety.trips import LoopTrips, ramp_home
 from myod.safety.watchdog import Watchdog
@@ -116,12 +116,20 @@ class ControlLoop:
         self.events.listeners.append(observer.on_event)
 
     def stop_observers(self) -> None:
-        """Each observer's ``stop``, once; they hear nothing more."""
+        """Each observer's ``stop``, once, even when another's fails (a recording is closed even if the
+        Zenoh session will not close); they hear nothing more. The first failure is raised afterwards."""
         observers, self.observers = self.observers, []
         for observer in observers:
             self.events.listeners.remove(observer.on_event)
+        failure: BaseException | None = None
         for observer in observers:
-            observer.stop()
+            try:
+                observer.stop()
+            except Exception as exc:  # noqa: BLE001 - the others must still stop
+                log.exception("stopping %s failed", type(observer).__name__)
+                failure = failure or exc
+        if failure is not None:
+            raise failure
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
