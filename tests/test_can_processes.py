@@ -23,7 +23,7 @@ DBC = str(REPO / "configs" / "myoarm.dbc")
 
 def test_can_log_is_decoded_by_cantools_with_the_dbc(tmp_path):
     log = tmp_path / "run.log"
-    proc = subprocess.run(MYOD + ["run", "--duration", "1", "--lockstep", "--can-log", str(log)],
+    proc = subprocess.run(MYOD + ["run", "--duration", "1", "--lockstep", "--no-zenoh", "--can-log", str(log)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", DBC], stdin=log.open(),
@@ -43,7 +43,7 @@ def test_a_lockstep_can_log_has_one_channel_and_simulated_time(tmp_path):
     from myod.backend import SIM_EPOCH_S
 
     path = tmp_path / "run.log"
-    proc = subprocess.run(MYOD + ["run", "--duration", "5", "--lockstep", "--can-log", str(path)],
+    proc = subprocess.run(MYOD + ["run", "--duration", "5", "--lockstep", "--no-zenoh", "--can-log", str(path)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     frames = list(can.LogReader(str(path)))
@@ -57,7 +57,7 @@ def test_a_lockstep_can_log_has_one_channel_and_simulated_time(tmp_path):
 def test_can_log_in_asc_and_blf(tmp_path):
     for suffix in (".asc", ".blf"):
         path = tmp_path / f"run{suffix}"
-        proc = subprocess.run(MYOD + ["run", "--duration", "0.5", "--lockstep", "--can-log", str(path)],
+        proc = subprocess.run(MYOD + ["run", "--duration", "0.5", "--lockstep", "--no-zenoh", "--can-log", str(path)],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
         ids = {msg.arbitration_id for msg in can.LogReader(str(path))}
@@ -79,7 +79,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
                            stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for_port(port)
-        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "12"],
+        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "12", "--no-zenoh"],
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr
         figures = summary_of(run.stdout)
@@ -112,7 +112,7 @@ def test_killed_daemon_leaves_the_arm_held_by_its_boards(tmp_path):
     daemon = None
     try:
         assert wait_for_port(port)
-        daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config)], stdout=subprocess.PIPE,
+        daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config), "--no-zenoh"], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
         time.sleep(6.0)  # start-up and a few seconds of motion
         assert daemon.poll() is None, daemon.stderr.read()
@@ -144,7 +144,7 @@ def test_daemon_and_simulator_over_vcan(tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(2.0)
-        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "5"],
+        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "5", "--no-zenoh"],
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr
         assert float(summary_of(run.stdout)["motion_amplitude_x"]) > 0.05
