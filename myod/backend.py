@@ -32,6 +32,32 @@ class Measurement:
 
 
 @dataclass(frozen=True)
+class Shape:
+    """One solid of a robot's body, fixed to a link: for 3D views (Foxglove, ``myod render``)."""
+
+    body: str
+    kind: str  # "box", "sphere", "cylinder" or "capsule" (a cylinder with round ends), along the local z
+    size: tuple[float, float, float]  # full extents along the shape's own x, y, z, m
+    position: tuple[float, float, float]  # in the body's frame, m
+    quaternion: tuple[float, float, float, float]  # in the body's frame, (w, x, y, z)
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Where a robot's links and tendons are now, for 3D views; only a backend that knows its pose has one.
+
+    ``bodies``: each link's world position (m) and orientation (w, x, y, z); ``tendons``: each muscle's
+    path (config order) as points in the world frame, m; ``shapes``: what the links look like (static).
+    """
+
+    time: float
+    bodies: dict[str, tuple[np.ndarray, np.ndarray]]
+    tendons: tuple[np.ndarray, ...]
+    shapes: tuple[Shape, ...]
+
+
+@dataclass(frozen=True)
 class Command:
     """Normalised tendon set points in [-1, 1] for every muscle (config order)."""
 
@@ -58,6 +84,11 @@ class Backend(ABC):
 
     def ground_truth(self) -> dict | None:
         """What only a simulator knows (pose, shoulder displacement); None on hardware."""
+        return None
+
+    def scene(self) -> Scene | None:
+        """The links' and tendons' pose now, for 3D views (the simulators); None where the pose is not
+        measured (the real arm has no joint sensors)."""
         return None
 
     def snapshot(self) -> dict | None:

@@ -160,6 +160,18 @@ class ZenohConfig(_Section):
         return path
 
 
+class FoxgloveConfig(_Section):
+    """A Foxglove WebSocket server in the daemon: the arm in 3D, plots by muscle, the events as a log
+    (docs/foxglove.md). Recordings carry the same topics whether it is on or not."""
+
+    enabled: bool = Field(default=False, description="true: serve Foxglove live (as myod run --foxglove)")
+    host: str = Field(default="127.0.0.1", pattern=r"^[A-Za-z0-9.:-]+$", max_length=253,
+                      description="address the server binds to; 0.0.0.0 lets other machines watch")
+    port: int = Field(default=8765, ge=0, le=65535, description="its TCP port (0: any free port, logged)")
+    scene_hz: float = Field(default=20.0, gt=0, le=100, description="rate of the 3D scene (links and tendons), "
+                            "for eyes: live and in recordings")
+
+
 _ENDPOINT = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<address>[^?#]+)(?:[?#].*)?")
 _HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})")
 
@@ -196,6 +208,7 @@ class Config(_Section):
     sensors: Sensors = Sensors()
     safety: SafetyConfig = SafetyConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    foxglove: FoxgloveConfig = FoxgloveConfig()
     process: ProcessConfig = ProcessConfig()
     calibration_file: str | None = Field(default=None, description="the muscles' calibration as written by myod "
                                          "calibrate, a path relative to this config")
@@ -233,6 +246,8 @@ class Config(_Section):
                             f"second at rate_hz {self.rate_hz:g}")
         if self.zenoh.controller_hz > self.rate_hz:
             problems.append(f"zenoh.controller_hz: {self.zenoh.controller_hz:g} is above rate_hz {self.rate_hz:g}")
+        if self.foxglove.scene_hz > self.rate_hz:
+            problems.append(f"foxglove.scene_hz: {self.foxglove.scene_hz:g} is above rate_hz {self.rate_hz:g}")
         if problems:
             raise ValueError("\n".join(problems))
         return self

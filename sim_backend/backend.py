@@ -12,12 +12,13 @@ import xml.etree.ElementTree as ET
 import numpy as np
 from pydantic import Field
 
-from myod.backend import Backend, Command, Measurement
+from myod.backend import Backend, Command, Measurement, Scene
 from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
 from sim_backend.scenarios import ScenarioPhysics
+from sim_backend.scene import ArmScene, tendon_ids
 
 
 def model_muscles() -> list[str]:
@@ -82,6 +83,7 @@ class VirtualArmSetup:
         )
         # Config order may differ from model order: order[k] is the model index of config muscle k.
         self.order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
+        self._scene: ArmScene | None = None
         n = len(self.order)
         spans = self.arm.joints_spanned()
         half = np.array([options.two_joint_half_range_m if len(spans[i]) > 1 else options.motor_half_range_m
@@ -124,8 +126,14 @@ class VirtualArmSetup:
             "tip_position_m": truth.tip_position_m.tolist(),
             "dislocated": truth.dislocated,
             "dislocations": truth.dislocations,
+            "qpos": self.arm.data.qpos.tolist(),  # the whole pose, for myod render
             **self.arm.scenario_truth(),
         }
+
+    def scene(self) -> Scene:
+        if self._scene is None:
+            self._scene = ArmScene(self.arm.model, tendon_ids(self.arm.model, self.order))
+        return self._scene.scene(self.arm.data)
 
 
 class EmulatedBoardsMixin:
@@ -141,6 +149,9 @@ class EmulatedBoardsMixin:
 
     def ground_truth(self) -> dict:
         return self.setup.ground_truth()
+
+    def scene(self) -> Scene:
+        return self.setup.scene()
 
     def close(self) -> None:
         try:
@@ -183,6 +194,9 @@ class SimBackend(Backend):
 
     def ground_truth(self) -> dict:
         return self.setup.ground_truth()
+
+    def scene(self) -> Scene:
+        return self.setup.scene()
 
     def snapshot(self) -> dict:
         return self.arm.snapshot()

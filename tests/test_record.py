@@ -27,9 +27,13 @@ def test_run_records_every_channel_with_schemas_and_the_config(tmp_path):
     with path.open("rb") as f:  # a complete file: the standard reader with its summary
         summary = make_reader(f).get_summary()
     topics = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
-    assert set(topics) == {"myod/arm/state", "myod/arm/controller", "myod/arm/events", "myod/arm/ground_truth",
-                           "myod/arm/snapshot"}
-    assert all(s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object" for s in topics.values())
+    assert {t: s.name for t, s in topics.items()} == {
+        "myod/arm/state": "myod.state/1", "myod/arm/controller": "myod.controller/1", "myod/arm/events": "myod.event/1",
+        "myod/arm/ground_truth": "myod.ground_truth/1", "myod/arm/snapshot": "myod.snapshot/1",
+        "myod/arm/muscles": "myod.muscles/1",  # Foxglove's, below: its well-known schemas
+        "myod/arm/tf": "foxglove.FrameTransforms", "myod/arm/scene": "foxglove.SceneUpdate", "myod/arm/log": "foxglove.Log"}
+    assert all(s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object" for s in topics.values()
+               if not s.name.startswith("foxglove."))
     messages = list(read_messages(path))
     states = [m for topic, _, m in messages if topic == "myod/arm/state"]
     truths = [m for topic, _, m in messages if topic == "myod/arm/ground_truth"]
@@ -56,10 +60,13 @@ def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
     assert [s["seq"] for s in states] == list(range(1, len(states) + 1))  # nothing lost in between
     assert "config.yaml" in read_attachments(path)
     with path.open("rb") as f:  # the standard reader too: a valid MCAP file up to its last chunk
-        standard = [(m.log_time, json.loads(m.data)) for _, channel, m in make_reader(f).iter_messages()
-                    if channel.topic == "myod/arm/state"]
+        read = list(make_reader(f).iter_messages())
+    standard = [(m.log_time, json.loads(m.data)) for _, channel, m in read if channel.topic == "myod/arm/state"]
     assert [m["seq"] for _, m in standard] == [s["seq"] for s in states]
     assert abs(standard[-1][0] / 1e9 - time.time()) < 120  # a real-time run: wall-clock epoch times
+    schemas = {channel.topic: schema.name for schema, channel, _ in read}  # Foxglove's, in the cut file too
+    assert {schemas["myod/arm/tf"], schemas["myod/arm/scene"], schemas["myod/arm/log"]} == {
+        "foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Log"}
 
 
 def test_remote_recorder_over_zenoh(tmp_path):

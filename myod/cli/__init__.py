@@ -23,6 +23,7 @@ COMMANDS = {
     "record": ("viewers", "record"), "tui": ("viewers", "tui"), "guard": ("robot", "guard"), "jog": ("robot", "jog"),
     "check-wiring": ("robot", "check_wiring"), "calibrate": ("robot", "calibrate"), "scan": ("robot", "scan"),
     "dbc": ("robot", "dbc"), "sim": ("sim", "sim"), "params": ("viewers", "params"),
+    "render": ("viewers", "render"),
 }
 
 
@@ -77,6 +78,9 @@ def _add_run(sub, default_config) -> None:
     run.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
                      help="listen here instead of zenoh.listen, e.g. tcp/127.0.0.1:7448 for a second daemon "
                           "(repeatable)")
+    run.add_argument("--foxglove", action="store_true",
+                     help="serve Foxglove live over WebSocket (foxglove: in the config; docs/foxglove.md)")
+    run.add_argument("--foxglove-port", type=int, metavar="PORT", help="its port (default foxglove.port, 8765)")
     run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
@@ -100,6 +104,14 @@ def _add_viewers(sub) -> None:
     analyze.add_argument("file", metavar="FILE.mcap")
     analyze.add_argument("--out", required=True, metavar="DIR")
     analyze.add_argument("--muscles", help="comma-separated muscle names for the per-muscle figures")
+    render = sub.add_parser("render", help="a video (MP4, H.264) of a simulated run's recording: the arm drawn by "
+                            "MuJoCo offscreen, its tendons coloured by tension")
+    render.add_argument("file", metavar="FILE.mcap", help="written by myod run --record on a simulator backend")
+    render.add_argument("--out", required=True, metavar="VIDEO.mp4")
+    render.add_argument("--fps", type=int, default=30, help="frames per second (default 30)")
+    render.add_argument("--size", default="640x480", metavar="WxH", help="pixels (default 640x480)")
+    render.add_argument("--start", type=float, metavar="S", help="from this robot time, s")
+    render.add_argument("--end", type=float, metavar="S", help="until this robot time, s")
     record = sub.add_parser("record", help="record a running robot over Zenoh into an MCAP file")
     record.add_argument("file", metavar="FILE.mcap")
     record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")

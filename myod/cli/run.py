@@ -18,14 +18,18 @@ def run(args: argparse.Namespace) -> int:
     for warning in config_warnings(config):
         log.warning("%s", warning)
     signals.checkpoint()
-    session = _open_zenoh(config, args)  # before the robot is armed: a bad endpoint is a config error
-    try:
+    session = foxglove = None
+    try:  # Zenoh and Foxglove before the robot is armed: a bad endpoint or a port in use is a config error
+        session = _open_zenoh(config, args)
+        foxglove = _open_foxglove(config, args)
         loop = start_robot(config, snapshot, args)
     except BaseException:
         if session is not None:
             session.close()
+        if foxglove is not None:
+            foxglove[1].stop()
         raise
-    code, tracker = _drive(loop, config, session, args)
+    code, tracker = _drive(loop, config, session, args, foxglove)
     print_summary(summary_figures(loop, tracker))
     return code
 
@@ -62,6 +66,12 @@ def _run_config(args: argparse.Namespace):
         data = config.model_dump()
         data["zenoh"]["listen"] = args.zenoh_listen
         config = parse_config(data, "--zenoh-listen")
+    if args.foxglove or args.foxglove_port is not None:
+        data = config.model_dump()
+        data["foxglove"]["enabled"] = True
+        if args.foxglove_port is not None:
+            data["foxglove"]["port"] = args.foxglove_port
+        config = parse_config(data, "--foxglove-port")
     scenario = None
     if args.scenario:
         from sim_backend.scenarios import apply_scenario, load_scenario
@@ -79,6 +89,14 @@ def _run_config(args: argparse.Namespace):
             raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
         args.duration = scenario.duration_s
     return config, snapshot, scenario
+
+
+def _open_foxglove(config, args):
+    if not config.foxglove.enabled:
+        return None
+    from myod.interfaces.foxglove_live import start_server
+
+    return start_server(config.foxglove, config.robot)
 
 
 def _open_zenoh(config, args):
@@ -123,9 +141,9 @@ class _Reporter:
         pass
 
 
-def observers(loop, config, session, args):
-    """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), the
-    status and the recording, sharing one message builder so that each message is built once per
+def observers(loop, config, session, args, foxglove=None):
+    """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), Foxglove
+    (owning ``foxglove``, the context and server of ``_open_foxglove``), the status and the recording, sharing one message builder so that each message is built once per
     cycle. Returns the status tracker."""
     from myod.interfaces.messages import MessageBuilder
     from myod.interfaces.status import StatusTracker
@@ -135,6 +153,10 @@ def observers(loop, config, session, args):
         from myod.interfaces.zenoh_api import ZenohInterface
 
         loop.add_observer(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
+    if foxglove is not None:
+        from myod.interfaces.foxglove_live import FoxgloveLive
+
+        loop.add_observer(FoxgloveLive(config, builder, *foxglove))
     tracker = StatusTracker(loop, loop.backend)
     loop.add_observer(tracker)
     if args.record:
@@ -146,7 +168,7 @@ def observers(loop, config, session, args):
     return tracker
 
 
-def _drive(loop, config, session, args) -> int:
+def _drive(loop, config, session, args, foxglove=None):
     """Run the loop until stopped, ramp to the safe posture, close everything. Returns the exit code."""
     from rich.console import Console
     from rich.live import Live
@@ -157,7 +179,7 @@ def _drive(loop, config, session, args) -> int:
 
     tracker = None
     try:
-        tracker = observers(loop, config, session, args)
+        tracker = observers(loop, config, session, args, foxglove)
         notifier = Notifier()
         take_realtime(config.process.realtime_priority)
         console = Console(stderr=True)

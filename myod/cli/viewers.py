@@ -29,6 +29,23 @@ def check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def render(args: argparse.Namespace) -> int:
+    from myod.config import ConfigError
+
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size: {args.size!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    started = time.monotonic()
+    from sim_backend.render import render as render_video  # sets MUJOCO_GL before MuJoCo is imported
+
+    frames = render_video(args.file, args.out, fps=args.fps, width=width, height=height, start_s=args.start,
+                          end_s=args.end)
+    print(f"{args.out}: {frames} frames ({frames / args.fps:.1f} s at {args.fps} fps, {width}x{height}), "
+          f"rendered in {time.monotonic() - started:.1f} s")
+    return 0
+
+
 def analyze(args: argparse.Namespace) -> int:
     from myod.analysis.analyze import analyze, load
     from myod.config import ConfigError

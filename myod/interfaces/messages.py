@@ -13,8 +13,10 @@ from typing import Callable
 
 import numpy as np
 
+from myod.backend import Scene
 from myod.events import Event
 from myod.control.loop import ControlLoop
+from myod.interfaces.foxglove_messages import FoxgloveMessages
 from myod.control.observer import Cycle
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
@@ -62,9 +64,13 @@ class MessageBuilder:
         self.connected = loop.connected
         self.rate_hz = loop.config.rate_hz
         self._snapshot_every = max(1, round(loop.config.rate_hz * SNAPSHOT_PERIOD_S))
-        self._last: dict[str, tuple[object, str | None]] = {}
+        self._last: dict[str, tuple[object, object]] = {}
+        config = loop.config
+        self.foxglove = FoxgloveMessages(self.muscles, self.connected, config.sensors.alpha, config.rate_hz,
+                                         config.foxglove.scene_hz)
+        self.has_scene = loop.backend.scene() is not None
 
-    def _once(self, kind: str, key: object, build: Callable[[], str | None]) -> str | None:
+    def _once(self, kind: str, key: object, build: Callable[[], object]):
         """The message ``kind`` for ``key`` (a cycle's number, an event), built on the first call only."""
         last = self._last.get(kind)
         if last is None or last[0] != key:
@@ -92,6 +98,14 @@ class MessageBuilder:
                       "release_blocked": flags.release_blocked.tolist(), "over_tension": flags.over_tension.tolist()},
             "reflexes": cycle.reflexes,
         })
+
+    def muscles_json(self, cycle: Cycle) -> bytes:
+        """Foxglove's ``muscles`` topic (``myod.interfaces.foxglove_messages``)."""
+        return self._once("muscles", cycle.index, lambda: self.foxglove.muscles_json(cycle))
+
+    def scene(self, cycle: Cycle) -> Scene | None:
+        """The robot's 3D pose after ``cycle`` (None where the backend does not know it)."""
+        return self._once("scene", cycle.index, self.loop.backend.scene) if self.has_scene else None
 
     def controller(self, cycle: Cycle) -> str:
         """C after ``cycle`` (the controller's matrix is its own, too large to copy into every record)."""

@@ -18,12 +18,14 @@ from pathlib import Path
 from typing import IO, Iterator
 
 import yaml
+from foxglove import Schema
 from mcap.data_stream import RecordBuilder
 from mcap.records import Attachment, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from myod.interfaces import messages
+from myod.interfaces.foxglove_messages import MUSCLES_SCHEMA
 from myod.interfaces.messages import SCHEMAS, MessageBuilder
 from myod.control.observer import Observer
 
@@ -90,22 +92,30 @@ class Recorder:
             self._writer.add_attachment(now, now, "config.yaml", "application/yaml", config_text.encode())
             self._file.flush()
 
-    def _channel(self, topic: str, schema: str) -> int:
+    def _channel(self, topic: str, schema: str | Schema, encoding: str) -> int:
         channel = self._channels.get(topic)
         if channel is None:
-            schema_id = self._writer.register_schema(name=schema, encoding="jsonschema",
-                                                     data=json.dumps(SCHEMAS[schema]).encode())
-            channel = self._writer.register_channel(topic=f"{self.prefix}/{topic}", message_encoding="json",
+            if isinstance(schema, str):  # one of myod's own
+                schema = Schema(name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode())
+            schema_id = self._writer.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
+            channel = self._writer.register_channel(topic=f"{self.prefix}/{topic}", message_encoding=encoding,
                                                     schema_id=schema_id)
             self._channels[topic] = channel
         return channel
 
-    def write(self, topic: str, schema: str, payload: str, log_time_s: float) -> None:
-        """``topic``: state, controller, events or ground_truth; ``log_time_s``: robot time."""
+    def epoch_ns(self, log_time_s: float) -> int:
+        """Robot time as epoch nanoseconds (the wall clock's epoch is fixed at the first call)."""
         if self.epoch_s is None:
             self.epoch_s = time.time() - log_time_s
-        ns = round((self.epoch_s + log_time_s) * 1e9)
-        self._writer.add_message(self._channel(topic, schema), log_time=ns, data=payload.encode(), publish_time=ns)
+        return round((self.epoch_s + log_time_s) * 1e9)
+
+    def write(self, topic: str, schema: str | Schema, payload: str | bytes, log_time_s: float,
+              encoding: str = "json") -> None:
+        """``topic``: state, controller, events, ... (after myod/<robot>/); ``schema``: a myod schema name or
+        a Foxglove one; ``log_time_s``: robot time."""
+        ns = self.epoch_ns(log_time_s)
+        data = payload.encode() if isinstance(payload, str) else payload
+        self._writer.add_message(self._channel(topic, schema, encoding), log_time=ns, data=data, publish_time=ns)
         self.messages += 1
 
     def close(self) -> None:
@@ -114,14 +124,15 @@ class Recorder:
 
 
 def read_messages(path: str | Path) -> Iterator[tuple[str, float, dict]]:
-    """(topic, log time in s, decoded message) for every message, tolerating a file cut off mid-chunk."""
-    channels: dict[int, str] = {}
+    """(topic, log time in s, decoded message) for every JSON message, tolerating a file cut off
+    mid-chunk (Foxglove's protobuf topics are left to Foxglove)."""
+    channels: dict[int, str | None] = {}
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f).records:
                 if hasattr(record, "topic") and hasattr(record, "schema_id"):
-                    channels[record.id] = record.topic
-                elif isinstance(record, Message):
+                    channels[record.id] = record.topic if record.message_encoding == "json" else None
+                elif isinstance(record, Message) and channels[record.channel_id] is not None:
                     yield channels[record.channel_id], record.log_time / 1e9, json.loads(record.data)
         except Exception:  # the truncated tail: everything before it has been read
             return
@@ -166,10 +177,18 @@ class LoopRecorder(Observer):
 
     def on_event(self, event) -> None:
         self.recorder.write("events", self._m.EVENT, self.builder.event(event), event.time)
+        topic, schema, encoding, payload = self.builder.foxglove.log(event, self.recorder.epoch_ns(event.time))
+        self.recorder.write(topic, schema, payload, event.time, encoding)
 
     def on_cycle(self, cycle) -> None:
         t = cycle.measurement.time
         self.recorder.write("state", self._m.STATE, self.builder.state(cycle), t)
+        self.recorder.write("muscles", MUSCLES_SCHEMA, self.builder.muscles_json(cycle), t)
+        fox = self.builder.foxglove
+        scene = self.builder.scene(cycle) if fox.scene_due(cycle) else None
+        if scene is not None:
+            for topic, schema, encoding, payload in fox.scene(cycle, scene, self.recorder.epoch_ns(t)):
+                self.recorder.write(topic, schema, payload, t, encoding)
         truth = self.builder.ground_truth(cycle)
         if truth is not None:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)

@@ -1,0 +1,118 @@
+"""``myod render``: a video of a simulated run from its recording, drawn by MuJoCo's offscreen renderer
+with every tendon coloured by its spring's tension (the colours of the Foxglove scene).
+
+The recording holds what is needed: its config (the arm and the scenario's load, so the very model is
+rebuilt), the simulator's pose (``qpos`` in ``ground_truth``) and the springs (``s`` in ``state``). A
+recording of the real arm has no pose and is refused. Offscreen OpenGL comes from EGL by default
+(``MUJOCO_GL``, set before MuJoCo is imported; ``osmesa`` also works); H.264 from PyAV's FFmpeg.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # no display needed; must precede the first import of mujoco
+
+import av  # noqa: E402
+import mujoco  # noqa: E402
+
+from myod.config import Config, ConfigError, parse_config, parse_yaml  # noqa: E402
+from myod.interfaces.foxglove_messages import tension_rgba  # noqa: E402
+from myod.interfaces.record import read_attachments, read_messages  # noqa: E402
+from sim_backend.arm import VirtualArm  # noqa: E402
+from sim_backend.scene import tendon_ids  # noqa: E402
+
+
+@dataclass
+class Track:
+    """The recording's pose and springs, sampled at its own cycles."""
+
+    config: Config
+    pose_time: np.ndarray
+    qpos: np.ndarray  # one row per ground_truth message
+    spring_time: np.ndarray
+    s: np.ndarray  # one row per state message, config order
+
+
+def load_track(path: str | Path) -> Track:
+    attached = read_attachments(path).get("config.yaml")
+    if attached is None:
+        raise ConfigError(f"{path}: holds no config (not a myod run --record file?)")
+    config = parse_config(parse_yaml(attached, str(path)), f"{path} (config.yaml)")
+    pose_time, qpos, spring_time, s = [], [], [], []
+    for topic, _, message in read_messages(path):
+        if topic.endswith("/ground_truth") and "qpos" in message:
+            pose_time.append(message["time"])
+            qpos.append(message["qpos"])
+        elif topic.endswith("/state"):
+            spring_time.append(message["time"])
+            s.append(message["s"])
+    if not qpos:
+        raise ConfigError(f"{path}: no simulator pose in it (ground_truth with qpos): only recordings of the "
+                          "virtual arm (backends sim, sim-can, sim-motor, recorded by myod run --record) can be "
+                          "rendered; the real arm's joints are not measured")
+    return Track(config, np.array(pose_time), np.array(qpos), np.array(spring_time), np.array(s, dtype=float))
+
+
+def _arm(config: Config) -> VirtualArm:
+    options = config.backend_options()
+    scenario = getattr(options, "scenario", None)
+    return VirtualArm(disconnected=[m.name for m in config.muscles if not m.connected], scenario=scenario)
+
+
+def _camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
+    """From the front and a little to the side, a little above the shoulder, the whole arm in view."""
+    camera = mujoco.MjvCamera()
+    camera.lookat[:] = (0.0, 0.0, 0.9)
+    camera.distance, camera.azimuth, camera.elevation = 1.5, 150.0, -10.0
+    return camera
+
+
+def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, height: int = 480,
+           start_s: float | None = None, end_s: float | None = None) -> int:
+    """Writes the video; returns its number of frames."""
+    if width % 2 or height % 2 or not 16 <= width <= 3840 or not 16 <= height <= 2160:
+        raise ConfigError(f"--size: {width}x{height}: even numbers, 16x16 up to 3840x2160 (H.264 needs even sizes)")
+    if not 1 <= fps <= 120:
+        raise ConfigError(f"--fps: {fps}: 1 to 120")
+    track = load_track(path)
+    arm = _arm(track.config)
+    model, data = arm.model, arm.data
+    if track.qpos.shape[1] != model.nq:
+        raise ConfigError(f"{path}: its pose has {track.qpos.shape[1]} coordinates, the model built from its "
+                          f"config {model.nq} (recorded by another version of the virtual arm?)")
+    order = np.array([arm.muscles.index(n) for n in track.config.muscle_names])
+    tendons, alpha = tendon_ids(model, order), track.config.sensors.alpha
+    model.tendon_width[tendons] = np.maximum(model.tendon_width[tendons], 0.005)
+    first, last = track.pose_time[0], track.pose_time[-1]
+    start = first if start_s is None else max(first, start_s)
+    end = last if end_s is None else min(last, end_s)
+    times = np.arange(start, end + 1e-9, 1.0 / fps)
+    if len(times) == 0:
+        raise ConfigError(f"--start/--end: the recording spans {first:.2f} .. {last:.2f} s")
+    # Software OpenGL: a 1024 px shadow map and 2x multisampling halve the time of MuJoCo's defaults (4096, 4x).
+    model.vis.quality.shadowsize, model.vis.quality.offsamples = 1024, 2
+    renderer = mujoco.Renderer(model, height, width)
+    camera = _camera(model)
+    with av.open(str(out), "w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        stream.options = {"crf": "23", "preset": "veryfast"}
+        for t in times:
+            pose = max(0, int(np.searchsorted(track.pose_time, t, side="right")) - 1)  # the last at or before t
+            springs = max(0, int(np.searchsorted(track.spring_time, t, side="right")) - 1)
+            data.qpos[:] = track.qpos[pose]
+            mujoco.mj_forward(model, data)
+            if len(track.s):
+                for k, tendon in enumerate(tendons):
+                    model.tendon_rgba[tendon] = tension_rgba(track.s[springs, k], alpha)
+            renderer.update_scene(data, camera)
+            frame = av.VideoFrame.from_ndarray(renderer.render(), format="rgb24")
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+    renderer.close()
+    return len(times)

@@ -1,0 +1,61 @@
+"""``myod render``: a playable H.264 video of a simulated run, the arm moving, its tendons coloured by
+tension; a recording without a pose is refused with the reason. (How long it takes: tools/bench.py.)"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import av
+import numpy as np
+import pytest
+
+from conftest import REPO
+from myod.config import ConfigError
+from myod.interfaces.record import Recorder
+
+MYOD = [sys.executable, "-m", "myod.cli"]
+
+
+def _frames(path) -> tuple[str, list[np.ndarray], float]:
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        frames = [frame.to_ndarray(format="rgb24") for frame in container.decode(stream)]
+        return stream.codec_context.name, frames, float(stream.average_rate)
+
+
+@pytest.mark.slow
+def test_render_writes_a_playable_video_of_a_10_s_recording(tmp_path):
+    recording, video = tmp_path / "run.mcap", tmp_path / "run.mp4"
+    run = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "10", "--no-zenoh",
+                                 "--record", str(recording)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    proc = subprocess.run(MYOD + ["render", str(recording), "--out", str(video), "--size", "320x240"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    codec, frames, fps = _frames(video)
+    assert codec == "h264" and fps == 30
+    assert 10 * 30 <= len(frames) <= 12 * 30  # 10 s and the shutdown ramp
+    assert frames[0].shape == (240, 320, 3)
+    assert np.abs(frames[0].astype(int) - frames[len(frames) // 2]).mean() > 0.05  # the arm moved
+    for frame in (frames[0], frames[-1]):
+        r, g, b = (frame[..., i].astype(int) for i in range(3))
+        assert ((g > 120) & (g > r + 60) & (g > b + 60)).sum() > 20  # tendons near pretension: green
+
+
+def test_render_refuses_a_recording_without_a_pose(tmp_path):
+    from sim_backend.render import render
+
+    path = tmp_path / "real-arm.mcap"
+    recorder = Recorder(path, "arm", (REPO / "configs" / "motorboard-tcp.yaml").read_text())  # a real arm's
+    recorder.write("state", "myod.state/1", '{"time": 0.0, "s": [0.0]}', 0.0)
+    recorder.close()
+    with pytest.raises(ConfigError, match="no simulator pose in it"):
+        render(path, tmp_path / "out.mp4")
+    assert not (tmp_path / "out.mp4").exists()
+
+
+def test_render_names_a_bad_size(tmp_path):
+    proc = subprocess.run(MYOD + ["render", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "x.mp4"),
+                                  "--size", "641x480"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--size: 641x480: even numbers" in proc.stderr
