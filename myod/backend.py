@@ -7,7 +7,7 @@ name in ``myod.registry``; hardware (``drivers``) and simulation (``sim_backend`
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -48,13 +48,15 @@ class Scene:
     """Where a robot's links and tendons are now, for 3D views; only a backend that knows its pose has one.
 
     ``bodies``: each link's world position (m) and orientation (w, x, y, z); ``tendons``: each muscle's
-    path (config order) as points in the world frame, m; ``shapes``: what the links look like (static).
+    path (config order) as points in the world frame, m; ``cords``: other strings by name (a pendulum's);
+    ``shapes``: what the links look like (static).
     """
 
     time: float
     bodies: dict[str, tuple[np.ndarray, np.ndarray]]
     tendons: tuple[np.ndarray, ...]
     shapes: tuple[Shape, ...]
+    cords: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

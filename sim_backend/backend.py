@@ -127,6 +127,7 @@ class VirtualArmSetup:
             "dislocated": truth.dislocated,
             "dislocations": truth.dislocations,
             "qpos": self.arm.data.qpos.tolist(),  # the whole pose, for myod render
+            **({"mocap_pos": self.arm.data.mocap_pos.tolist()} if self.arm.model.nmocap else {}),  # a hand
             **self.arm.scenario_truth(),
         }
 

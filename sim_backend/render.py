@@ -34,6 +34,7 @@ class Track:
     config: Config
     pose_time: np.ndarray
     qpos: np.ndarray  # one row per ground_truth message
+    mocap_pos: np.ndarray | None  # the same, where the scenario moves a body (a hand) itself
     spring_time: np.ndarray
     s: np.ndarray  # one row per state message, config order
 
@@ -43,11 +44,12 @@ def load_track(path: str | Path) -> Track:
     if attached is None:
         raise ConfigError(f"{path}: holds no config (not a myod run --record file?)")
     config = parse_config(parse_yaml(attached, str(path)), f"{path} (config.yaml)")
-    pose_time, qpos, spring_time, s = [], [], [], []
+    pose_time, qpos, mocap, spring_time, s = [], [], [], [], []
     for topic, _, message in read_messages(path):
         if topic.endswith("/ground_truth") and "qpos" in message:
             pose_time.append(message["time"])
             qpos.append(message["qpos"])
+            mocap.append(message.get("mocap_pos"))
         elif topic.endswith("/state"):
             spring_time.append(message["time"])
             s.append(message["s"])
@@ -55,7 +57,9 @@ def load_track(path: str | Path) -> Track:
         raise ConfigError(f"{path}: no simulator pose in it (ground_truth with qpos): only recordings of the "
                           "virtual arm (backends sim, sim-can, sim-motor, recorded by myod run --record) can be "
                           "rendered; the real arm's joints are not measured")
-    return Track(config, np.array(pose_time), np.array(qpos), np.array(spring_time), np.array(s, dtype=float))
+    mocap_pos = np.array(mocap, dtype=float) if all(m is not None for m in mocap) else None
+    return Track(config, np.array(pose_time), np.array(qpos), mocap_pos, np.array(spring_time),
+                 np.array(s, dtype=float))
 
 
 def _arm(config: Config) -> VirtualArm:
@@ -106,6 +110,8 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
             pose = max(0, int(np.searchsorted(track.pose_time, t, side="right")) - 1)  # the last at or before t
             springs = max(0, int(np.searchsorted(track.spring_time, t, side="right")) - 1)
             data.qpos[:] = track.qpos[pose]
+            if track.mocap_pos is not None:
+                data.mocap_pos[:] = track.mocap_pos[pose]
             mujoco.mj_forward(model, data)
             if len(track.s):
                 for k, tendon in enumerate(tendons):

@@ -47,15 +47,19 @@ class ArmScene:
         self.model, self.tendon_ids = model, np.asarray(tendon_ids)
         self.shapes = shapes(model)
         self._bodies = [(b, model.body(b).name) for b in range(1, model.nbody)]
+        self._cords = [(t, model.tendon(t).name) for t in range(model.ntendon) if t not in set(self.tendon_ids)]
 
     def scene(self, data: mujoco.MjData) -> Scene:
         bodies = {name: (data.xpos[b].copy(), data.xquat[b].copy()) for b, name in self._bodies}
-        points, objects = data.wrap_xpos.reshape(-1, 3), data.wrap_obj.reshape(-1)  # one row per path point
-        tendons = []
-        for t in self.tendon_ids:
-            path = slice(int(data.ten_wrapadr[t]), int(data.ten_wrapadr[t] + data.ten_wrapnum[t]))
-            tendons.append(points[path][objects[path] != -2].copy())  # -2: a pulley, no point
-        return Scene(time=float(data.time), bodies=bodies, tendons=tuple(tendons), shapes=self.shapes)
+        return Scene(time=float(data.time), bodies=bodies, tendons=tuple(_path(data, t) for t in self.tendon_ids),
+                     shapes=self.shapes, cords={name: _path(data, t) for t, name in self._cords})
+
+
+def _path(data: mujoco.MjData, tendon: int) -> np.ndarray:
+    """A tendon's path now: its points in the world frame (one row each), m."""
+    points, objects = data.wrap_xpos.reshape(-1, 3), data.wrap_obj.reshape(-1)  # one row per path point
+    path = slice(int(data.ten_wrapadr[tendon]), int(data.ten_wrapadr[tendon] + data.ten_wrapnum[tendon]))
+    return points[path][objects[path] != -2].copy()  # -2: a pulley, no point
 
 
 def tendon_ids(model: mujoco.MjModel, order: np.ndarray) -> np.ndarray:

@@ -110,11 +110,18 @@ def test_a_recording_shows_the_arm_in_3d_with_tendons_coloured_by_tension(tmp_pa
     assert "INIT -> RUNNING" in topics["log"][0][1].message
 
 
-def test_a_pendulum_scene_shows_its_weight(tmp_path):
+def test_a_pendulum_scene_shows_its_weight_on_its_string(tmp_path):
     path = tmp_path / "pendulum.mcap"
     _record(path, "--scenario", "pendulum")
-    _, update = _decoded(path)["scene"][0]
+    topics = _decoded(path)
+    _, update = topics["scene"][0]
     assert "link/scenario/weight" in {e.id for e in update.entities}
+    tendons = next(e for e in update.entities if e.id == "tendons")
+    assert len(tendons.lines) == MUSCLES + 1  # the string, after the muscles
+    assert tendons.metadata[-1].value == "scenario/string" and tendons.lines[-1].color.r == pytest.approx(0.6)
+    string, weight = tendons.lines[-1].points[-1], next(
+        t for t in topics["tf"][0][1].transforms if t.child_frame_id == "scenario/weight").translation
+    assert abs(string.z - weight.z) < 0.05  # the string ends at the weight
 
 
 def test_the_live_server_names_its_key_when_its_port_is_taken():

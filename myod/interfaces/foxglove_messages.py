@@ -4,7 +4,8 @@ Topics under ``myod/<robot>/``:
 
 - ``tf`` (``foxglove.FrameTransforms``): every link's pose in the ``world`` frame;
 - ``scene`` (``foxglove.SceneUpdate``): the links' shapes, frame-locked to their links (re-sent once a
-  second, for a panel opened late), and the tendons as lines coloured by tension (``tension_rgba``);
+  second, for a panel opened late), the tendons as lines coloured by tension (``tension_rgba``), in
+  config order, then any other string (a pendulum's) in grey;
 - ``muscles`` (JSON): x, y, l, s and the set point keyed by muscle name, every cycle, for plots that
   read ``.biceps.s`` and not ``.s[3]``;
 - ``log`` (``foxglove.Log``): the events.
@@ -131,7 +132,12 @@ class FoxgloveMessages:
                                   points=[fm.Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in path],
                                   color=fm.Color(**dict(zip("rgba", tension_rgba(float(s[k]), self.alpha)))))
                  for k, path in enumerate(scene.tendons)]
-        names = [fm.KeyValuePair(key=f"line {k}", value=name) for k, name in enumerate(self.muscles)]
+        grey = fm.Color(r=0.6, g=0.6, b=0.6, a=1.0)
+        lines += [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.003, pose=origin, color=grey,
+                                   points=[fm.Point3(x=float(a), y=float(b), z=float(c)) for a, b, c in path])
+                  for path in scene.cords.values()]
+        names = [fm.KeyValuePair(key=f"line {k}", value=name)
+                 for k, name in enumerate([*self.muscles, *scene.cords])]
         return fm.SceneEntity(timestamp=stamp, frame_id="world", id="tendons", lines=lines, metadata=names)
 
     @staticmethod
