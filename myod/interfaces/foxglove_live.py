@@ -18,7 +18,7 @@ from myod.config import ConfigError, FoxgloveConfig
 from myod.control.observer import Cycle, Observer
 from myod.events import Event
 from myod.interfaces import messages
-from myod.interfaces.foxglove_messages import MUSCLES_SCHEMA
+from myod.interfaces.foxglove_messages import TOPICS
 from myod.interfaces.messages import MessageBuilder
 
 log = logging.getLogger("myod.foxglove")
@@ -40,48 +40,48 @@ def start_server(config: FoxgloveConfig, robot: str) -> tuple[foxglove.Context, 
 
 
 class FoxgloveLive(Observer):
+    """Serves the loop's cycles and events; every topic is advertised from the start (the scene only
+    where the backend has one), and built only while some client subscribes to it."""
+
     def __init__(self, config, builder: MessageBuilder, context: foxglove.Context,
                  server: foxglove.WebSocketServer) -> None:
-        self.builder, self.context, self.server = builder, context, server
-        self.prefix = f"myod/{config.robot}"
-        self.epoch_s = time.time()  # robot time 0 as wall-clock time, fixed at the first cycle
+        self.builder, self.server = builder, server
+        self.epoch_s = time.time()  # robot time 0 as wall-clock time, fixed again at the first cycle
         self._first = True
-        self._channels: dict[str, foxglove.Channel] = {}
+        topics = {"state": (_STATE_SCHEMA, "json"), **TOPICS}
+        if not builder.has_scene:
+            del topics["tf"], topics["scene"]
+        self._channels = {topic: foxglove.Channel(f"myod/{config.robot}/{topic}", schema=schema,
+                                                  message_encoding=encoding, context=context)
+                          for topic, (schema, encoding) in topics.items()}
 
     @property
     def port(self) -> int:
         return self.server.port
 
-    def _channel(self, topic: str, schema: foxglove.Schema, encoding: str) -> foxglove.Channel:
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._channels[topic] = foxglove.Channel(f"{self.prefix}/{topic}", schema=schema,
-                                                               message_encoding=encoding, context=self.context)
-        return channel
-
     def _ns(self, t: float) -> int:
         return round((self.epoch_s + t) * 1e9)
+
+    def _watched(self, *topics: str) -> bool:
+        return any(topic in self._channels and self._channels[topic].has_sinks() for topic in topics)
 
     def on_cycle(self, cycle: Cycle) -> None:
         t = cycle.measurement.time
         if self._first:
             self._first, self.epoch_s = False, time.time() - t
         ns = self._ns(t)
-        state = self._channel("state", _STATE_SCHEMA, "json")
-        if state.has_sinks():
-            state.log(self.builder.state(cycle).encode(), log_time=ns)
-        muscles = self._channel("muscles", MUSCLES_SCHEMA, "json")
-        if muscles.has_sinks():
-            muscles.log(self.builder.muscles_json(cycle), log_time=ns)
+        if self._watched("state"):
+            self._channels["state"].log(self.builder.state(cycle).encode(), log_time=ns)
+        if self._watched("muscles"):
+            self._channels["muscles"].log(self.builder.muscles_json(cycle), log_time=ns)
         fox = self.builder.foxglove
-        scene = self.builder.scene(cycle) if fox.scene_due(cycle) else None
-        if scene is not None:
-            for topic, schema, encoding, payload in fox.scene(cycle, scene, ns):
-                self._channel(topic, schema, encoding).log(payload, log_time=ns)
+        if fox.scene_due(cycle) and self._watched("tf", "scene"):
+            for topic, payload in fox.scene(cycle, self.builder.scene(cycle), ns):
+                self._channels[topic].log(payload, log_time=ns)
 
     def on_event(self, event: Event) -> None:
-        topic, schema, encoding, payload = self.builder.foxglove.log(event, self._ns(event.time))
-        self._channel(topic, schema, encoding).log(payload, log_time=self._ns(event.time))
+        topic, payload = self.builder.foxglove.log(event, self._ns(event.time))
+        self._channels[topic].log(payload, log_time=self._ns(event.time))
 
     def stop(self) -> None:
         self.server.stop()

@@ -36,7 +36,12 @@ SHAPES_EVERY_S = 1.0
 _LEVELS = {logging.DEBUG: fm.LogLevel.Debug, logging.INFO: fm.LogLevel.Info, logging.WARNING: fm.LogLevel.Warning,
            logging.ERROR: fm.LogLevel.Error, logging.CRITICAL: fm.LogLevel.Fatal}
 
-Message = tuple[str, Schema, str, bytes]  # topic (after myod/<robot>/), schema, message encoding, payload
+# topic (after myod/<robot>/): its schema and message encoding
+TOPICS: dict[str, tuple[Schema, str]] = {
+    "tf": (fm.FrameTransforms.get_schema(), "protobuf"), "scene": (fm.SceneUpdate.get_schema(), "protobuf"),
+    "muscles": (MUSCLES_SCHEMA, "json"), "log": (fm.Log.get_schema(), "protobuf"),
+}
+Message = tuple[str, bytes]  # a topic of TOPICS and the payload
 
 
 def tension_rgba(s: float, alpha: float) -> tuple[float, float, float, float]:
@@ -116,14 +121,14 @@ class FoxgloveMessages:
     def scene(self, cycle: Cycle, scene: Scene, ns: int) -> Iterator[Message]:
         """``tf`` and ``scene`` for a cycle where ``scene_due``."""
         stamp = _timestamp(ns)
-        yield "tf", fm.FrameTransforms.get_schema(), "protobuf", fm.FrameTransforms(transforms=[
+        yield "tf", fm.FrameTransforms(transforms=[
             fm.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=name,
                               translation=_vector(p), rotation=_quaternion(q))
             for name, (p, q) in scene.bodies.items()]).encode()
         entities = [self._tendons(cycle, scene, stamp)]
         if cycle.index % self._shapes_every == 0:
             entities += self._links(scene, stamp)
-        yield "scene", fm.SceneUpdate.get_schema(), "protobuf", fm.SceneUpdate(entities=entities).encode()
+        yield "scene", fm.SceneUpdate(entities=entities).encode()
 
     def _tendons(self, cycle: Cycle, scene: Scene, stamp: fm.Timestamp) -> fm.SceneEntity:
         s = cycle.measurement.s
@@ -152,6 +157,6 @@ class FoxgloveMessages:
     @staticmethod
     def log(event: Event, ns: int) -> Message:
         where = " ".join(f"{k} {v}" for k, v in (("muscle", event.muscle), ("board", event.board)) if v is not None)
-        return "log", fm.Log.get_schema(), "protobuf", fm.Log(
+        return "log", fm.Log(
             timestamp=_timestamp(ns), level=_LEVELS.get(event.level, fm.LogLevel.Info), name=event.kind,
             message=event.message + (f" ({where})" if where else "")).encode()

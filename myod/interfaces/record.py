@@ -25,7 +25,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from myod.interfaces import messages
-from myod.interfaces.foxglove_messages import MUSCLES_SCHEMA
+from myod.interfaces.foxglove_messages import TOPICS as FOXGLOVE_TOPICS
 from myod.interfaces.messages import SCHEMAS, MessageBuilder
 from myod.control.observer import Observer
 
@@ -177,18 +177,21 @@ class LoopRecorder(Observer):
 
     def on_event(self, event) -> None:
         self.recorder.write("events", self._m.EVENT, self.builder.event(event), event.time)
-        topic, schema, encoding, payload = self.builder.foxglove.log(event, self.recorder.epoch_ns(event.time))
-        self.recorder.write(topic, schema, payload, event.time, encoding)
+        self._foxglove(*self.builder.foxglove.log(event, self.recorder.epoch_ns(event.time)), event.time)
+
+    def _foxglove(self, topic: str, payload: bytes, t: float) -> None:
+        schema, encoding = FOXGLOVE_TOPICS[topic]
+        self.recorder.write(topic, schema, payload, t, encoding)
 
     def on_cycle(self, cycle) -> None:
         t = cycle.measurement.time
         self.recorder.write("state", self._m.STATE, self.builder.state(cycle), t)
-        self.recorder.write("muscles", MUSCLES_SCHEMA, self.builder.muscles_json(cycle), t)
+        self._foxglove("muscles", self.builder.muscles_json(cycle), t)
         fox = self.builder.foxglove
         scene = self.builder.scene(cycle) if fox.scene_due(cycle) else None
         if scene is not None:
-            for topic, schema, encoding, payload in fox.scene(cycle, scene, self.recorder.epoch_ns(t)):
-                self.recorder.write(topic, schema, payload, t, encoding)
+            for topic, payload in fox.scene(cycle, scene, self.recorder.epoch_ns(t)):
+                self._foxglove(topic, payload, t)
         truth = self.builder.ground_truth(cycle)
         if truth is not None:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
