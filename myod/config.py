@@ -170,6 +170,8 @@ class FoxgloveConfig(_Section):
     port: int = Field(default=8765, ge=0, le=65535, description="its TCP port (0: any free port, logged)")
     scene_hz: float = Field(default=20.0, gt=0, le=100, description="rate of the 3D scene (links and tendons), "
                             "for eyes: live and in recordings")
+    plot_hz: float = Field(default=50.0, gt=0, le=1000, description="rate of state and muscles on the live server, "
+                           "for eyes (recordings hold every cycle)")
 
 
 _ENDPOINT = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<address>[^?#]+)(?:[?#].*)?")
@@ -246,8 +248,9 @@ class Config(_Section):
                             f"second at rate_hz {self.rate_hz:g}")
         if self.zenoh.controller_hz > self.rate_hz:
             problems.append(f"zenoh.controller_hz: {self.zenoh.controller_hz:g} is above rate_hz {self.rate_hz:g}")
-        if self.foxglove.scene_hz > self.rate_hz:
-            problems.append(f"foxglove.scene_hz: {self.foxglove.scene_hz:g} is above rate_hz {self.rate_hz:g}")
+        for key in ("scene_hz", "plot_hz"):
+            if getattr(self.foxglove, key) > self.rate_hz:
+                problems.append(f"foxglove.{key}: {getattr(self.foxglove, key):g} is above rate_hz {self.rate_hz:g}")
         if problems:
             raise ValueError("\n".join(problems))
         return self

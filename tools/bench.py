@@ -4,7 +4,8 @@
     python tools/bench.py [--quick]
 
 Targets: DEP step <= 20 us at n = 11; lockstep (``sim``) >= 50x real time; CAN reaction time (newest
-status frame received -> last set-point frame sent, over the virtual bus) p99 <= 1 ms; 200 Hz with 11
+status frame received -> last set-point frame sent, over the virtual bus) p99 <= 1 ms; ``myod render``
+of a 10 s recording within 60 s; 200 Hz with 11
 muscles at <= 45 % load on classic CAN; under a flood of 1000 accepted operator requests per second for
 10 s, at most 1 % of cycles overrun and an estop is carried out within 20 ms. Timings are printed, never
 asserted (shared machines are noisy).
@@ -137,6 +138,84 @@ def zenoh_path(rate_hz: float, seconds: float) -> tuple[float, float, float, flo
     costs = np.array(costs) * 1e6
     return (float(np.percentile(costs, 50)), float(np.percentile(costs, 99)),
             float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99)))
+
+
+FOXGLOVE_CLIENT = """
+import json, sys, time
+from websockets.sync.client import connect
+with connect(sys.argv[1], subprotocols=["foxglove.sdk.v1"]) as ws:
+    channels = []
+    while len(channels) < 5:
+        channels += json.loads(ws.recv(timeout=10)).get("channels", [])
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": c["id"]}
+                                                             for i, c in enumerate(channels)]}))
+    print("subscribed", flush=True)
+    received, end = 0, time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        try:
+            received += isinstance(ws.recv(timeout=0.5), bytes)
+        except TimeoutError:
+            pass
+    print(received)
+"""
+
+
+def foxglove_cost(seconds: float) -> tuple[float, float, float]:
+    """(the live Foxglove server's cost per cycle in the loop, us p50 and p99; messages per second a
+    WebSocket client in another process, subscribed to every topic, received) with the sim backend in
+    real time."""
+    import subprocess
+    import sys
+
+    from myod.interfaces.foxglove_live import FoxgloveLive, start_server
+    from myod.interfaces.messages import MessageBuilder
+
+    config = with_backend(load_config(), "sim")
+    config = config.model_copy(update={"foxglove": config.foxglove.model_copy(update={"port": 0})})
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    live = FoxgloveLive(config, MessageBuilder(loop), *start_server(config.foxglove, config.robot))
+    client = subprocess.Popen([sys.executable, "-c", FOXGLOVE_CLIENT, f"ws://127.0.0.1:{live.port}",
+                               str(seconds + 1.0)], stdout=subprocess.PIPE, text=True)
+    client.stdout.readline()
+    costs = []
+
+    def serve(cycle) -> None:
+        start = time.perf_counter()
+        live.on_cycle(cycle)
+        costs.append(time.perf_counter() - start)
+
+    loop.run(duration_s=seconds, on_cycle=serve)
+    received = int(client.communicate(timeout=60)[0].split()[-1])
+    live.stop()
+    backend.close()
+    costs = np.array(costs) * 1e6
+    return float(np.percentile(costs, 50)), float(np.percentile(costs, 99)), received / (seconds + 1.0)
+
+
+def recording_and_render(seconds: float) -> tuple[float, float, float]:
+    """(lockstep real-time factor of ``myod run --backend sim --record``; seconds ``myod render`` takes
+    for a 10 s recording at 640x480, 30 fps; the file's MB per simulated minute)."""
+    import os
+    import re
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "run.mcap")
+        run = subprocess.run([sys.executable, "-m", "myod.cli", "run", "--backend", "sim", "--lockstep",
+                              "--duration", str(seconds), "--no-zenoh", "--record", path],
+                             capture_output=True, text=True, check=True)
+        rtf = float(re.search(r"real_time_factor\s+([0-9.]+)", run.stdout)[1])
+        mb_per_min = os.path.getsize(path) / 1e6 / seconds * 60
+        short = os.path.join(tmp, "short.mcap")
+        subprocess.run([sys.executable, "-m", "myod.cli", "run", "--backend", "sim", "--lockstep", "--duration",
+                        "10", "--no-zenoh", "--record", short], capture_output=True, check=True)
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "myod.cli", "render", short, "--out", os.path.join(tmp, "short.mp4"),
+                        "--end", "10"], capture_output=True, check=True)
+        return rtf, time.perf_counter() - start, mb_per_min
 
 
 def _daemon_on(port: int, repo: str):
@@ -328,6 +407,9 @@ def _report_transports(config, quick: bool) -> None:
         print(f"  {rate:3d} Hz: reaction p50 {p50:5.2f} ms  p99 {p99:5.2f} ms   {frames:6.0f} frames/s measured,"
               f" {load['frames_per_s']:6.0f} computed, worst-case load {100 * load['load']:5.1f} % of 1 Mbit/s"
               + ("   target <= 45 %" if rate == 200 else ""))
+    c50, c99, per_s = foxglove_cost(2.0 if quick else 8.0)
+    print(f"Foxglove live server, sim backend in real time, one client subscribed to every topic: cost in the loop "
+          f"p50 {c50:5.0f} us  p99 {c99:5.0f} us   {per_s:.0f} messages/s received")
     print("Zenoh, sim backend in real time, state to a subscriber in another process (loopback)")
     for rate in (100, 200):
         c50, c99, l50, l99 = zenoh_path(rate, 2.0 if quick else 8.0)
@@ -354,6 +436,9 @@ def main() -> None:
           "   target >= 50x")
     print(f"  sim-can (through CAN):  {lockstep_rtf(config, seconds / 4, repeats):6.1f}x real time")
     print(f"  physics only:           {physics_rtf(config, seconds):6.1f}x real time   (MuJoCo 1 kHz, no Python)")
+    rtf, render_s, mb_per_min = recording_and_render(seconds)
+    print(f"  sim, recording to MCAP: {rtf:6.1f}x real time   ({mb_per_min:.1f} MB per simulated minute)")
+    print(f"myod render, a 10 s recording at 640x480, 30 fps: {render_s:.1f} s   target <= 60 s")
     _report_transports(config, args.quick)
     from drivers.motorboard import motor_board_bus_load
 

@@ -2,7 +2,8 @@
 loop that serves the very topics a recording holds (``myod.interfaces.foxglove_messages``) and the
 state, so one Foxglove layout opens both. docs/foxglove.md.
 
-Nothing is built for a topic no client subscribes to; the server's own queue drops the oldest
+State and muscles go out at ``foxglove.plot_hz``, the scene at ``scene_hz``: rates for eyes (the
+recording holds every cycle). Nothing is built for a topic no client subscribes to; the server's own queue drops the oldest
 messages of a slow client, so a client never holds the loop up.
 """
 
@@ -46,8 +47,10 @@ class FoxgloveLive(Observer):
     def __init__(self, config, builder: MessageBuilder, context: foxglove.Context,
                  server: foxglove.WebSocketServer) -> None:
         self.builder, self.server = builder, server
+        self.context = context  # the channels are advertised only while their context lives
         self.epoch_s = time.time()  # robot time 0 as wall-clock time, fixed again at the first cycle
         self._first = True
+        self._plot_every = max(1, round(config.rate_hz / config.foxglove.plot_hz))
         topics = {"state": (_STATE_SCHEMA, "json"), **TOPICS}
         if not builder.has_scene:
             del topics["tf"], topics["scene"]
@@ -70,10 +73,11 @@ class FoxgloveLive(Observer):
         if self._first:
             self._first, self.epoch_s = False, time.time() - t
         ns = self._ns(t)
-        if self._watched("state"):
-            self._channels["state"].log(self.builder.state(cycle).encode(), log_time=ns)
-        if self._watched("muscles"):
-            self._channels["muscles"].log(self.builder.muscles_json(cycle), log_time=ns)
+        if cycle.index % self._plot_every == 0:
+            if self._watched("state"):
+                self._channels["state"].log(self.builder.state(cycle).encode(), log_time=ns)
+            if self._watched("muscles"):
+                self._channels["muscles"].log(self.builder.muscles_json(cycle), log_time=ns)
         fox = self.builder.foxglove
         if fox.scene_due(cycle) and self._watched("tf", "scene"):
             for topic, payload in fox.scene(cycle, self.builder.scene(cycle), ns):
