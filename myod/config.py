@@ -141,6 +141,8 @@ class ZenohConfig(_Section):
                                     "applied first; the keys above override it")
     state_decimation: int = Field(default=1, ge=1, le=1000, description="publish state every N-th cycle")
     controller_hz: float = Field(default=10.0, gt=0, le=100, description="rate of the C matrix messages")
+    view_hz: float = Field(default=20.0, gt=0, le=100, description="rate of myod/<robot>/view, the state for eyes "
+                           "(what the TUI reads: any number of TUIs cost the loop this, not the full rate)")
     read_only: bool = Field(default=False, description="params and cmd answer gets but refuse changes")
 
     @field_validator("listen", "connect")
@@ -246,11 +248,11 @@ class Config(_Section):
         if safety.overruns_fault > self.rate_hz:
             problems.append(f"safety.overruns_fault: {safety.overruns_fault} overruns cannot happen within one "
                             f"second at rate_hz {self.rate_hz:g}")
-        if self.zenoh.controller_hz > self.rate_hz:
-            problems.append(f"zenoh.controller_hz: {self.zenoh.controller_hz:g} is above rate_hz {self.rate_hz:g}")
-        for key in ("scene_hz", "plot_hz"):
-            if getattr(self.foxglove, key) > self.rate_hz:
-                problems.append(f"foxglove.{key}: {getattr(self.foxglove, key):g} is above rate_hz {self.rate_hz:g}")
+        for section, key in (("zenoh", "controller_hz"), ("zenoh", "view_hz"), ("foxglove", "scene_hz"),
+                             ("foxglove", "plot_hz")):
+            value = getattr(getattr(self, section), key)
+            if value > self.rate_hz:
+                problems.append(f"{section}.{key}: {value:g} is above rate_hz {self.rate_hz:g}")
         if problems:
             raise ValueError("\n".join(problems))
         return self

@@ -7,6 +7,8 @@ import asyncio
 import html
 import re
 
+import numpy as np
+
 from myod.interfaces.tui.app import MyodTui
 from myod.interfaces.tui.render import short_labels, state_line
 
@@ -24,12 +26,20 @@ KEYS = ("kappa ±0.01", "±0.1", "tau ±10", "type kappa/tau", "E-STOP", "hold",
         "jog", "write params", "quit")
 
 
-def screen_text(size: tuple[int, int]) -> str:
+def view_messages(x_of_t, seconds: float = 12.0, rate_hz: float = 20.0) -> list[dict]:
+    """View messages as the daemon publishes them at zenoh.view_hz, every muscle's x = x_of_t(t)."""
+    times = np.arange(0.0, seconds, 1.0 / rate_hz)
+    return [dict(STATE, time=float(t), x=[float(x_of_t(t)) + 0.01 * i for i in range(N)],
+                 s=[0.2 * float(np.sin(t))] * N) for t in times]
+
+
+def screen_text(size: tuple[int, int], history: list[dict] | None = None) -> str:
     """What is on the screen at ``size``, as text (the screenshot's characters, clipped as shown)."""
     async def run() -> str:
         app = MyodTui(connect="tcp/127.0.0.1:9")  # nothing there: the picture comes from the messages set here
         async with app.run_test(size=size) as pilot:
             app.robot, app.state, app.controller = "arm", STATE, CONTROLLER
+            app.history.extend(history or [])
             app.alive.add("arm")
             await pilot.pause(0.3)
             svg = app.export_screenshot()
@@ -45,6 +55,17 @@ def test_at_80x24_every_muscle_the_state_kappa_and_every_key_are_visible():
     for key in KEYS:
         assert key in text, key
     assert "C (normalised)" not in text  # no room for the heat map: left out, not cut
+    assert "last 10 s of" not in text  # nor for the traces
+
+
+def test_at_120x40_the_traces_show_the_selected_muscle_and_the_known_rhythm():
+    rng = np.random.default_rng(0)
+    text = screen_text((120, 40), view_messages(lambda t: np.sin(2 * np.pi * 0.8 * t)))
+    assert "last 10 s of shoulder_front" in text and "dominant 0.80 Hz" in text
+    assert re.search(r"x\s+[▁▂▃▄▅▆▇█]{60,}", text)  # a full-width trace
+    assert "+0.20" in text or "+0.19" in text  # the s trace's extent
+    noise = screen_text((120, 40), view_messages(lambda t: rng.normal()))  # the control: no rhythm
+    assert "no dominant rhythm" in noise and "dominant 0." not in noise
 
 
 def test_at_120x40_the_heat_map_has_all_11_labelled_columns_and_a_colour_scale():

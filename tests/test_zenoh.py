@@ -27,11 +27,17 @@ def daemon(tmp_path):
 
 def test_state_at_the_configured_rate_and_params_echoed(daemon):
     port, proc, session = daemon
-    states = []
+    states, views = [], []
     sub = session.declare_subscriber("myod/arm/state", lambda s: states.append(json.loads(s.payload.to_string())))
+    view = session.declare_subscriber("myod/arm/view", lambda s: views.append(json.loads(s.payload.to_string())))
     time.sleep(2.0)
     n = len(states)
     assert 150 <= n <= 230, n  # 100 Hz
+    # The view (what the TUI reads): the very state messages, every 5th cycle (zenoh.view_hz 20 at 100 Hz).
+    view.undeclare()
+    assert len(views) >= 10 and all((v["seq"] - 1) % 5 == 0 for v in views)
+    by_seq = {m["seq"]: m for m in states}
+    assert all(by_seq[v["seq"]] == v for v in views if v["seq"] in by_seq)
     first = states[-1]
     assert first["schema"] == "myod.state/1" and first["state"] == "RUNNING" and len(first["x"]) == 11
     assert first["muscles"][0] == "shoulder_front"

@@ -164,6 +164,7 @@ class ZenohInterface(Observer):
         try:
             drop = zenoh.CongestionControl.DROP
             self._state = self.session.declare_publisher(f"{self.prefix}/state", congestion_control=drop)
+            self._view = self.session.declare_publisher(f"{self.prefix}/view", congestion_control=drop)
             self._controller = self.session.declare_publisher(f"{self.prefix}/controller", congestion_control=drop)
             self._events = self.session.declare_publisher(f"{self.prefix}/events", congestion_control=drop)
             self._truth = self.session.declare_publisher(f"{self.prefix}/ground_truth", congestion_control=drop)
@@ -177,6 +178,7 @@ class ZenohInterface(Observer):
             raise
         self._decimation = config.zenoh.state_decimation
         self._controller_every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
+        self._view_every = max(1, round(config.rate_hz / config.zenoh.view_hz))
         self.messages = messages or MessageBuilder(loop)
         self._has_truth = loop.backend.ground_truth() is not None
         self._config_yaml = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
@@ -189,6 +191,8 @@ class ZenohInterface(Observer):
             truth = self.messages.ground_truth(cycle) if self._has_truth else None
             if truth is not None:
                 self._truth.put(truth)
+        if cycle.index % self._view_every == 0:
+            self._view.put(self.messages.state(cycle))  # the same message, at a rate for eyes
         if cycle.index % self._controller_every == 0:
             self._controller.put(self.messages.controller(cycle))
         if self.messages.snapshot_due(cycle):

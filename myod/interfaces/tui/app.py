@@ -1,7 +1,8 @@
 """The textual app: watch a robot, tune kappa and tau, stop it, jog a muscle while paused.
 
-Zenoh callbacks only store the newest messages; a 20 Hz timer redraws from them (constant redraws
-would slow everything down). Requests to the daemon run in worker threads, so the UI never waits.
+It reads the state from ``myod/<robot>/view``, published at a rate for eyes (``zenoh.view_hz``, 20 Hz),
+so any number of TUIs cost the daemon little. Zenoh callbacks only store the newest messages (and the
+last seconds of them, for the traces); a 20 Hz timer redraws from them. Requests to the daemon run in worker threads, so the UI never waits.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from textual.widgets import Input, RichLog, Static
 
 from myod.control import params
 from myod.interfaces.client import DEFAULT_ENDPOINT, MyodClient, MyodError
-from myod.interfaces.tui.render import BAR_WIDTH, NARROW_BAR_WIDTH, WIDE_COLUMNS, heat_map, muscles_table, state_line
+from myod.interfaces.tui.render import (
+    BAR_WIDTH, NARROW_BAR_WIDTH, TALL_ROWS, TRACE_S, WIDE_COLUMNS, heat_map, muscles_table, state_line, traces,
+)
 
 JOG_STEP = 0.05  # l units per key press
 _K, _T = params.BOUNDS["kappa"], params.BOUNDS["tau"]
@@ -37,6 +40,8 @@ class MyodTui(App):
     #muscles { width: 1fr; height: auto; }
     #heat { width: 44; height: auto; }
     .narrow #heat { display: none; }
+    #traces { height: auto; }
+    .short #traces { display: none; }
     #keys { height: auto; color: $text-muted; }
     #events { height: 1fr; min-height: 2; border-top: solid $accent; }
     #entry { display: none; }
@@ -76,6 +81,7 @@ class MyodTui(App):
         self.state: dict | None = None
         self.controller: dict | None = None
         self.events: deque[dict] = deque()
+        self.history: deque[dict] = deque(maxlen=int(2 * TRACE_S * 100))  # the view messages, for the traces
         self.message = ""
         self._entry_param: str | None = None
         self.selected = 0  # the muscle the jog keys move (index in the state's muscles)
@@ -88,6 +94,7 @@ class MyodTui(App):
         with Horizontal(id="main"):
             yield Static(id="muscles")
             yield Static(id="heat")
+        yield Static(id="traces")
         # Disabled (so never focused) until asked for: a focused Input would swallow the key bindings.
         yield Input(id="entry", placeholder="value, Enter to apply, Esc to cancel", disabled=True)
         yield Static(id="message")
@@ -114,9 +121,13 @@ class MyodTui(App):
 
     def _subscribe(self) -> None:
         client, robot = self.client, self.robot
-        client.subscribe(robot, "state", lambda m: setattr(self, "state", m))
+        client.subscribe(robot, "view", self._on_view)  # the state at a rate for eyes (zenoh.view_hz)
         client.subscribe(robot, "controller", lambda m: setattr(self, "controller", m))
         client.subscribe(robot, "events", self.events.append)
+
+    def _on_view(self, message: dict) -> None:
+        self.state = message
+        self.history.append(message)
 
     # -- the 20 Hz redraw ----------------------------------------------------------------------------
     def refresh_view(self) -> None:
@@ -135,6 +146,10 @@ class MyodTui(App):
             self._jog_goals.clear()
         narrow = self.size.width < WIDE_COLUMNS
         self.screen.set_class(narrow, "narrow")
+        short = self.size.height < TALL_ROWS
+        self.screen.set_class(short, "short")
+        if not short:
+            self.query_one("#traces", Static).update(traces(list(self.history), self.selected, self.size.width))
         self.query_one("#muscles", Static).update(
             muscles_table(self.state, self.selected, NARROW_BAR_WIDTH if narrow else BAR_WIDTH, short=True))
         self.query_one("#heat", Static).update(heat_map(self.controller))

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import numpy as np
 from rich.table import Table
 from rich.text import Text
+
+from myod.analysis.measures import principal_signal, spectral_peak
 
 BAR_WIDTH = 12
 NARROW_BAR_WIDTH = 7  # below WIDE_COLUMNS: everything essential in 80 columns
 WIDE_COLUMNS = 120  # from here the heat map of C stands beside the muscles
+TALL_ROWS = 34  # from here the live traces stand under the muscles
+TRACE_S = 10.0  # the traces show the last this many seconds
+_LEVELS = "▁▂▃▄▅▆▇█"
 ABBREVIATIONS = (("shoulder", "sh"), ("front", "fr"), ("back", "bk"), ("lateral", "lat"), ("medial", "med"),
                  ("biarticular", "biart"))
 
@@ -114,3 +120,47 @@ def state_line(state: dict | None, alive: bool) -> Text:
     if not alive:
         text.append("   (daemon gone: showing its last state)", style="bold red")
     return text
+
+
+def sparkline(values: np.ndarray, low: float, high: float, width: int) -> Text:
+    """``values`` (oldest first) binned into ``width`` cells, each cell's mean as a block from low to high;
+    cells without samples (the trace is not full yet) are blank."""
+    cells = []
+    for chunk in np.array_split(np.asarray(values, dtype=float), width) if len(values) else []:
+        chunk = chunk[np.isfinite(chunk)]
+        if len(chunk) == 0:
+            cells.append(" ")
+            continue
+        level = (np.clip(chunk.mean(), low, high) - low) / (high - low)
+        cells.append(_LEVELS[int(round(level * (len(_LEVELS) - 1)))])
+    return Text("".join(cells).rjust(width), style="cyan")
+
+
+def traces(history: list[dict], selected: int, width: int) -> Table:
+    """The last TRACE_S seconds of the selected muscle's x, y and s, and the dominant frequency of the
+    sensors' common motion (their first principal component), from the view messages in ``history``."""
+    table = Table(title_justify="left", box=None, show_header=False, pad_edge=False, expand=True)
+    table.add_column("", no_wrap=True, width=7)
+    table.add_column("", no_wrap=True, ratio=1, overflow="crop")
+    table.add_column("", no_wrap=True, width=14)
+    if len(history) < 2:
+        table.title = "traces: waiting for data"
+        return table
+    end = history[-1]["time"]
+    recent = [m for m in history if m["time"] > end - TRACE_S and m["muscles"] == history[-1]["muscles"]]
+    span = recent[-1]["time"] - recent[0]["time"]
+    rate = (len(recent) - 1) / span if span > 0 else 0.0
+    x = np.array([m["x"] for m in recent], dtype=float)
+    peak = spectral_peak(principal_signal(x), rate) if rate > 0 else None
+    rhythm = (f"dominant {peak.frequency_hz:.2f} Hz ({100 * peak.share:.0f} % of the power)"
+              if peak is not None and peak.dominant else "no dominant rhythm")
+    name = history[-1]["muscles"][selected]
+    table.title = f"last {TRACE_S:g} s of {name} (n/N: another muscle)   {rhythm}"
+    cells = max(8, width - 7 - 14 - 6)  # the label and extent columns, the padding between the three
+    for label, key, low, high in (("x", "x", -2.0, 2.0), ("y", "y", -1.0, 1.0), ("s", "s", -1.0, 1.0)):
+        values = np.array([np.nan if m[key][selected] is None else m[key][selected] for m in recent], dtype=float)
+        values = np.concatenate([np.full(max(0, round(rate * TRACE_S) - len(values)), np.nan), values])
+        finite = values[np.isfinite(values)]
+        extent = f"{finite.min():+.2f}..{finite.max():+.2f}" if len(finite) else ""
+        table.add_row(f"{label}", sparkline(values, low, high, cells), extent)
+    return table
