@@ -246,6 +246,39 @@ def _daemon_on(port: int, repo: str):
     return daemon, data, log_lines
 
 
+HEADLESS_TUI = """
+import asyncio, sys
+from myod.interfaces.tui.app import MyodTui
+async def main():
+    app = MyodTui(connect=sys.argv[1])
+    async with app.run_test(size=(120, 40)) as pilot:  # textual's headless driver: the whole app, traces too
+        await pilot.pause(float(sys.argv[2]))
+asyncio.run(main())
+"""
+
+
+def tui_overruns(tuis: int, seconds: float) -> int:
+    """Loop overruns of ``myod run`` (real time) while ``tuis`` TUI processes watch it for ``seconds``."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = str(Path(__file__).resolve().parent.parent)
+    with socket_port() as port:
+        pass
+    daemon, _, _ = _daemon_on(port, repo)
+    time.sleep(4.0)  # up and running
+    watchers = [subprocess.Popen([sys.executable, "-c", HEADLESS_TUI, f"tcp/127.0.0.1:{port}", str(seconds)], cwd=repo)
+                for _ in range(tuis)]
+    for watcher in watchers:
+        watcher.wait(timeout=seconds + 60)
+    daemon.send_signal(signal.SIGINT)
+    out, _ = daemon.communicate(timeout=60)
+    found = [line.split()[-1] for line in out.splitlines() if line.strip().startswith("overruns")]
+    return int(found[-1]) if found else -1
+
+
 def _client_session(port: int):
     import json
 
@@ -459,6 +492,9 @@ def main() -> None:
                  else "   (the boards report at their own 10 ms period)"))
     print("myod guard (motor-board profile): kill -9 of the daemon, three processes over TCP   target <= 100 ms")
     print(f"  longest command silence of any motor: {guard_take_over_ms():.0f} ms (the guard takes over after 50 ms)")
+    tui_s = 5.0 if args.quick else 30.0
+    print(f"TUIs watching: myod run (default, real time) with 0, 1 and 3 headless TUIs (120x40, traces) for {tui_s:g} s")
+    print("  overruns: " + ", ".join(f"{n} TUIs {tui_overruns(n, tui_s)}" for n in (0, 1, 3)))
     flood_s = 3.0 if args.quick else 10.0
     print(f"Operator request flood: myod run (default, real time) and a client sending 1000 parameter sets or resets/s "
           f"for {flood_s:g} s, 5 estops among them   target overruns <= 1 %, estop <= 20 ms")
