@@ -273,3 +273,21 @@ def test_a_wrong_flag_gets_the_commands_own_usage(capsys):
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("usage: myod run ") and "myod run: error: unrecognized arguments: --lockstp" in err
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "configs").glob("*.yaml")))
+def test_every_shipped_config_is_valid(name):
+    load_config(REPO / "configs" / name)
+
+
+@pytest.mark.parametrize("name, profile", [("motorboard-robot.yaml", "motor-board"), ("robot.yaml", "myod")])
+def test_the_robot_configs_drive_socketcan_can0_and_no_simulator(name, profile):
+    """What tools/install-service installs for a robot (its default: motorboard-robot.yaml) talks to
+    real boards on can0; the simulator's config is the --simulator case, apart."""
+    config = load_config(REPO / "configs" / name)
+    options = config.backend_options()
+    assert config.backend.name == "can" and options.interface == "socketcan" and options.channel == "can0"
+    assert options.profile == profile
+    script = (REPO / "tools" / "install-service").read_text()
+    assert 'config="$repo/configs/motorboard-robot.yaml"' in script
+    assert '--simulator) simulator=1; config="$repo/configs/sim-tcp.yaml"' in script
