@@ -143,8 +143,9 @@ class _Reporter:
 
 def observers(loop, config, session, args, foxglove=None):
     """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), Foxglove
-    (owning ``foxglove``, the context and server of ``_open_foxglove``), the status and the recording, sharing one message builder so that each message is built once per
-    cycle. Returns the status tracker."""
+    (owning ``foxglove``, the context and server of ``_open_foxglove``), the status and the recording,
+    sharing one message builder so that each message is built once per cycle. Returns the status
+    tracker."""
     from myod.interfaces.messages import MessageBuilder
     from myod.interfaces.status import StatusTracker
 

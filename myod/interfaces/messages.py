@@ -16,8 +16,8 @@ import numpy as np
 from myod.backend import Scene
 from myod.events import Event
 from myod.control.loop import ControlLoop
-from myod.interfaces.foxglove_messages import FoxgloveMessages
 from myod.control.observer import Cycle
+from myod.interfaces.foxglove_messages import FoxgloveMessages
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
 SNAPSHOT = "myod.snapshot/1"

@@ -1,7 +1,8 @@
 """Recordings: MCAP files with JSON messages and a JSON Schema per channel (they open in Foxglove).
 
 One channel per Zenoh key (``myod/<robot>/state``, ``/controller``, ``/events``) plus the simulator's
-``/ground_truth``; the config goes in as an attachment at the start. Chunks are small (32 KiB) and
+``/ground_truth``, and Foxglove's topics in its well-known schemas (``/tf``, ``/scene``, ``/muscles``,
+``/log``: ``myod.interfaces.foxglove_messages``); the config goes in as an attachment at the start. Chunks are small (32 KiB) and
 zstd-compressed. Each chunk reaches the disk in one write together with a provisional footer (no
 summary), which the next write overwrites: a recording cut off by SIGKILL or power loss is a valid MCAP
 file up to its last chunk, which the standard ``mcap`` reader reads (linearly, as a file without a
