@@ -310,19 +310,20 @@ def _nearest_key(model: type[BaseModel] | None, loc: tuple) -> str:
         if model is None or isinstance(part, int) or _is_union_branch(part):
             continue
         field = model.model_fields.get(part)
-        model = _model_of(field.annotation) if field is not None else None
+        model = section_model(field.annotation) if field is not None else None
     if model is None or not isinstance(loc[-1], str):
         return ""
     near = difflib.get_close_matches(loc[-1], list(model.model_fields), n=1, cutoff=0.6)
     return f" (did you mean {near[0]!r}?)" if near else ""
 
 
-def _model_of(annotation: object) -> type[BaseModel] | None:
-    """The config section inside an annotation (Model, Model | None, list[Model])."""
+def section_model(annotation: object) -> type[BaseModel] | None:
+    """The config section inside an annotation (Model, Model | None, list[Model]); also what
+    tools/config_reference.py documents."""
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation
     for arg in typing.get_args(annotation):
-        found = _model_of(arg)
+        found = section_model(arg)
         if found is not None:
             return found
     return None
