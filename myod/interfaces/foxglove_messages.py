@@ -97,22 +97,17 @@ class FoxgloveMessages:
     """Builds the Foxglove messages of one loop; the recorder and the live server each own one and
     pass the epoch nanoseconds of the cycle's time."""
 
-    def __init__(self, muscles: list[str], connected: np.ndarray, alpha: float, rate_hz: float,
-                 scene_hz: float) -> None:
-        self.muscles, self.connected, self.alpha = muscles, connected, alpha
+    def __init__(self, muscles: list[str], alpha: float, rate_hz: float, scene_hz: float) -> None:
+        self.muscles, self.alpha = muscles, alpha
         self._scene_every = max(1, round(rate_hz / scene_hz))
         self._shapes_every = max(1, round(rate_hz * SHAPES_EVERY_S))
 
-    def muscles_json(self, cycle: Cycle) -> bytes:
-        m = cycle.measurement
-        y = np.full(len(self.muscles), np.nan)
-        if cycle.y is not None:
-            y[self.connected] = cycle.y
-        x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
-        message: dict = {"time": round(m.time, 6), "state": cycle.state}
+    def muscles_json(self, cycle: Cycle, vectors: tuple[list, list, list, list, list]) -> bytes:
+        """``vectors``: x, y, l, s and the set points as the state message has them (``MessageBuilder``)."""
+        x, y, l, s, setpoint = vectors
+        message: dict = {"time": round(cycle.measurement.time, 6), "state": cycle.state}
         for k, name in enumerate(self.muscles):
-            message[name] = {"x": x[k], "y": None if y[k] != y[k] else y[k], "l": l[k], "s": s[k],
-                             "setpoint": setpoint[k]}
+            message[name] = {"x": x[k], "y": y[k], "l": l[k], "s": s[k], "setpoint": setpoint[k]}
         return json.dumps(message).encode()
 
     def scene_due(self, cycle: Cycle) -> bool:

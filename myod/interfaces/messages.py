@@ -66,8 +66,7 @@ class MessageBuilder:
         self._snapshot_every = max(1, round(loop.config.rate_hz * SNAPSHOT_PERIOD_S))
         self._last: dict[str, tuple[object, object]] = {}
         config = loop.config
-        self.foxglove = FoxgloveMessages(self.muscles, self.connected, config.sensors.alpha, config.rate_hz,
-                                         config.foxglove.scene_hz)
+        self.foxglove = FoxgloveMessages(self.muscles, config.sensors.alpha, config.rate_hz, config.foxglove.scene_hz)
         self.has_scene = loop.backend.scene() is not None
 
     def _once(self, kind: str, key: object, build: Callable[[], object]):
@@ -80,18 +79,27 @@ class MessageBuilder:
     def state(self, cycle: Cycle) -> str:
         return self._once("state", cycle.index, lambda: self._state(cycle))
 
+    def vectors(self, cycle: Cycle) -> tuple[list, list, list, list, list]:
+        """x, y (None where DEP gives none), l, s and the set points, rounded, for every muscle: once a
+        cycle, for the state and Foxglove's muscles message."""
+        def build() -> tuple[list, ...]:
+            m = cycle.measurement
+            y = np.full(len(self.muscles), np.nan)
+            if cycle.y is not None:
+                y[self.connected] = cycle.y
+            # One rounding for all five vectors (numpy's per-call cost dominates at this size).
+            x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
+            return x, [None if v != v else v for v in y], l, s, setpoint
+        return self._once("vectors", cycle.index, build)
+
     def _state(self, cycle: Cycle) -> str:
         m, flags = cycle.measurement, cycle.flags
-        y = np.full(len(self.muscles), np.nan)
-        if cycle.y is not None:
-            y[self.connected] = cycle.y
-        # One rounding for all five vectors (numpy's per-call cost dominates at this size).
-        x, y, l, s, setpoint = np.round(np.vstack([m.x, y, m.l, m.s, cycle.command.setpoint]), 5).tolist()
+        x, y, l, s, setpoint = self.vectors(cycle)
         return _dumps({
             "schema": STATE, "robot": self.robot, "seq": cycle.index + 1, "time": round(m.time, 6),
             "stamp": round(time.time(), 6), "state": cycle.state, "reason": cycle.reason,
             "muscles": self.muscles, "connected": self.connected.tolist(),
-            "x": x, "y": [None if v != v else v for v in y], "l": l, "s": s, "setpoint": setpoint,
+            "x": x, "y": y, "l": l, "s": s, "setpoint": setpoint,
             "kappa": cycle.params["kappa"], "tau": cycle.params["tau"], "rate_hz": self.rate_hz,
             "overruns": cycle.overruns, "invalid_cycles": cycle.invalid_cycles,
             "flags": {"valid": m.valid.tolist(), "reflex": flags.reflex.tolist(),
@@ -101,7 +109,7 @@ class MessageBuilder:
 
     def muscles_json(self, cycle: Cycle) -> bytes:
         """Foxglove's ``muscles`` topic (``myod.interfaces.foxglove_messages``)."""
-        return self._once("muscles", cycle.index, lambda: self.foxglove.muscles_json(cycle))
+        return self._once("muscles", cycle.index, lambda: self.foxglove.muscles_json(cycle, self.vectors(cycle)))
 
     def scene(self, cycle: Cycle) -> Scene | None:
         """The robot's 3D pose after ``cycle`` (None where the backend does not know it)."""
