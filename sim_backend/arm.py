@@ -317,6 +317,10 @@ class VirtualArm:
         self._noise_block = np.empty((0, self.model.nu))  # _noise draws the current block again
         self.dislocations, self.dislocated = int(snapshot["dislocations"]), bool(snapshot["dislocated"])
 
+    def model_order(self, names: list[str]) -> np.ndarray:
+        """The model index of each named muscle: ``order[k]`` is muscle ``names[k]``'s actuator."""
+        return np.array([self.muscles.index(name) for name in names])
+
     def joints_spanned(self) -> list[set[str]]:
         """Per muscle, which of shoulder and elbow its length depends on (moment arm != 0 at rest)."""
         m = self.model

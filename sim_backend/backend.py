@@ -82,7 +82,7 @@ class VirtualArmSetup:
             scenario=options.scenario,
         )
         # Config order may differ from model order: order[k] is the model index of config muscle k.
-        self.order = np.array([self.arm.muscles.index(name) for name in config.muscle_names])
+        self.order = self.arm.model_order(config.muscle_names)
         self._scene: ArmScene | None = None
         n = len(self.order)
         spans = self.arm.joints_spanned()

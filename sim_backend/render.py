@@ -89,8 +89,7 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
     if track.qpos.shape[1] != model.nq:
         raise ConfigError(f"{path}: its pose has {track.qpos.shape[1]} coordinates, the model built from its "
                           f"config {model.nq} (recorded by another version of the virtual arm?)")
-    order = np.array([arm.muscles.index(n) for n in track.config.muscle_names])
-    tendons, alpha = tendon_ids(model, order), track.config.sensors.alpha
+    tendons, alpha = tendon_ids(model, arm.model_order(track.config.muscle_names)), track.config.sensors.alpha
     model.tendon_width[tendons] = np.maximum(model.tendon_width[tendons], 0.005)
     first, last = track.pose_time[0], track.pose_time[-1]
     start = first if start_s is None else max(first, start_s)

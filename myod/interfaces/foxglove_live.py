@@ -84,8 +84,9 @@ class FoxgloveLive(Observer):
                 self._channels[topic].log(payload, log_time=ns)
 
     def on_event(self, event: Event) -> None:
-        topic, payload = self.builder.foxglove.log(event, self._ns(event.time))
-        self._channels[topic].log(payload, log_time=self._ns(event.time))
+        ns = self._ns(event.time)
+        topic, payload = self.builder.foxglove.log(event, ns)
+        self._channels[topic].log(payload, log_time=ns)
 
     def stop(self) -> None:
         self.server.stop()
