@@ -14,6 +14,9 @@ backend:
     channel: can0
     bus_kwargs: {host: 127.0.0.1, port: 29536, tcp_tune: true}
     profile: motor-board
+    # A silent motor is latched at duty 0 after this many cycles without status: 80 ms here, where the
+    # boards are a simulator over TCP on the same, possibly busy, machine (default 3 on a real bus).
+    stale_after_cycles: 8
     motor_board:
       counts_per_rev: 2000
       gear_ratio: 53

@@ -94,6 +94,8 @@ class BoardLink:
 
 
 class CanBackend(Backend):
+    clear_grace_cycles = 50  # re-arming the boards after clear_fault takes a few frames
+
     def __init__(self, config: Config, bus: can.BusABC | None = None, options: DriverOptions | None = None,
                  calibration: Calibration | None = None, log_clock: Callable[[], float] | None = None) -> None:
         """``bus``, ``calibration``, ``log_clock``: given by a simulator (its virtual bus, the model's

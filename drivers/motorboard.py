@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections import deque
 from typing import Callable, Literal
@@ -25,6 +26,7 @@ from typing import Callable, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
+from drivers.motor_safety import MotorLatches
 from drivers.protocol import Protocol
 from drivers.transport import CanTransport, Waiting
 from myod.backend import Backend, Command, Measurement
@@ -34,6 +36,7 @@ from myod.config import Config, ConfigError, ConfigModel
 log = logging.getLogger(__name__)
 
 DUTY_MAX = 4000.0  # the API's full scale
+HEARTBEAT_PERIOD_S = 0.02  # the host heartbeat's period (myod guard's silence, 50 ms, spans two and more)
 
 
 class MotorIds(ConfigModel):
@@ -64,8 +67,22 @@ class MotorBoardOptions(ConfigModel):
     duty_limit: float = Field(default=4000.0, gt=0, le=DUTY_MAX, description="largest |duty| the loop commands")
     duty_slew_per_cycle: float = Field(default=1000.0, gt=0, le=2 * DUTY_MAX, description="largest duty change "
                                        "per control cycle")
-    stall_s: float = Field(default=0.5, gt=0, le=10, description="a motor driven at the duty limit that does not "
-                           "move for this long is a fault (stalled or unplugged)")
+    stall_s: float = Field(default=0.2, gt=0, le=10, description="a motor driven (stall_duty or stall_current_ma) "
+                           "that moves less than stall_motion_m for this long is latched at duty 0 (stalled, "
+                           "unplugged, its encoder frozen)")
+    stall_duty: float = Field(default=400.0, gt=0, le=DUTY_MAX, description="|duty| from which a motor must move")
+    stall_current_ma: float = Field(default=1500.0, gt=0, le=32767, description="|current| from which a motor must "
+                                    "move, mA")
+    stall_motion_m: float = Field(default=2e-4, gt=0, le=0.01, description="tendon motion that counts as moving "
+                                  "within stall_s, m")
+    over_current_ma: float = Field(default=3500.0, gt=0, le=32767, description="|current| this high for "
+                                   "over_current_s latches the motor at duty 0, mA")
+    over_current_s: float = Field(default=0.2, gt=0, le=10, description="see over_current_ma")
+    max_tendon_speed_m_s: float = Field(default=0.5, gt=0, le=10, description="faster than twice this, as the "
+                                        "encoder's step or omega, is implausible: the motor is latched")
+    heartbeat_id: int = Field(default=0x7F0, ge=0, le=0x7FF, description="11-bit ID of the host's heartbeat "
+                              "(sequence and session) on every bus, by which myod guard knows the daemon; the "
+                              "boards ignore it")
     exit_flush_s: float = Field(default=0.5, ge=0, le=5, description="after the final duty 0, wait this long so "
                                 "that it leaves the adapter (the API waits 500 ms)")
 
@@ -119,7 +136,7 @@ def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
     problems = [f"backend.options.motor_board.{table}.{name}: no such muscle"
                 for table in ("ids", "direction", "spring_force_poly")
                 for name in getattr(options, table) if name not in config.muscle_names]
-    owner: dict[int, str] = {}
+    owner: dict[int, str] = {options.heartbeat_id: "the host heartbeat's ID (motor_board.heartbeat_id)"}
     for muscle, ids in zip(config.muscles, motor_ids(config, options)):
         for frame_id, what in ((ids.command, "command"), (ids.status, "status"), (ids.status + 1, "status + 1")):
             if frame_id > 0x7FF:
@@ -131,11 +148,18 @@ def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
         raise ConfigError("\n".join(problems))
 
 
-def motor_board_dbc(names: list[str], ids: list[MotorIds]) -> str:
+HEARTBEAT_ID = 0x7F0  # MotorBoardOptions.heartbeat_id's default
+
+
+def motor_board_dbc(names: list[str], ids: list[MotorIds], heartbeat_id: int = HEARTBEAT_ID) -> str:
     """The DBC text of the motor-board API for these muscles and IDs. Frames are named
     ``MotorCommand_M<k>``, ``MotorStatus_M<k>``, ``MotorAux_M<k>`` (k: the muscle's place in the config);
-    a comment on each names the muscle."""
-    lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: Host MotorBoard", ""]
+    a comment on each names the muscle. ``HostHeartbeat`` is myod's own (the boards ignore it): the
+    daemon sends it every cycle on every bus so that ``myod guard`` can tell it from any other sender."""
+    lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: Host MotorBoard", "",
+             f"BO_ {heartbeat_id} HostHeartbeat: 8 Host",
+             ' SG_ Sequence : 0|32@1+ (1,0) [0|4294967295] "" MotorBoard',
+             ' SG_ Session : 32|32@1+ (1,0) [0|4294967295] "" MotorBoard', ""]
     floats, comments = [], []
     for k, (name, i) in enumerate(zip(names, ids)):
         lines += [f"BO_ {i.command} MotorCommand_M{k}: 8 Host",
@@ -155,24 +179,27 @@ def motor_board_dbc(names: list[str], ids: list[MotorIds]) -> str:
                      f'CM_ BO_ {i.status} "muscle {name}: encoder";', f'CM_ BO_ {i.status + 1} "muscle {name}: '
                      'current and spring";']
     header = ['CM_ "The Myorobotics motor driver boards\' public CAN API (myoMotorAPI_CAN): little-endian C '
-              'structs, 1 Mbit/s, no timeout. Made by myod for one config\'s IDs.";']
+              'structs, 1 Mbit/s, no timeout. Made by myod for one config\'s IDs.";',
+              f'CM_ BO_ {heartbeat_id} "myod\'s host heartbeat (not the boards\' API): myod guard\'s proof that '
+              'the daemon lives";']
     return "\n".join(lines + header + comments + [""] + floats) + "\n"
 
 
 def motor_board_bus_load(n_motors: int, rate_hz: float, status_hz: float | None = None,
                          bitrate: float = 1e6) -> dict[str, float]:
     """Frames per second and worst-case load of this profile's traffic on one bus: per motor one 8-byte
-    command per cycle and two 8-byte status frames per status period (by default the control rate)."""
+    command per cycle and two 8-byte status frames per status period (by default the control rate); the
+    host's heartbeat every HEARTBEAT_PERIOD_S (at most once a cycle)."""
     from drivers.protocol import frame_bits
 
     status_hz = rate_hz if status_hz is None else status_hz
-    frames = n_motors * (rate_hz + 2 * status_hz)
+    frames = n_motors * (rate_hz + 2 * status_hz) + min(rate_hz, 1.0 / HEARTBEAT_PERIOD_S)
     bits = frames * frame_bits(8)
     return {"frames_per_s": frames, "bits_per_s": bits, "load": bits / bitrate}
 
 
 def profile_protocol(config: Config, options: MotorBoardOptions) -> Protocol:
-    return Protocol(text=motor_board_dbc(config.muscle_names, motor_ids(config, options)))
+    return Protocol(text=motor_board_dbc(config.muscle_names, motor_ids(config, options), options.heartbeat_id))
 
 
 class ExtraBus(ConfigModel):
@@ -203,7 +230,13 @@ def bus_assignment(config: Config, groups: list[list[str]]) -> list[int]:
 
 class MotorBoardBackend(Backend):
     """The motor boards through one CAN transport or several (``bus_of[k]``: muscle k's), with the
-    position loops on the host. Each bus is drained and written on its own; none waits for another."""
+    position loops on the host. Each bus is drained and written on its own; none waits for another.
+
+    Each motor is also judged on its own (``drivers.motor_safety``): one whose readings are stale,
+    rejected or implausible, or that does not move when driven, is latched at duty 0 until clear_fault,
+    whatever the daemon's state; the other motors go on (the loop holds them at pretension)."""
+
+    FOREIGN_HOLD_CYCLES = 100  # another sender's commands are reported for this long after the last one
 
     def __init__(self, config: Config, transports: CanTransport | list[CanTransport], options: MotorBoardOptions,
                  calibration: Calibration, *, bus_of: list[int] | None = None, stale_after_cycles: int = 3,
@@ -218,22 +251,30 @@ class MotorBoardBackend(Backend):
         n = len(config.muscles)
         self.stale_after_cycles, self.bringup_timeout_s = stale_after_cycles, bringup_timeout_s
         self.max_length_excursion = max_length_excursion
+        self.latches = MotorLatches(config.muscle_names, options, self.mechanics.m_per_count, config.period_s,
+                                    stale_after_cycles)
         self._counts = np.zeros(n)
         self._omega = np.zeros(n)  # counts per ms
         self._current_ma = np.zeros(n)
+        self.current_ma_peak = np.zeros(n)  # the largest |current| each motor reported (health)
         self._ticks = np.zeros(n)
         self._seen = np.full((2, n), -(10**9))  # cycle of the latest frame of each kind
         self._cycle = 0
         self._time = 0.0
         self.duty = np.zeros(n)
         self._target_m = np.zeros(n)
+        self._valid = np.ones(n, dtype=bool)
         alpha, fraction = config.sensors.alpha, config.safety.slack_tension_fraction
         self._floor_m = calibration.spring_max_m * alpha * min(1.0, 2 * fraction)  # the watchdog's release level
+        # ... and its over-tension level: no motor winds a tendon in above it, whatever its encoder says.
+        self._ceiling_m = calibration.spring_max_m * (config.safety.over_tension_level + alpha)
         self._duty_step = options.duty_slew_per_cycle
-        self._stalled_for = np.zeros(n)
-        self._stalled: list[str] = []
         self._estopped = False
         self._newest_status = 0.0
+        self._session = int.from_bytes(os.urandom(4), "little")
+        self._heartbeat_seq = 0
+        self._beat_every = max(1, round(HEARTBEAT_PERIOD_S * config.rate_hz))  # cycles
+        self._foreign: dict[str, tuple[int, set[str]]] = {}  # bus -> (cycle of the last, muscles commanded)
         self.sample_ages: deque[float] = deque(maxlen=10_000)
         self.tracking_errors_m: deque[np.ndarray] = deque(maxlen=1000)
         self._saturated_cycles = 0
@@ -251,12 +292,13 @@ class MotorBoardBackend(Backend):
                 raise ConnectionError(f"no status from motor board(s) of {', '.join(silent)} within "
                                       f"{self.bringup_timeout_s:g} s (IDs: myod dbc --config FILE)")
             waiting.report(f"the status of the motor(s) of {', '.join(silent)}")
-            if time.monotonic() >= next_zero:  # duty 0 to every motor, 20 times a second while waiting
+            if time.monotonic() >= next_zero:  # duty 0 to every motor, 50 times a second while waiting
                 self._send_duty(np.zeros(len(self.duty)))
-                next_zero = time.monotonic() + 0.05
+                next_zero = time.monotonic() + 0.02
             pump()
             self._drain()
         self._target_m = self.mechanics.position_m(self._counts)
+        self._foreign.clear()  # a guard's zeros before the daemon's first heartbeat are expected
 
     # -- the cycle -------------------------------------------------------------------------------
     def read(self) -> Measurement:
@@ -269,11 +311,18 @@ class MotorBoardBackend(Backend):
             self.transport.counters["stale_cycles"] += 1
         margin = self.max_length_excursion - 1.0
         where = (raw[0] - self.calibration.centre_m) / self.calibration.half_range_m
-        valid = fresh & (where <= 1.0 + margin) & (where >= -1.0 - self.calibration.reach - margin)
-        return Measurement(self._time, l, s, x, valid)
+        low, high = -1.0 - self.calibration.reach - margin, 1.0 + margin
+        # Beyond the plausible excursion a reading is not for the controller (a motor overshooting the
+        # reflex's reach); a whole range beyond it, no motor can be: the encoder is wrong, latch.
+        self.latches.check_readings(self._cycle, self._seen, self._counts, self._omega, where, (low - 2.0, high + 2.0))
+        self._valid = fresh & ~self.latches.latched  # what the host loop may close on
+        plausible = (where >= low) & (where <= high)
+        return Measurement(self._time, l, s, x, self._valid & plausible)
 
     def write(self, command: Command) -> None:
-        """The host's position loop: duty from the error to the set point, velocity feedback, limits."""
+        """The host's position loop: duty from the error to the set point, velocity feedback, limits; a
+        latched motor, or one whose readings are not valid this cycle, gets duty 0 (the loop never closes
+        on a reading it has marked bad)."""
         target = self.calibration.setpoint_m(command.setpoint)
         position = self.mechanics.position_m(self._counts)
         velocity = self.mechanics.velocity_m_s(self._omega)
@@ -283,40 +332,37 @@ class MotorBoardBackend(Backend):
         target_speed = (target - self._target_m) / self.config.period_s
         lengthen = o.kp_duty_per_m * error - o.kd_duty_per_m_s * velocity + o.kff_duty_per_m_s * target_speed
         spring = self.mechanics.spring_m(self._ticks)
-        low = spring < self._floor_m
+        low, high = spring < self._floor_m, spring > self._ceiling_m
         lengthen[low] = np.minimum(lengthen[low], 0.0)  # the tension floor: never pay out a slack tendon
+        lengthen[high] = np.maximum(lengthen[high], 0.0)  # the ceiling: never wind in an over-stretched one
         duty = np.clip(lengthen * self.mechanics.direction, -o.duty_limit, o.duty_limit)
         duty = self.duty + np.clip(duty - self.duty, -self._duty_step, self._duty_step)
-        duty[~self.connected] = 0.0
+        # What the floor and ceiling forbid stops at once, not at the slew rate.
+        paying_out = duty * self.mechanics.direction
+        duty[(low & (paying_out > 0)) | (high & (paying_out < 0))] = 0.0
+        self.latches.check_drive(duty, self._current_ma)
+        duty[~np.isfinite(duty)] = 0.0  # never a NaN on the bus (a NaN set point cannot get here either)
+        duty[~self._valid | self.latches.latched | ~self.connected] = 0.0
         if self._estopped:
             duty[:] = 0.0
-        self._watch_stall(duty, error)
-        self._send_duty(duty)
-        self._target_m = target
-        self.tracking_errors_m.append(np.abs(error[self.connected]))
+        self._send_duty(duty, beat=self._cycle % self._beat_every == 0)
+        self._target_m = np.where(np.isfinite(target), target, position)
+        self.tracking_errors_m.append(np.abs(error[self.connected & self._valid]))
         self._cycles_written += 1
         self._saturated_cycles += bool((np.abs(duty) >= 0.999 * o.duty_limit).any())
         if self._newest_status:
             self.sample_ages.append(time.time() - self._newest_status)
             self._newest_status = 0.0
 
-    def _watch_stall(self, duty: np.ndarray, error: np.ndarray) -> None:
-        """A motor at the duty limit that does not move while far from its target: stalled or unplugged."""
-        pushing = (np.abs(duty) >= 0.95 * self.options.duty_limit) & (np.abs(self._omega) < 0.5) & \
-                  (np.abs(error) > 0.2 * self.calibration.half_range_m)
-        period = self.config.period_s
-        self._stalled_for = np.where(pushing, self._stalled_for + period, 0.0)
-        stalled = [self.config.muscle_names[k] for k in np.flatnonzero(self._stalled_for >= self.options.stall_s)]
-        for name in set(stalled) - set(self._stalled):
-            log.error("motor of %s does not move at full duty (stalled or unplugged)", name)
-        self._stalled = stalled
-
     def advance(self, period_s: float) -> None:
         self._time += period_s
 
     def faults(self) -> list[str]:
         found = [f"CAN bus-off on {t.channel_name}: no frame reaches its boards" for t in self.transports if t.bus_off]
-        found += [f"motor of {name} does not move when driven (stalled or unplugged)" for name in self._stalled]
+        found += self.latches.faults()
+        found += [f"motor commands from another sender on {bus} for {', '.join(sorted(names))} (another host, "
+                  "myod jog or myod guard): two masters drive these motors" for bus, (cycle, names) in
+                  self._foreign.items() if self._cycle - cycle <= self.FOREIGN_HOLD_CYCLES]
         return found
 
     def link_lost(self) -> str | None:
@@ -326,23 +372,27 @@ class MotorBoardBackend(Backend):
         """These boards have no E-stop of their own: duty 0 to every motor, at once and every cycle until
         the operator clears it (the gearbox then holds the tendons where they are)."""
         self._estopped = True
-        self.duty[:] = 0.0
-        self._send_duty(self.duty)
+        self._send_duty(np.zeros(len(self.duty)))
 
     def clear_faults(self) -> None:
         self._estopped = False
-        self._stalled_for[:] = 0.0
-        self._stalled = []
+        self.latches.clear()
+        self._foreign = {bus: seen for bus, seen in self._foreign.items()
+                         if self._cycle - seen[0] <= 1}  # a sender still active is reported again at once
 
     def health(self) -> dict:
         ages = np.array(self.sample_ages) * 1e3
-        errors = np.array(self.tracking_errors_m) * 1e3 if self.tracking_errors_m else np.zeros((0, 1))
+        errors = np.concatenate(self.tracking_errors_m) * 1e3 if self.tracking_errors_m else np.zeros(0)
+        names = self.config.muscle_names
         return {
             "profile": "motor-board",
             "sample_age_ms_p50_p99": [round(float(np.percentile(ages, q)), 3) for q in (50, 99)] if len(ages) else None,
             "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
             "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
                                           round(float(errors.max()), 3)] if errors.size else None,
+            "current_ma_peak": {names[k]: int(self.current_ma_peak[k]) for k in np.flatnonzero(self.connected)},
+            "latched_motors": {names[k]: r for k, r in enumerate(self.latches.reasons) if r is not None},
+            "latches": self.latches.latch_count,
             "counters": {reason: int(n) for t in self.transports for reason, n in t.counters.items()},
             "bus_off": any(t.bus_off for t in self.transports),
             "estopped": self._estopped,
@@ -364,18 +414,31 @@ class MotorBoardBackend(Backend):
                 transport.close()
 
     # -- frames ----------------------------------------------------------------------------------
-    def _send_duty(self, duty: np.ndarray) -> None:
+    def _send_duty(self, duty: np.ndarray, beat: bool = True) -> None:
+        """Duty to every motor (NaN never leaves: a non-finite duty is sent as 0), after the heartbeat on
+        every bus when ``beat`` (each cycle's write: every HEARTBEAT_PERIOD_S)."""
+        duty = np.where(np.isfinite(duty), np.clip(duty, -DUTY_MAX, DUTY_MAX), 0.0)
         self.duty = duty
+        if beat:
+            self._heartbeat_seq = (self._heartbeat_seq + 1) & 0xFFFFFFFF
+            frame = self.protocol.encode("HostHeartbeat", None, checked=False, Sequence=self._heartbeat_seq,
+                                         Session=self._session)
+            for transport in self.transports:
+                transport.send(frame)
         for k, value in enumerate(duty):
-            self.transports[self._bus_of[k]].send(self.protocol.encode("MotorCommand", k, checked=False, DutyCycle=float(value),
-                                                     Unused=0.0))
+            self.transports[self._bus_of[k]].send(self.protocol.encode("MotorCommand", k, checked=False,
+                                                                       DutyCycle=float(value), Unused=0.0))
 
     def _drain(self) -> None:
         for transport in self.transports:
             self._drain_one(transport)
 
+    def _rejected(self, error) -> None:  # noqa: ANN001 - a FrameError
+        if error.node is not None and error.kind in ("MotorStatus", "MotorAux"):
+            self.latches.rejected(error.node, str(error))
+
     def _drain_one(self, transport: CanTransport) -> None:
-        for frame in transport.frames(self.protocol):
+        for frame in transport.frames(self.protocol, self._rejected):
             k = frame.node
             if frame.kind == "MotorStatus":
                 self._omega[k], self._counts[k] = frame.signals["Omega"], frame.signals["Position"]
@@ -383,6 +446,19 @@ class MotorBoardBackend(Backend):
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
                 self._current_ma[k], self._ticks[k] = frame.signals["Current"], frame.signals["Spring"]
+                self.current_ma_peak[k] = max(self.current_ma_peak[k], abs(self._current_ma[k]))
                 self._seen[1, k] = self._cycle
-            else:  # another host's command frames (myod guard, a second daemon): not ours to act on
+            elif frame.kind == "MotorCommand":  # another host's (myod guard, jog, a second daemon): never ours
                 transport.counters["foreign_commands"] += 1
+                self._note_foreign(transport.channel_name, self.config.muscle_names[k])
+            elif frame.signals["Session"] != self._session:  # another daemon's heartbeat
+                transport.counters["foreign_heartbeats"] += 1
+                self._note_foreign(transport.channel_name, "another daemon's heartbeat")
+
+    def _note_foreign(self, bus: str, what: str) -> None:
+        """Another sender on ``bus``: a fault while it lasts (and FOREIGN_HOLD_CYCLES after), logged once."""
+        cycle, seen = self._foreign.get(bus, (None, set()))
+        if cycle is None or self._cycle - cycle > self.FOREIGN_HOLD_CYCLES:
+            log.warning("motor commands from another sender on %s (%s)", bus, what)
+            seen = set()
+        self._foreign[bus] = (self._cycle, seen | {what})

@@ -58,9 +58,10 @@ def latched_names(bits: int) -> list[str]:
 class FrameError(ValueError):
     """A frame the protocol does not allow; ``reason`` is a short key the driver counts."""
 
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: str, detail: str, kind: str | None = None, node: int | None = None) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
+        self.kind, self.node = kind, node  # the frame's, where its ID is known (a board's bad frame)
 
 
 @dataclass(frozen=True)
@@ -128,14 +129,16 @@ class Protocol:
             raise FrameError("unknown_id", f"0x{msg.arbitration_id:03x}")
         kind, node, message, limits = entry
         if msg.dlc != message.length or len(msg.data) != message.length:
-            raise FrameError("wrong_length", f"{message.name} has {len(msg.data)} bytes, expected {message.length}")
+            raise FrameError("wrong_length", f"{message.name} has {len(msg.data)} bytes, expected {message.length}",
+                             kind, node)
         signals = message.decode(bytes(msg.data), decode_choices=False)
         for name, low, high, tolerance in limits:
             value = signals[name]
             # Written so that NaN (a float signal) fails too: every comparison with NaN is False.
             if not ((low is None or value >= low - tolerance) and (high is None or value <= high + tolerance)) \
                     or value != value:
-                raise FrameError("out_of_range", f"{message.name}.{name} = {value} outside [{low}, {high}]")
+                raise FrameError("out_of_range", f"{message.name}.{name} = {value} outside [{low}, {high}]",
+                                 kind, node)
         return Frame(kind, node, signals, msg.timestamp)
 
 

@@ -179,9 +179,10 @@ class CanTransport:
                 continue
             yield msg
 
-    def frames(self, protocol) -> Iterator:
+    def frames(self, protocol, rejected: Callable | None = None) -> Iterator:
         """What ``receive`` yields, decoded by ``protocol`` (a ``drivers.protocol.Protocol``); frames it
-        rejects are counted by reason and logged at a bounded rate, never yielded."""
+        rejects are counted by reason and logged at a bounded rate, never yielded; ``rejected(error)``
+        hears of each (the motor-board profile latches the motor whose frame it was)."""
         from drivers.protocol import FrameError
 
         for msg in self.receive():
@@ -190,6 +191,8 @@ class CanTransport:
             except FrameError as exc:
                 self.counters[exc.reason] += 1
                 self.warn(exc.reason, "rejected CAN frame: %s", exc)
+                if rejected is not None:
+                    rejected(exc)
 
     def _lose(self, what: str) -> None:
         self.lost = f"robot link lost ({what}): {self._lost_means}"

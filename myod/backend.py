@@ -72,6 +72,9 @@ class Backend(ABC):
     #: True when ``advance`` moves the robot's own time (simulators): lockstep is possible.
     supports_lockstep: bool = False
     supports_snapshot: bool = False  # simulators whose whole state snapshot()/restore() can carry
+    #: Cycles after clear_fault during which faults() may still list what the robot is busy clearing
+    #: (boards re-arming) without tripping again; 0 where clearing takes effect at once.
+    clear_grace_cycles: int = 0
 
     @abstractmethod
     def read(self) -> Measurement:

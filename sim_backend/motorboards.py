@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
@@ -25,6 +26,36 @@ from sim_backend.arm import VirtualArm
 
 log = logging.getLogger(__name__)
 TICK_S = 0.001
+ENCODER_JUMP_COUNTS = 1_000_000
+
+
+@dataclass
+class InjectedFault:
+    """A board fault from ``start_s`` after the host's first command for ``duration_s`` (``myod sim
+    --fault``): what the host
+    side must catch. Kinds: ``silent`` (its status frames stop; it still obeys commands), ``encoder_jump``
+    (the encoder reads 1e6 counts off), ``omega_inf`` (omega reads infinite), ``encoder_frozen`` (encoder
+    and omega stop changing while the motor turns), ``stalled`` (the motor cannot turn; the encoder is
+    honest). Records what the board did meanwhile: its largest |duty| from 0.5 s after the start on, and
+    its spring's range."""
+
+    muscle: int
+    kind: str
+    start_s: float
+    duration_s: float
+    max_duty_after_half_s: float = 0.0
+    spring_m: list[float] = field(default_factory=lambda: [np.inf, -np.inf])
+    _frozen: tuple[float, float] | None = None
+
+    KINDS = ("silent", "encoder_jump", "omega_inf", "encoder_frozen", "stalled")
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.start_s + self.duration_s
+
+    def report(self) -> dict:
+        seen = self.spring_m[0] <= self.spring_m[1]
+        return {"max_duty_after_0_5_s": round(self.max_duty_after_half_s, 1),
+                "spring_mm": [round(1000 * float(v), 2) for v in self.spring_m] if seen else None}
 
 
 class DCMotorOptions(ConfigModel):
@@ -65,6 +96,8 @@ class MotorBoardEmulator:
         self._next_status = 0.0
         self.stalled: set[int] = set()  # config indices of motors that do not turn (tests)
         self.unplugged: set[int] = set()  # ... and of boards that send nothing
+        self.injected: list[InjectedFault] = []  # myod sim --fault
+        self.first_command_at = np.inf  # arm time of the host's first command: the faults' clock starts there
         self.commands_received = 0
         self.duty_changed_at = np.zeros(n)  # arm time of each motor's latest duty change
         self._last_command_at = np.full(n, np.nan)
@@ -92,6 +125,7 @@ class MotorBoardEmulator:
                     self.duty_changed_at[frame.node] = self.arm.time
                 self.duty[frame.node] = duty
                 self.commands_received += 1
+                self.first_command_at = min(self.first_command_at, self.arm.time)
                 k, now = frame.node, self.arm.time
                 if self._last_command_at[k] == self._last_command_at[k]:  # not NaN: a gap to measure
                     self.max_command_gap_s[k] = max(self.max_command_gap_s[k], now - self._last_command_at[k])
@@ -123,7 +157,7 @@ class MotorBoardEmulator:
         # Friction can stop the motor, never reverse it within a tick.
         omega = np.where(moving & (np.sign(omega) != np.sign(self.omega)), 0.0, omega)
         omega[sticking] = 0.0
-        for k in self.stalled:
+        for k in self.stalled | self._active("stalled"):
             omega[k] = 0.0
         theta = self.theta + omega * TICK_S
         wanted = self.home_m + direction * theta * self._m_per_rad
@@ -138,6 +172,10 @@ class MotorBoardEmulator:
         out[self.order] = config_order
         return out
 
+    def _active(self, kind: str) -> set[int]:
+        run_time = self.arm.time - self.first_command_at
+        return {f.muscle for f in self.injected if f.kind == kind and f.active(run_time)}
+
     # -- frames out --------------------------------------------------------------------------------
     def publish_status(self) -> None:
         raw = self.arm.read()
@@ -150,14 +188,38 @@ class MotorBoardEmulator:
         counts_per_ms = self.omega * self._m_per_rad / self.mechanics.m_per_count / 1000.0
         ticks = np.clip(np.rint(spring_m / self.mechanics.spring_m_per_tick), -32768, 32767)
         milliamps = np.clip(np.rint(self.current * 1000.0), -32768, 32767)
+        silent = self._inject(counts, counts_per_ms, spring_m)
         for k in range(len(self.order)):
-            if k in self.unplugged:
+            if k in self.unplugged or k in silent:
                 continue
             bus = self.buses[self._bus_of[k]]
             self._transmit(bus, self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
                                                      Position=int(counts[k])))
             self._transmit(bus, self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]),
                                                      Spring=int(ticks[k]), Unused1=0, Unused2=0))
+
+    def _inject(self, counts: np.ndarray, counts_per_ms: np.ndarray, spring_m: np.ndarray) -> set[int]:
+        """The injected faults' effect on this status (in place); the silent motors. Records each
+        fault's duty and spring."""
+        now, silent = self.arm.time - self.first_command_at, set()
+        for fault in self.injected:
+            k = fault.muscle
+            if not fault.active(now):
+                fault._frozen = None
+                continue
+            fault.spring_m = [min(fault.spring_m[0], spring_m[k]), max(fault.spring_m[1], spring_m[k])]
+            if now >= fault.start_s + 0.5:
+                fault.max_duty_after_half_s = max(fault.max_duty_after_half_s, abs(float(self.duty[k])))
+            if fault.kind == "silent":
+                silent.add(k)
+            elif fault.kind == "encoder_jump":
+                counts[k] += ENCODER_JUMP_COUNTS
+            elif fault.kind == "omega_inf":
+                counts_per_ms[k] = np.inf
+            elif fault.kind == "encoder_frozen":
+                fault._frozen = fault._frozen or (float(counts[k]), float(counts_per_ms[k]))
+                counts[k], counts_per_ms[k] = fault._frozen
+        return silent
 
     @staticmethod
     def _transmit(bus: can.BusABC, msg: can.Message) -> None:

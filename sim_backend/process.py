@@ -61,6 +61,7 @@ class SimProcess:
             self.emulator = BoardEmulator(self.setup.arm, self.bus, bus_ids, self.setup.encoder_zero_m, seed=config.seed)
         self.tips: list[list[float]] = []
         self.config_ids = [m.id for m in config.muscles]
+        self.muscle_names = config.muscle_names
 
     def run(self, should_stop=lambda: False, duration_s: float | None = None, power_on_after_s: float = 0.0) -> None:
         """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines.
@@ -113,11 +114,21 @@ class SimProcess:
 
                 self.emulator.faults.silent_boards.add(board_of(self.config_ids[k]))
 
+    def inject(self, faults: list[tuple[int, str, float, float]]) -> None:
+        """Board faults (muscle index, kind, start s, duration s) for the host side to catch (motor-board
+        profile; ``sim_backend.motorboards.InjectedFault``)."""
+        from sim_backend.motorboards import InjectedFault
+
+        if faults and self.profile != "motor-board":
+            raise ConfigError("--fault: only the motor-board profile's boards (a sim-motor config) take faults")
+        self.emulator.injected += [InjectedFault(*fault) for fault in faults]
+
     def boards_summary(self) -> dict:
         """The emulated boards at the end: each board's state (myod's protocol), or the motors' duties and
         the longest command silence (motor-board profile)."""
         if self.profile == "motor-board":
-            return self.emulator.summary()
+            faults = {f"{self.muscle_names[f.muscle]}:{f.kind}": f.report() for f in self.emulator.injected}
+            return self.emulator.summary() | ({"faults": faults} if faults else {})
         from drivers.protocol import STATE_NAMES
 
         return {"boards": {b.index: {"state": STATE_NAMES[b.state], "latched": b.latched}

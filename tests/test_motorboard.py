@@ -21,6 +21,7 @@ from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids, pr
 from drivers.protocol import FrameError
 from myod.registry import create_backend
 from myod.config import ConfigError, load_config, parse_config
+from myod.backend import Command
 from myod.control.loop import ControlLoop
 
 SIM = REPO / "configs" / "motorboard-sim.yaml"
@@ -406,73 +407,6 @@ def test_the_host_loop_never_pays_out_a_tendon_below_the_tension_floor():
         backend.close()
 
 
-def test_the_guard_sends_duty_0_to_every_motor_only_while_the_daemon_is_silent():
-    """The guard in this process on a virtual bus, with a stand-in daemon and a stand-in board: nothing
-    from it while commands flow; duty 0 to every motor, repeated, once they stop; quiet again when they
-    come back. (The same against real processes and kill -9: the two slow tests above.)"""
-    import can
-
-    from drivers.guard import Guard
-    from drivers.transport import CanTransport
-
-    config = load_config(TCP)
-    protocol = profile_protocol(config, config.backend_options().motor_board or MotorBoardOptions())
-    channel = f"guard-{time.monotonic_ns()}"
-    daemon, board = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
-    guard = Guard(config, CanTransport(can.Bus(interface="virtual", channel=channel)), silence_s=0.05, repeat_s=0.01)
-
-    stranger = can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False)  # no motor board's
-
-    def from_guard() -> list:
-        frames = []
-        while (msg := board.recv(timeout=0)) is not None:
-            if msg.arbitration_id == stranger.arbitration_id:
-                continue
-            frame = protocol.decode(msg)
-            if frame.kind == "MotorCommand" and frame.signals["DutyCycle"] != 0.25:  # not the daemon's
-                frames.append(frame)
-        return frames
-
-    def command_for(seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            daemon.send(stranger)  # another node's frame first: the daemon's commands behind it still count
-            for k in range(len(config.muscles)):
-                daemon.send(protocol.encode("MotorCommand", k, DutyCycle=0.25, Unused=0.0))
-            guard.poll()
-            time.sleep(0.005)
-
-    def silent_for(seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            guard.poll()
-            time.sleep(0.002)
-
-    try:
-        command_for(0.3)
-        assert from_guard() == [] and not guard.stopping_motors and guard.episodes == 0
-        silent_for(0.3)
-        zeros = from_guard()
-        assert guard.stopping_motors and guard.episodes == 1
-        assert {f.node for f in zeros} == set(range(len(config.muscles)))  # every motor ...
-        assert all(f.signals["DutyCycle"] == 0.0 for f in zeros)  # ... duty 0, nothing else
-        assert len(zeros) >= 3 * len(config.muscles)  # and again, not once ...
-        assert len(zeros) <= (0.3 / 0.01 + 2) * len(config.muscles)  # ... but not more often than repeat_s
-        assert guard.zero_frames == len(zeros)  # as it counts them
-        command_for(0.2)
-        from_guard()  # what it sent before it saw the daemon again
-        command_for(0.2)
-        assert from_guard() == [] and not guard.stopping_motors and guard.episodes == 1
-        silent_for(0.2)
-        assert guard.episodes == 2
-        sent, polls = guard.zero_frames, []
-        guard.run(should_stop=lambda: guard.zero_frames > sent + 50, tick=lambda: polls.append(1))
-        assert guard.zero_frames > sent + 50 and len(polls) >= 5
-    finally:
-        for bus in (daemon, board, guard.transport.bus):
-            bus.shutdown()
-
-
 def test_the_guard_with_its_defaults_stops_motors_whose_daemon_never_came_on_their_own_ids():
     """As ``myod guard`` starts it (default silence and repeat), on a config whose boards have IDs of
     their own: a daemon that never sends is a silence too, and the zeros go to those IDs."""
@@ -542,6 +476,14 @@ def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_
                                  (-1.0 - c.reach - 0.8 * margin, True), (-1.0 - c.reach - 1.2 * margin, False)):
             backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
             assert bool(backend.read().valid[0]) is plausible, where
+            assert not backend.latches.latched.any()  # an overshoot: not for DEP, but no sensor fault
+        # A whole range beyond that no motor can be: its encoder is wrong; that motor alone is latched.
+        backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + 4.0 * c.half_range_m[0]))[0]
+        assert not backend.read().valid[0]
+        assert backend.latches.latched.tolist() == [True] + [False] * 10
+        assert "far outside the calibrated range" in backend.latches.reasons[0]
+        backend.write(Command(np.zeros(11)))
+        assert backend.duty[0] == 0.0
     finally:
         backend.close()
 

@@ -179,6 +179,9 @@ def _add_sim(sub, default_config) -> None:
                           "(backend option stand_s)")
     sim.add_argument("--unplug", action="append", default=[], metavar="MUSCLE",
                      help="this muscle's board sends nothing (its motor board; with myod's profile the whole board)")
+    sim.add_argument("--fault", action="append", default=[], metavar="MUSCLE:KIND@START+DURATION",
+                     help="motor boards: inject a fault START s after the host's first command, for DURATION s; KIND one of silent, encoder_jump, "
+                          "omega_inf, encoder_frozen, stalled (the summary reports what the board did meanwhile)")
 
 
 def main(argv: list[str] | None = None) -> int:

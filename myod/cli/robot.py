@@ -25,16 +25,16 @@ def guard(args: argparse.Namespace) -> int:
     notifier = Notifier()
     notifier.ready(f"guarding {len(config.muscles)} motors: duty 0 after {args.silence_ms:g} ms of silence")
     start = time.monotonic()
-    log.info("guarding %d motors on %s: duty 0 after %g ms without a command", len(config.muscles),
-             config.backend_options().channel, args.silence_ms)
+    log.info("guarding %d motors on %s: duty 0 after %g ms without the daemon's heartbeat or a command",
+             len(config.muscles), ", ".join(bus.transport.channel_name for bus in guard.buses), args.silence_ms)
     try:
         guard.run(lambda: signals.stop or (args.duration is not None and time.monotonic() - start > args.duration),
                   tick=notifier.tick)
     finally:
-        guard.transport.close()
+        guard.close()
     print_summary({"took_over": guard.episodes, "zero_frames_sent": guard.zero_frames,
-                    "link_lost": guard.transport.lost})
-    return EXIT_LINK_LOST if guard.transport.lost else EXIT_OK
+                   "foreign_commands": sum(bus.foreign for bus in guard.buses), "link_lost": guard.lost})
+    return EXIT_LINK_LOST if guard.lost else EXIT_OK
 
 
 def jog(args: argparse.Namespace) -> int:
@@ -279,7 +279,7 @@ def dbc(args: argparse.Namespace) -> int:
     options = config.backend_options()
     if getattr(options, "motor_board", None) is not None or getattr(options, "profile", None) == "motor-board":
         board = options.motor_board or MotorBoardOptions()
-        text = motor_board_dbc(config.muscle_names, motor_ids(config, board))
+        text = motor_board_dbc(config.muscle_names, motor_ids(config, board), board.heartbeat_id)
     else:
         text = DBC_PATH.read_text()  # myod's own protocol: one DBC for every config
     if args.out:

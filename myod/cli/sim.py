@@ -32,8 +32,14 @@ def sim(args: argparse.Namespace) -> int:
     unknown = [name for name in args.unplug if name not in config.muscle_names]
     if unknown:
         raise ConfigError(f"--unplug: no such muscle {', '.join(unknown)}")
+    faults = [parse_fault(text, config.muscle_names) for text in args.fault]
     process = SimProcess(config, listen=(host, int(port)), interface=args.interface, channel=args.channel)
     process.unplug([config.muscle_names.index(name) for name in args.unplug])
+    try:
+        process.inject(faults)
+    except ConfigError:
+        process.close()
+        raise
     try:
         log.info("virtual arm boards on %s", process.where)
         signals.running = True
@@ -43,6 +49,27 @@ def sim(args: argparse.Namespace) -> int:
         process.close()
     print_summary(process.summary())
     return 0
+
+
+def parse_fault(text: str, names: list[str]) -> tuple[int, str, float, float]:
+    """``MUSCLE:KIND@START+DURATION`` (seconds of arm time) -> (muscle index, kind, start, duration)."""
+    from myod.config import ConfigError
+    from sim_backend.motorboards import InjectedFault
+
+    usage = f"--fault: expected MUSCLE:KIND@START+DURATION, e.g. biceps:stalled@8+6 (got {text!r})"
+    try:
+        muscle, rest = text.split(":", 1)
+        kind, rest = rest.split("@", 1)
+        start, duration = (float(v) for v in rest.split("+", 1))
+    except ValueError:
+        raise ConfigError(usage) from None
+    if muscle not in names:
+        raise ConfigError(f"--fault: no such muscle {muscle!r}")
+    if kind not in InjectedFault.KINDS:
+        raise ConfigError(f"--fault: kind {kind!r} is not one of {', '.join(InjectedFault.KINDS)}")
+    if not (0 <= start <= 1e6 and 0 < duration <= 1e6):
+        raise ConfigError(f"--fault: start >= 0 and duration > 0 (got {start:g} + {duration:g})")
+    return names.index(muscle), kind, start, duration
 
 
 def _sim_signals(process) -> bool:  # noqa: ANN001

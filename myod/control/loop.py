@@ -189,7 +189,7 @@ class ControlLoop:
             self.backend.estop()
         elif action == "clear_fault":
             self.backend.clear_faults()
-            self.trips.cleared(self.stats.steps)
+            self.trips.cleared(self.stats.steps, self.backend.clear_grace_cycles)
         elif action == "reset":
             self.controller.reset()
             self.events.add(Event(now, "reset", "controller reset: C = 0"))

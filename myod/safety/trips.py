@@ -18,7 +18,6 @@ from myod.events import Event, EventLog
 from myod.numeric import clip
 from myod.safety.supervisor import Supervisor
 
-CLEAR_GRACE_CYCLES = 50  # after clear_fault, backend faults have this long to resolve
 
 
 def ramp_home(setpoints: np.ndarray, max_step: float) -> None:
@@ -56,8 +55,8 @@ class LoopTrips:
                 self.supervisor.fail(f"no valid sensor data from any muscle for {self.invalid_run} cycles", now)
 
     def backend(self, faults: list[str], now: float, steps: int) -> None:
-        """Backend faults trip SAFE_HOLD; after clear_fault they get a short grace to resolve (re-arming
-        boards takes a few frames), then trip again if they persist."""
+        """Backend faults trip SAFE_HOLD; after clear_fault they may get a short grace to resolve
+        (re-arming boards takes a few frames), then trip again if they persist."""
         for fault in faults:
             if fault not in self._backend_faults:
                 self.events.add(Event(now, "backend", fault, level=logging.ERROR))
@@ -65,10 +64,11 @@ class LoopTrips:
         if faults and steps >= self._grace_until:
             self.supervisor.trip("; ".join(faults), now)
 
-    def cleared(self, steps: int) -> None:
-        """The operator cleared the faults at cycle ``steps``."""
+    def cleared(self, steps: int, grace_cycles: int) -> None:
+        """The operator cleared the faults at cycle ``steps``; the backend's faults have ``grace_cycles``
+        to resolve (``Backend.clear_grace_cycles``)."""
         self.invalid_run = 0
-        self._grace_until = steps + CLEAR_GRACE_CYCLES
+        self._grace_until = steps + grace_cycles
 
     def overrun(self, robot_time_s: float) -> None:
         """One overrun now: ``overruns_fault`` of them within one second trip SAFE_HOLD."""

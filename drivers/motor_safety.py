@@ -1,0 +1,114 @@
+"""Per-motor latches for the Myorobotics motor boards (the motor-board profile): the firmware safety
+these boards do not have, kept on the host.
+
+A board of that kind drives whatever duty it was last told, for as long as it has power. So each motor
+is judged on its own, every cycle, the way a board's firmware would judge itself, and a motor that
+fails a rule is *latched*: its duty is 0 from that cycle on (not slew-limited: braking is what duty 0
+does), the loop never closes on its readings again, and it stays so until an operator clears it
+(``clear_fault``); a rule still failing then latches it again at once. The rules:
+
+- **stale**: no status frame of either kind for ``stale_after_cycles`` cycles (a silent board);
+- **rejected**: a status frame for it that the profile refuses (omega NaN or infinite, wrong length);
+- **implausible**: an encoder that moved further since its last frame than the motor can turn
+  (``max_tendon_speed_m_s``), an omega beyond that speed, or a length far outside the calibrated range;
+- **stalled**: driven (``|duty| >= stall_duty`` or ``|current| >= stall_current_ma``) for ``stall_s``
+  in all since the encoder last moved ``stall_motion_m``: a motor that cannot turn, a frozen encoder;
+- **over-current**: ``|current| >= over_current_ma`` for ``over_current_s``.
+
+Pure numpy on the decoded values; the backend (``drivers.motorboard``) feeds it and obeys it.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+JUMP_WINDOW_S = 0.1
+
+
+class MotorLatches:
+    def __init__(self, names: list[str], options, m_per_count: float, period_s: float,
+                 stale_after_cycles: int) -> None:  # noqa: ANN001 - options: a MotorBoardOptions
+        self.names, self.options, self.period_s = names, options, period_s
+        self.stale_after_cycles = stale_after_cycles
+        self.m_per_count = m_per_count
+        n = len(names)
+        self.reasons: list[str | None] = [None] * n
+        self._pushing_s = np.zeros(n)
+        self._moved_m = np.zeros(n)
+        self._over_current_s = np.zeros(n)
+        self._counts_then = np.full(n, np.nan)  # the encoder at its previous status frame
+        self._cycle_then = np.zeros(n)
+        self.latch_count = 0  # latches so far (health)
+
+    @property
+    def latched(self) -> np.ndarray:
+        return np.array([r is not None for r in self.reasons])
+
+    def latch(self, k: int, reason: str) -> None:
+        """Motor k gets duty 0 until cleared; the first reason is the one kept and reported."""
+        if self.reasons[k] is None:
+            self.reasons[k] = reason
+            self.latch_count += 1
+            log.error("motor of %s %s: latched at duty 0 until clear_fault", self.names[k], reason)
+
+    def rejected(self, k: int, why: str) -> None:
+        self.latch(k, f"sent a status frame myod rejects ({why})")
+
+    def check_readings(self, cycle: int, seen: np.ndarray, counts: np.ndarray, omega: np.ndarray,
+                       where: np.ndarray, excursion: tuple[float, float]) -> None:
+        """After a drain: ``seen`` (2, n) the cycle of each kind's newest frame, ``counts`` and ``omega``
+        the newest encoder values, ``where`` the length in calibrated units (l, unclipped)."""
+        o = self.options
+        silent = (cycle - seen).max(axis=0)
+        for k in np.flatnonzero(silent > self.stale_after_cycles):
+            self.latch(int(k), f"sends no status for {int(silent[k])} cycles (a silent board)")
+        new = seen[0] == cycle
+        # Frames can come late and in bursts (a loaded host, a TCP link): the motion since the previous
+        # frame is judged over at least JUMP_WINDOW_S, so only what no motor can do in that time latches.
+        elapsed = np.maximum((cycle - self._cycle_then) * self.period_s, JUMP_WINDOW_S)
+        step_m = np.abs(counts - self._counts_then) * self.m_per_count
+        allowed_m = 2.0 * o.max_tendon_speed_m_s * elapsed
+        for k in np.flatnonzero(new & (step_m > allowed_m)):  # NaN (no previous frame) compares False
+            self.latch(int(k), f"reports an encoder jump of {step_m[k] * 1e3:.1f} mm in {elapsed[k] * 1e3:.0f} ms (at most "
+                               f"{o.max_tendon_speed_m_s:g} m/s is possible)")
+        speed = np.abs(omega) * 1000.0 * self.m_per_count
+        for k in np.flatnonzero(~(speed <= 2.0 * o.max_tendon_speed_m_s)):
+            self.latch(int(k), f"reports omega {omega[k]:g} counts/ms, {speed[k]:.2f} m/s of tendon (at most "
+                               f"{o.max_tendon_speed_m_s:g} m/s is possible)")
+        low, high = excursion
+        for k in np.flatnonzero(~((where >= low) & (where <= high))):
+            self.latch(int(k), f"reports a length l = {where[k]:+.2f}, far outside the calibrated range")
+        self._moved_m += np.where(new & np.isfinite(step_m), step_m, 0.0)
+        self._counts_then = np.where(new, counts, self._counts_then)
+        self._cycle_then = np.where(new, cycle, self._cycle_then)
+
+    def check_drive(self, duty: np.ndarray, current_ma: np.ndarray) -> None:
+        """After the duty of this cycle is decided: the stall and over-current rules."""
+        o, dt = self.options, self.period_s
+        # Time driven since the encoder last moved: a pause in the driving (the tension floor or ceiling
+        # holding the duty at 0 for a cycle) does not start it over; only motion does.
+        pushing = (np.abs(duty) >= o.stall_duty) | (np.abs(current_ma) >= o.stall_current_ma)
+        moving = self._moved_m > o.stall_motion_m
+        self._pushing_s = np.where(moving, 0.0, self._pushing_s + np.where(pushing, dt, 0.0))
+        self._moved_m = np.where(moving, 0.0, self._moved_m)
+        for k in np.flatnonzero(self._pushing_s >= o.stall_s - 1e-9):
+            self.latch(int(k), f"does not move when driven for {o.stall_s:g} s (stalled, unplugged or its encoder "
+                               "frozen)")
+        over = np.abs(current_ma) >= o.over_current_ma
+        self._over_current_s = np.where(over, self._over_current_s + dt, 0.0)
+        for k in np.flatnonzero(self._over_current_s >= o.over_current_s - 1e-9):
+            self.latch(int(k), f"draws {abs(current_ma[k]):.0f} mA for {o.over_current_s:g} s (over-current)")
+
+    def faults(self) -> list[str]:
+        return [f"motor of {self.names[k]} {reason}: duty 0 until clear_fault" for k, reason in enumerate(self.reasons)
+                if reason is not None]
+
+    def clear(self) -> None:
+        """The operator cleared: every motor may be driven again; the rules start over."""
+        self.reasons = [None] * len(self.names)
+        self._pushing_s[:] = 0.0
+        self._moved_m[:] = 0.0
+        self._over_current_s[:] = 0.0

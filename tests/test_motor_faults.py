@@ -1,0 +1,180 @@
+"""The motor-board profile's per-motor safety (``drivers.motor_safety``): a motor whose readings are bad,
+or that does not move when driven, gets duty 0 within a cycle and keeps it until clear_fault, named with
+its reason, while the other motors hold at pretension. Each fault is injected into the emulated boards
+(``sim_backend.motorboards.InjectedFault``, ``myod sim --fault``) while DEP drives the arm, and every
+run is compared with its control, the same run without the fault."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import MYOD, REPO, free_port, summary_of, wait_for_port
+from drivers.motor_safety import MotorLatches
+from drivers.motorboard import DUTY_MAX, MotorBoardOptions
+from myod.config import load_config
+from myod.control.loop import ControlLoop
+from myod.registry import create_backend
+from sim_backend.motorboards import InjectedFault
+
+SIM = REPO / "configs" / "motorboard-sim.yaml"
+TCP = REPO / "configs" / "motorboard-tcp.yaml"
+FULL_SCALE_MM = 50.0  # the configs' spring_max_m
+FAULT_AT_S, FAULT_FOR_S = 6.0, 6.0  # after the soft start: DEP drives the arm hard
+
+
+def run_with(kind: str | None, muscle: str = "biceps"):
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    k = config.muscle_names.index(muscle)
+    if kind is not None:
+        backend.emulator.injected.append(InjectedFault(k, kind, FAULT_AT_S, FAULT_FOR_S))
+    states, last = [], []
+    try:
+        loop.run(duration_s=FAULT_AT_S + FAULT_FOR_S, lockstep=True,
+                 on_cycle=lambda c: _keep(c, states, last))
+    finally:
+        backend.close()
+    loop.last_cycle = last[0]
+    return loop, backend, states
+
+
+def _keep(cycle, states, last) -> None:
+    states.append(cycle.state)
+    last[:] = [cycle]
+
+
+@pytest.mark.parametrize("kind", InjectedFault.KINDS)
+def test_a_faulty_motor_is_stopped_named_and_alone(kind):
+    loop, backend, states = run_with(kind)
+    report = backend.emulator.injected[0].report()
+    assert report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, report
+    low, high = report["spring_mm"]
+    assert 0.0 < low and high <= FULL_SCALE_MM, report
+    latched = backend.health()["latched_motors"]
+    assert list(latched) == ["biceps"], latched  # that motor, and no other
+    assert loop.supervisor.state.value == "SAFE_HOLD" and "motor of biceps" in loop.supervisor.reason
+    assert "duty 0 until clear_fault" in loop.supervisor.reason
+    assert backend.ground_truth()["dislocations"] == 0
+    # The others hold, driven home to pretension (the reflex may keep the biarticular shorter): none is
+    # slack at the end, and the shoulder's eight are home.
+    others = [i for i in range(11) if i != 8]
+    assert (loop.last_cycle.measurement.s[others] > loop.watchdog.slack_level).all()
+    assert np.abs(loop.watchdog.last[:8]).max() < 0.05
+
+
+def test_the_control_run_latches_nothing():
+    """The same 12 s without a fault: DEP drives every motor hard (the stall rule's moderate duty is
+    reached every second) and no motor is latched, nothing trips."""
+    loop, backend, states = run_with(None)
+    assert set(states[-100:]) == {"RUNNING"} and backend.health()["latched_motors"] == {}
+    assert loop.stats.motion_amplitude > 0.2
+    assert backend.health()["duty_saturation_fraction"] > 0  # the duty rules were exercised, not idle
+
+
+def test_a_latch_survives_the_faults_end_until_clear_fault_and_comes_back_if_it_persists():
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    try:
+        backend.emulator.injected.append(InjectedFault(8, "silent", 4.0, 1.0))
+        loop.run(duration_s=7.0, lockstep=True)  # the board talks again from 5 s on
+        assert backend.latches.latched[8] and backend.duty[8] == 0.0
+        assert loop.supervisor.state.value == "SAFE_HOLD"
+        loop.command("clear_fault")
+        loop.command("resume")
+        loop.run(duration_s=2.0, lockstep=True)
+        assert not backend.latches.latched.any() and loop.supervisor.state.value == "RUNNING"
+        backend.emulator.unplugged.add(8)  # silent for good: cleared, it latches again at once
+        loop.run(duration_s=0.2, lockstep=True)
+        loop.command("clear_fault")
+        loop.run(duration_s=0.1, lockstep=True)
+        assert backend.latches.latched[8] and "sends no status" in backend.latches.reasons[8]
+    finally:
+        backend.close()
+
+
+def latches(**options) -> MotorLatches:
+    return MotorLatches(["a", "b"], MotorBoardOptions(**options), m_per_count=1e-6, period_s=0.01,
+                        stale_after_cycles=3)
+
+
+def test_current_rules_stall_at_moderate_duty_and_over_current():
+    """Known answers: a motor drawing 2 A at duty 100 without moving stalls after stall_s; the same
+    while moving does not; 3.6 A for over_current_s latches even while moving, 3.4 A never."""
+    still, moving = np.zeros(2), np.zeros(2)
+    rules = latches()
+    seen = np.zeros((2, 2))
+    for cycle in range(1, 40):
+        seen[:] = cycle
+        moving[1] += 1000  # motor b turns 1 mm per cycle
+        rules.check_readings(cycle, seen, moving + still, np.zeros(2), np.zeros(2), (-2, 2))
+        rules.check_drive(np.array([100.0, 100.0]), np.array([2000.0, 2000.0]))
+    assert rules.latched.tolist() == [True, False] and "does not move when driven" in rules.reasons[0]
+    rules = latches()
+    counts = np.zeros(2)
+    for cycle in range(1, 40):
+        seen[:] = cycle
+        counts += 1000
+        rules.check_readings(cycle, seen, counts, np.zeros(2), np.zeros(2), (-2, 2))
+        rules.check_drive(np.array([3000.0, 3000.0]), np.array([3600.0, 3400.0]))
+    assert rules.latched.tolist() == [True, False] and "over-current" in rules.reasons[0]
+
+
+def test_implausible_readings_latch_at_once():
+    rules = latches()
+    seen = np.ones((2, 2))
+    rules.check_readings(1, seen, np.zeros(2), np.zeros(2), np.zeros(2), (-2, 2))
+    seen[:] = 2
+    # Judged over at least 100 ms (frames come in bursts): b's 90 mm is 0.9 m/s, within twice 0.5 m/s;
+    # a's 200 mm is 2 m/s, more than any motor can turn
+    rules.check_readings(2, seen, np.array([200_000.0, 90_000.0]), np.zeros(2), np.zeros(2), (-2, 2))
+    assert rules.latched.tolist() == [True, False] and "encoder jump" in rules.reasons[0]
+    rules.clear()
+    rules.check_readings(3, seen + 1, np.array([200_000.0, 90_000.0]), np.array([0.0, np.nan]),
+                         np.array([0.0, 3.0]), (-2, 2))
+    assert rules.latched.tolist() == [False, True] and "omega nan" in rules.reasons[1]
+    rules.clear()
+    rules.check_readings(10, seen + 1, np.array([200_000.0, 90_000.0]), np.zeros(2), np.zeros(2), (-2, 2))
+    assert rules.latched.all() and all("sends no status for 7 cycles" in r for r in rules.reasons)
+
+
+# -- the same over TCP: myod sim (the boards, faults injected) and myod run as two processes -------------
+def tcp_config(tmp_path, port: int) -> str:
+    data = yaml.safe_load(TCP.read_text())
+    data["backend"]["options"]["bus_kwargs"]["port"] = port
+    path = tmp_path / "motor-tcp.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", InjectedFault.KINDS)
+def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kind):
+    """Behaviour on a loaded machine too: whatever else the load trips, from 0.5 s after the fault on
+    the faulty motor's board holds duty 0 at most 1 % of full scale, its spring stays within full scale,
+    and the daemon names it."""
+    port = free_port()
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}",
+                                   "--fault", f"biceps:{kind}@{FAULT_AT_S:g}+{FAULT_FOR_S:g}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        daemon = subprocess.run(MYOD + ["run", "--config", tcp_config(tmp_path, port), "--no-zenoh",
+                                        "--duration", f"{FAULT_AT_S + FAULT_FOR_S + 0.5:g}"],
+                                capture_output=True, text=True, timeout=120)
+        sim.send_signal(signal.SIGTERM)
+        out, err = sim.communicate(timeout=30)
+    finally:
+        sim.kill()
+    report = yaml.safe_load(summary_of(out)["faults"])[f"biceps:{kind}"]
+    assert report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, (report, daemon.stderr[-3000:])
+    assert 0.0 < report["spring_mm"][0] and report["spring_mm"][1] <= FULL_SCALE_MM, report
+    assert "motor of biceps" in daemon.stderr and "latched at duty 0" in daemon.stderr, daemon.stderr[-3000:]
+    assert int(summary_of(out)["dislocations"]) == 0
