@@ -126,6 +126,9 @@ class SafetyConfig(_Section):
                                       "(at most one second's worth)")
     overruns_fault: int = Field(default=20, ge=1, description="overruns within one second (at most rate_hz)")
     hold_ramp_s: float = Field(default=1.0, gt=0, le=5, description="ramp to the safe posture")
+    freeze_fault_s: float = Field(default=0.25, ge=0.02, le=10, description="real time: a gap this long between "
+                                  "two cycles (SIGSTOP, a stalled machine, a debugger) is a FAULT, every motor "
+                                  "held, until clear_fault (the boards or myod guard took over meanwhile)")
 
 
 class ZenohConfig(_Section):
@@ -245,6 +248,9 @@ class Config(_Section):
         if safety.invalid_cycles_fault > self.rate_hz:
             problems.append(f"safety.invalid_cycles_fault: {safety.invalid_cycles_fault} cycles is more than one "
                             f"second at rate_hz {self.rate_hz:g}")
+        if safety.freeze_fault_s < 2 * self.period_s:
+            problems.append(f"safety.freeze_fault_s: {safety.freeze_fault_s:g} s is less than two cycles at rate_hz "
+                            f"{self.rate_hz:g}: every late cycle would be a fault")
         if safety.overruns_fault > self.rate_hz:
             problems.append(f"safety.overruns_fault: {safety.overruns_fault} overruns cannot happen within one "
                             f"second at rate_hz {self.rate_hz:g}")

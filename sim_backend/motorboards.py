@@ -44,6 +44,8 @@ class InjectedFault:
     start_s: float
     duration_s: float
     max_duty_after_half_s: float = 0.0
+    driven_until_s: float = 0.0  # the last time into the fault at which the board still had a duty != 0
+    driven_hard_s: float = 0.0  # time in the fault at |duty| >= 10 % of full scale (the host's stall_duty)
     spring_m: list[float] = field(default_factory=lambda: [np.inf, -np.inf])
     _frozen: tuple[float, float] | None = None
 
@@ -55,6 +57,7 @@ class InjectedFault:
     def report(self) -> dict:
         seen = self.spring_m[0] <= self.spring_m[1]
         return {"max_duty_after_0_5_s": round(self.max_duty_after_half_s, 1),
+                "driven_until_s": round(self.driven_until_s, 3), "driven_hard_s": round(self.driven_hard_s, 3),
                 "spring_mm": [round(1000 * float(v), 2) for v in self.spring_m] if seen else None}
 
 
@@ -210,6 +213,10 @@ class MotorBoardEmulator:
             fault.spring_m = [min(fault.spring_m[0], spring_m[k]), max(fault.spring_m[1], spring_m[k])]
             if now >= fault.start_s + 0.5:
                 fault.max_duty_after_half_s = max(fault.max_duty_after_half_s, abs(float(self.duty[k])))
+            if self.duty[k] != 0.0:
+                fault.driven_until_s = now - fault.start_s
+            if abs(self.duty[k]) >= 0.1 * DUTY_MAX:
+                fault.driven_hard_s += self.motor.status_period_s
             if fault.kind == "silent":
                 silent.add(k)
             elif fault.kind == "encoder_jump":

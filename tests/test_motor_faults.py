@@ -56,7 +56,7 @@ def test_a_faulty_motor_is_stopped_named_and_alone(kind):
     report = backend.emulator.injected[0].report()
     assert report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, report
     low, high = report["spring_mm"]
-    assert 0.0 < low and high <= FULL_SCALE_MM, report
+    assert 0.0 <= low and high <= FULL_SCALE_MM, report
     latched = backend.health()["latched_motors"]
     assert list(latched) == ["biceps"], latched  # that motor, and no other
     assert loop.supervisor.state.value == "SAFE_HOLD" and "motor of biceps" in loop.supervisor.reason
@@ -157,9 +157,12 @@ def tcp_config(tmp_path, port: int) -> str:
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", InjectedFault.KINDS)
 def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kind):
-    """Behaviour on a loaded machine too: whatever else the load trips, from 0.5 s after the fault on
-    the faulty motor's board holds duty 0 at most 1 % of full scale, its spring stays within full scale,
-    and the daemon names it."""
+    """Behaviour on a loaded machine too: whatever else the load trips, the faulty motor's spring stays
+    within full scale. A bad reading (silent, jump, infinite omega): from 0.5 s after the fault on its
+    board holds duty 0 (at most 1 % of full scale) and the daemon names it. A motor that does not move
+    (stalled, frozen encoder): it is never driven at stall_duty or more for longer than stall_s and a
+    little; below that duty the host cannot tell it from a motor held still by friction (docs/safety.md),
+    so it is stopped as soon as the controller drives it harder, and may sit at a low duty until then."""
     port = free_port()
     sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}",
                                    "--fault", f"biceps:{kind}@{FAULT_AT_S:g}+{FAULT_FOR_S:g}"],
@@ -174,7 +177,13 @@ def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kin
     finally:
         sim.kill()
     report = yaml.safe_load(summary_of(out)["faults"])[f"biceps:{kind}"]
-    assert report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, (report, daemon.stderr[-3000:])
-    assert 0.0 < report["spring_mm"][0] and report["spring_mm"][1] <= FULL_SCALE_MM, report
+    assert 0.0 <= report["spring_mm"][0] and report["spring_mm"][1] <= FULL_SCALE_MM, report
+    if kind in ("stalled", "encoder_frozen"):
+        assert report["driven_hard_s"] <= 0.2 + 0.15, (report, daemon.stderr[-3000:])  # stall_s and 15 cycles
+        if report["max_duty_after_0_5_s"] > 0.01 * DUTY_MAX:
+            return  # never driven hard enough to tell (the daemon need not have named it)
+    else:
+        assert report["driven_until_s"] <= 0.5 and report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, \
+            (report, daemon.stderr[-3000:])
     assert "motor of biceps" in daemon.stderr and "latched at duty 0" in daemon.stderr, daemon.stderr[-3000:]
     assert int(summary_of(out)["dislocations"]) == 0

@@ -274,3 +274,27 @@ def test_the_start_is_an_event_at_the_first_cycles_robot_time(loop):
     cycle = loop.step()
     started = [e for e in loop.events.recent if e.kind == "state" and e.message.endswith("started")]
     assert [e.time for e in started] == [cycle.measurement.time] and isinstance(started[0].time, float)
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_an_estop_is_final_within_its_cycle(direct_data, before):
+    """clear_fault, resume and reset in the same cycle as an E-stop, asked before or after it: it stays
+    ESTOP, and the refusal says why; a clear_fault sent once the E-stop took effect does clear it."""
+    loop = ControlLoop(make_config(direct_data), create_backend(make_config(direct_data)))
+    loop.run(duration_s=0.5, lockstep=True)
+    others = ["clear_fault", "resume", "reset", "clear_fault"]
+    futures = [loop.submit(a) for a in others] if before else []
+    estop = loop.submit("estop")
+    futures += [] if before else [loop.submit(a) for a in others]
+    loop.step()
+    loop.step()
+    assert estop.result(timeout=0) and loop.supervisor.state is State.ESTOP
+    for action, future in zip(others, futures):
+        if action == "reset":
+            assert future.result(timeout=0) == "controller reset: C = 0"  # allowed: it changes no state
+        else:
+            with pytest.raises(CommandRejected, match="an E-stop came at the same time"):
+                future.result(timeout=0)
+    later = loop.submit("clear_fault")
+    loop.step()
+    assert later.result(timeout=0) and loop.supervisor.state is State.PAUSED

@@ -85,6 +85,34 @@ def test_commands_and_events(daemon):
     assert wait_for(lambda: any(e["kind"] == "state" and "ESTOP" in e["message"] for e in events))
 
 
+def test_an_estop_raced_by_clear_fault_resume_and_reset_stays_estop(daemon):
+    """Two operators at once: one clears and resumes (and resets) while the other hits E-stop, all queries
+    in flight together. Whatever cycle each lands in, the E-stop wins: nothing asked before it took effect
+    leaves ESTOP. (Asked after it, in the same cycle: tests/test_requests.py, where the cycle is known.)"""
+    port, proc, session = daemon
+    states = []
+    ok, reply = get(session, "myod/arm/cmd", '{"action": "estop"}')
+    assert ok and reply["state"] == "ESTOP"
+    for _ in range(5):
+        pending = [session.get("myod/arm/cmd", payload=json.dumps({"action": a}), timeout=3.0)
+                   for a in ("clear_fault", "resume", "reset", "estop")]
+        replies = [list(p) for p in pending]
+        assert all(len(r) == 1 for r in replies)
+        sub = session.declare_subscriber("myod/arm/state", lambda s: states.append(json.loads(s.payload.to_string())))
+        time.sleep(0.3)
+        sub.undeclare()
+        assert states and {m["state"] for m in states} == {"ESTOP"}, {m["state"] for m in states}
+        states.clear()
+        # In the E-stop's cycle (nearly always) they are refused, saying why; in an earlier one they did
+        # what they say, and the E-stop then came after them.
+        errors = [json.loads(r[0].err.payload.to_string())["error"] for r in replies if not r[0].ok]
+        assert all("E-stop came at the same time" in e or "only from PAUSED" in e for e in errors), errors
+        ok, reply = get(session, "myod/arm/cmd", '{"action": "clear_fault"}')  # asked after: it counts
+        assert ok and reply["state"] == "PAUSED"
+        ok, reply = get(session, "myod/arm/cmd", '{"action": "estop"}')
+        assert ok
+
+
 def test_liveliness_disappears_when_the_daemon_stops(tmp_path):
     port = free_port()
     proc = start_daemon(tmp_path, port)

@@ -88,6 +88,10 @@ def _run_config(args: argparse.Namespace):
         if scenario is None:
             raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
         args.duration = scenario.duration_s
+    if snapshot is not None:  # untrusted input: refused before anything is armed
+        from myod.control.snapshot import check_snapshot
+
+        check_snapshot(snapshot, config)
     return config, snapshot, scenario
 
 

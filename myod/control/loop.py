@@ -29,6 +29,7 @@ from myod.safety.trips import LoopTrips, ramp_home
 from myod.safety.watchdog import Watchdog
 
 
+LEAVES_ESTOP = ("clear_fault", "resume")  # the actions an E-stop refuses when they came before it took effect
 STALL_WARNING_S = 0.05  # a cycle this late is logged: boards and guards time out at about twice this
 
 log = logging.getLogger(__name__)
@@ -108,6 +109,7 @@ class ControlLoop:
         self._jog_goals: dict[int, float] = {}
         self._jog_step = JOG_SPEED_PER_S * self.period_s
         self.observers: list[Observer] = []
+        self._last_cycle_start: float | None = None  # monotonic, real-time runs: the freeze check
 
     # -- observers (``myod.control.observer``) -------------------------------------------------------------
     def add_observer(self, observer: Observer) -> None:
@@ -197,10 +199,19 @@ class ControlLoop:
         return reply
 
     def _serve_requests(self) -> None:
-        """What other threads asked for, bounded per cycle (``myod.control.requests``); estop first."""
+        """What other threads asked for, bounded per cycle (``myod.control.requests``); estop first, and
+        final: whatever was asked before it took effect and would leave ESTOP (clear_fault, resume, from
+        this cycle or still waiting) is refused; only what is sent after it counts."""
         estops, groups = self.requests.take()
         if estops:
             self._answer(estops, lambda: self._carry_out("estop"))
+            refusal = CommandRejected("refused: an E-stop came at the same time; send clear_fault again to leave "
+                                      "ESTOP")
+            self.requests.refuse_waiting(LEAVES_ESTOP, refusal)
+            for group in [g for g in groups if g.action in LEAVES_ESTOP]:
+                for future in group.futures:
+                    future.set_exception(refusal)
+            groups = [g for g in groups if g.action not in LEAVES_ESTOP]
         for group in groups:
             if group.action == "params":
                 self._answer(group.futures, lambda: self.apply_params(group.params))
@@ -329,10 +340,13 @@ class ControlLoop:
         if lockstep and not self.backend.supports_lockstep:
             raise RuntimeError("this backend cannot run in lockstep (only simulators can)")
         max_steps = None if duration_s is None else round(duration_s / self.period_s)
+        self._last_cycle_start = None  # a pause between two runs is the caller's, not a freeze
         start = time.monotonic()
         deadline = start
         k = 0
         while (max_steps is None or k < max_steps) and not should_stop() and self.link_lost is None:
+            if not lockstep:
+                self._check_frozen(time.monotonic())
             cycle = self.step()
             for observer in self.observers:
                 observer.on_cycle(cycle)
@@ -353,6 +367,19 @@ class ControlLoop:
                 time.sleep(max(0.0, deadline - time.monotonic()))
         self.stats.wall_s += time.monotonic() - start
         return self.stats
+
+    def _check_frozen(self, now: float) -> None:
+        """Real time: a gap since the previous cycle far beyond the period means the loop did not run
+        (SIGSTOP, a stalled VM, a debugger); meanwhile the boards held or myod guard stopped the motors.
+        Driving on as if nothing happened would fight them: FAULT, every motor held, until clear_fault."""
+        gap = now - self._last_cycle_start if self._last_cycle_start is not None else 0.0
+        self._last_cycle_start = now
+        if gap > self.config.safety.freeze_fault_s and self.supervisor.trips_enabled:
+            reason = (f"the loop was frozen for {1000 * gap:.0f} ms (SIGSTOP, a stalled machine, a debugger): "
+                      "nothing drives until clear_fault")
+            log.error("%s", reason)
+            self.supervisor.fail(reason, self.stats.robot_time_s)
+            self.backend.estop()
 
     def shutdown(self, *, lockstep: bool = False, on_cycle: Callable[[Cycle], None] | None = None) -> None:
         """Stop the way a tendon robot must: ramp to the safe posture (tendons at pretension), then

@@ -79,6 +79,16 @@ class RequestQueue:
             self._pending -= sum(len(g.futures) for g in groups)
         return estops, groups
 
+    def refuse_waiting(self, actions: tuple[str, ...], error: Exception) -> None:
+        """Fail every waiting request for one of ``actions`` with ``error`` (an E-stop just took effect)."""
+        with self._lock:
+            refused = [g for g in self._groups if g.action in actions]
+            self._groups = deque(g for g in self._groups if g.action not in actions)
+            self._pending -= sum(len(g.futures) for g in refused)
+        for group in refused:
+            for future in group.futures:
+                future.set_exception(error)
+
     def close(self, reason: str) -> None:
         """No more requests will be carried out: fail every waiting one, and every new one, with ``reason``."""
         with self._lock:

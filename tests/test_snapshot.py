@@ -1,0 +1,89 @@
+"""Snapshots are untrusted input (``myod.control.snapshot``): a hostile or damaged one is refused with
+exit 2 naming the field, before anything is armed and before any frame is sent."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+
+import pytest
+
+from conftest import MYOD, REPO, make_config
+from myod.config import ConfigError
+from myod.control.loop import ControlLoop
+from myod.control.snapshot import check_snapshot
+from myod.interfaces.record import Recorder, read_attachments
+from myod.registry import create_backend
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """A real snapshot and config from a short lockstep run of the virtual arm."""
+    import yaml
+
+    from myod.config import DEFAULT_CONFIG
+
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data["backend"]["name"] = "sim"
+    config = make_config(data)
+    loop = ControlLoop(config, create_backend(config))
+    cycles = []
+    loop.run(duration_s=1.0, lockstep=True, on_cycle=cycles.append)
+    return config, json.loads(json.dumps(loop.snapshot(cycles[-1])))
+
+
+HOSTILE = [
+    (("watchdog", "_last", 3), float("nan"), "snapshot.watchdog._last[3]: must be finite"),
+    (("watchdog", "_last", 0), 5.0, "snapshot.watchdog._last[0]: 5 is outside"),
+    (("watchdog", "slack_time", 2), -1e9, "snapshot.watchdog.slack_time[2]: -1e+09 is outside"),
+    (("watchdog", "reflex", 1), "yes", "snapshot.watchdog.reflex[1]: expected true or false"),
+    (("controller", "C", 0, 0), float("nan"), "snapshot.controller.C[0][0]: must be finite"),
+    (("controller", "C", 1, 2), 1e300, "snapshot.controller.C[1][2]: 1e+300 is outside"),
+    (("cycle",), 10**30, "snapshot.cycle: 1e+30 is outside"),
+    (("time",), float("nan"), "snapshot.time: must be finite"),
+    (("params", "kappa"), float("inf"), "snapshot.params: kappa: must be finite"),
+    (("robot", "mj_state", 7), float("nan"), "snapshot.robot.mj_state[7]: must be finite"),
+]
+
+
+@pytest.mark.parametrize("path, value, message", HOSTILE)
+def test_each_hostile_field_is_refused_by_name(recorded, path, value, message):
+    config, good = recorded
+    check_snapshot(good, config)  # the control: the real one passes
+    bad = copy.deepcopy(good)
+    node = bad
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    with pytest.raises(ConfigError, match="snapshot is refused") as info:
+        check_snapshot(bad, config)
+    assert message in str(info.value)
+
+
+def test_a_snapshot_for_another_arm_is_refused(recorded):
+    config, good = recorded
+    bad = copy.deepcopy(good)
+    bad["watchdog"]["_last"] = bad["watchdog"]["_last"][:5]
+    with pytest.raises(ConfigError, match=r"snapshot.watchdog._last: expected a list of 11, got 5"):
+        check_snapshot(bad, config)
+
+
+def test_resuming_a_hostile_recording_on_the_motor_boards_sends_no_frame(recorded, tmp_path):
+    """The issue's case: a recording whose last set point is NaN, resumed on the motor-board profile
+    (sim-motor, its traffic logged): exit 2 naming the field, and not one frame on the bus."""
+    config, good = recorded
+    bad = copy.deepcopy(good)
+    bad["watchdog"]["_last"][4] = float("nan")
+    bad["robot"] = None
+    path = tmp_path / "hostile.mcap"
+    recorder = Recorder(path, "arm", (REPO / "configs" / "motorboard-sim.yaml").read_text())
+    recorder.write("snapshot", "myod.snapshot/1", json.dumps(bad), 1.0)
+    recorder.close()
+    assert "config.yaml" in read_attachments(path)
+    can_log = tmp_path / "traffic.log"
+    proc = subprocess.run(MYOD + ["run", "--resume", str(path), "--controller-only", "--lockstep", "--duration", "1",
+                                  "--no-zenoh", "--can-log", str(can_log)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "snapshot.watchdog._last[4]: must be finite" in proc.stderr
+    assert not can_log.exists() or can_log.read_text().strip() == ""
