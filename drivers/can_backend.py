@@ -131,7 +131,8 @@ class CanBackend(Backend):
 
     # -- bring-up ----------------------------------------------------------------------------------
     def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
-        """Wait for every board's heartbeat, configure them, arm them. Raises if a board stays silent.
+        """Wait for every board's heartbeat and configure them (``begin`` arms them, right before the
+        first cycle). Raises if a board stays silent.
 
         ``pump`` lets time pass while waiting (the embedded simulator advances its boards here).
         """
@@ -148,9 +149,16 @@ class CanBackend(Backend):
         latched = {b.index: b.latched for b in self.boards.values() if b.latched}
         if latched:  # starting myod is the operator's explicit request to run again
             log.warning("boards report faults latched before start-up (%s): clearing them", latched)
-            self.clear_faults()
+            for link in self.boards.values():
+                self._send(self.protocol.encode("Command", link.index, Command=proto.CMD_CLEAR_FAULTS, Muscle=0,
+                                                Value=0))
         for board in self.boards.values():
             self.configure(board.index)
+
+    def begin(self) -> None:
+        """Arm the boards, right before the first cycle (``Backend.begin``): from here on they time out if
+        the host's frames stop for host_timeout_ms, so nothing slow may come between this and the loop."""
+        waiting = Waiting(self.options.bringup_timeout_s)
         attempts = 0
         while any(b.state != proto.ARMED for b in self.boards.values()):
             if waiting.expired:
@@ -162,7 +170,7 @@ class CanBackend(Backend):
                         self.arm(board.index)
             attempts += 1
             self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=0))
-            pump()
+            self._pump()
             self._drain()
 
     def configure(self, board: int) -> None:

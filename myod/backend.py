@@ -84,6 +84,11 @@ class Backend(ABC):
     def write(self, command: Command) -> None:
         """Send set points. Must not block the loop."""
 
+    def begin(self) -> None:
+        """Called once, right before the first cycle, when everything else is built: arm what will be
+        driven (myod's boards start their host timeout when armed, so arming comes last). May wait for
+        the boards; raises ConnectionError if they do not arm."""
+
     def advance(self, period_s: float) -> None:
         """Let one control period of robot time pass. Hardware: time passes by itself, nothing to do."""
 

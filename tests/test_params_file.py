@@ -56,3 +56,84 @@ def test_the_shipped_config_round_trips(tmp_path):
     assert (config.dep.kappa, config.dep.tau) == (0.45, 100.0)
     changed = [(a, b) for a, b in zip(original.splitlines(), path.read_text().splitlines()) if a != b]
     assert len(changed) == 2 and all("#" in b for _, b in changed)  # the two lines, comments kept
+
+
+# -- written safely: hostile and unlucky files (each of these failed before: a traceback, a temp file left,
+# -- the link replaced, another file overwritten, a mode widened, an edit lost) ------------------------------
+def _no_temporaries(directory) -> bool:
+    return not [p for p in directory.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_symlinked_config_updates_its_target_and_stays_a_link(tmp_path):
+    real = tmp_path / "real" / "robot.yaml"
+    real.parent.mkdir()
+    real.write_text(CONFIG)
+    link = tmp_path / "robot.yaml"
+    link.symlink_to(real)
+    write_params(link, {"kappa": 0.5})
+    assert link.is_symlink() and "kappa: 0.5" in real.read_text() and _no_temporaries(real.parent)
+
+
+def test_a_planted_temporary_symlink_is_never_followed(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    path = tmp_path / "robot.yaml"
+    path.write_text(CONFIG)
+    (tmp_path / ".robot.yaml.tmp").symlink_to(victim)  # the name the old code wrote through
+    write_params(path, {"kappa": 0.5})
+    assert victim.read_text() == "precious\n" and "kappa: 0.5" in path.read_text()
+
+
+def test_the_mode_is_kept_and_a_read_only_file_refused(tmp_path):
+    path = tmp_path / "robot.yaml"
+    path.write_text(CONFIG)
+    path.chmod(0o640)
+    write_params(path, {"kappa": 0.5})
+    assert path.stat().st_mode & 0o777 == 0o640
+    path.chmod(0o444)
+    with pytest.raises(ParamsFileError, match=r"read-only \(mode 0444\)"):
+        write_params(path, {"kappa": 0.6})
+    assert "kappa: 0.5" in path.read_text() and path.stat().st_mode & 0o777 == 0o444
+
+
+def test_an_edit_made_since_it_was_read_is_not_overwritten(tmp_path):
+    path = tmp_path / "robot.yaml"
+    path.write_text(CONFIG)
+    read = path.read_text()
+    path.write_text(CONFIG.replace("tau: 40", "tau: 55"))  # the operator's editor, meanwhile
+    with pytest.raises(ParamsFileError, match="changed on disk since it was read"):
+        write_params(path, {"kappa": 0.5}, read_before=read)
+    assert "tau: 55" in path.read_text() and "kappa: 0.4" in path.read_text()
+
+
+@pytest.mark.parametrize("text, message", [
+    ('"dep":\n  kappa: 0.4\n', "cannot be edited safely"),  # a quoted key
+    ("dep:\n  kappa: 0.4\n---\nrobot: arm\n", "cannot be edited safely"),  # two documents
+])
+def test_files_it_cannot_edit_are_refused_in_one_line(tmp_path, text, message):
+    path = tmp_path / "robot.yaml"
+    path.write_text(text)
+    with pytest.raises(ParamsFileError, match=message) as info:
+        write_params(path, {"kappa": 0.5})
+    assert "\n" not in str(info.value) and path.read_text() == text and _no_temporaries(tmp_path)
+
+
+def test_a_directory_that_refuses_the_temporary_file_leaves_everything_as_it_was(tmp_path):
+    """Full disk, immutable or read-only directory: the write fails, one line, nothing left behind. A
+    read-only directory stands in for them (root ignores it, so the test simulates ENOSPC then)."""
+    import errno
+    import os
+    from unittest import mock
+
+    path = tmp_path / "robot.yaml"
+    path.write_text(CONFIG)
+    real_fsync = os.fsync
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with mock.patch("myod.interfaces.params_file.os.fsync", full):
+        with pytest.raises(ParamsFileError, match="No space left on device"):
+            write_params(path, {"kappa": 0.5})
+    assert path.read_text() == CONFIG and _no_temporaries(tmp_path)
+    assert real_fsync is os.fsync

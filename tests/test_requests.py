@@ -298,3 +298,23 @@ def test_an_estop_is_final_within_its_cycle(direct_data, before):
     later = loop.submit("clear_fault")
     loop.step()
     assert later.result(timeout=0) and loop.supervisor.state is State.PAUSED
+
+
+@pytest.mark.parametrize("trip_at", [30, 80, 140])
+def test_check_wiring_reports_what_it_checked_when_a_trip_cuts_a_jog_short(direct_data, trip_at):
+    """On a loaded machine a trip (overruns, say) can end a jog before it arrives: check-wiring then says
+    which muscles were not checked instead of crashing (it raised AttributeError on a cycle list holding
+    None). The trip is made at a known cycle: before the first jog arrives, during it, after one muscle."""
+    from myod.bringup.wiring import responses
+
+    config = make_config(direct_data)
+    loop = ControlLoop(config, create_backend(config))
+
+    def trip_then_stop() -> bool:
+        if loop.stats.steps == trip_at:
+            loop.supervisor.trip("20 loop overruns within 1 s", loop.stats.robot_time_s)
+        return False
+
+    found = responses(loop, lockstep=True, should_stop=trip_then_stop)
+    assert loop.supervisor.state is State.SAFE_HOLD and len(found) < len(config.muscles)
+    assert all(len(r.dl) == len(config.muscles) for r in found.values())  # what was checked is whole

@@ -46,7 +46,9 @@ def responses(loop: ControlLoop, *, lockstep: bool, should_stop=lambda: False) -
         if should_stop() or loop.supervisor.ramping_home:
             break
         before = _settle(loop, Jog(names, name, 0.0, 1.0, loop.period_s), lockstep, should_stop)
-        after = _settle(loop, Jog(names, name, STEP, 1.0, loop.period_s), lockstep, should_stop)
+        after = _settle(loop, Jog(names, name, STEP, 1.0, loop.period_s), lockstep, should_stop) if before else []
+        if not after:  # stopped or tripped before the jog arrived (a loaded machine): not checked
+            break
         own = np.array([c.measurement.s[idx][k] for c in after[-30:]])
         found[name] = Response(dl=_mean_l(after) - _mean_l(before), ds=_mean_s(after) - _mean_s(before),
                                s_spread=float(own.max() - own.min()))
@@ -56,7 +58,8 @@ def responses(loop: ControlLoop, *, lockstep: bool, should_stop=lambda: False) -
 
 
 def _settle(loop: ControlLoop, jog: Jog, lockstep: bool, should_stop) -> list:
-    """Run ``jog`` until it has arrived and held for HOLD_S; the cycles of the hold."""
+    """Run ``jog`` until it has arrived and held for HOLD_S; the cycles of the hold (none if the run
+    stopped or tripped before the jog arrived)."""
     loop.source = jog
     cycles, arrived = [], [None]
 
@@ -71,15 +74,15 @@ def _settle(loop: ControlLoop, jog: Jog, lockstep: bool, should_stop) -> list:
             arrived[0] is not None and loop.stats.robot_time_s - arrived[0] >= HOLD_S)
 
     loop.run(lockstep=lockstep, should_stop=done, on_cycle=record)
-    return cycles or [None]
+    return cycles
 
 
 def _mean_l(cycles: list) -> np.ndarray:
-    return np.mean([c.measurement.l for c in cycles if c], axis=0)
+    return np.mean([c.measurement.l for c in cycles], axis=0)
 
 
 def _mean_s(cycles: list) -> np.ndarray:
-    return np.mean([c.measurement.s for c in cycles if c], axis=0)
+    return np.mean([c.measurement.s for c in cycles], axis=0)
 
 
 def diagnose(robot: dict[str, Response], model: dict[str, Response], connected_idx: np.ndarray,

@@ -7,7 +7,8 @@ import argparse
 import time
 
 from myod.cli.common import (
-    EXIT_LINK_LOST, EXIT_OK, log, print_summary, signals, start_robot, summary_figures, with_backend_name,
+    EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_OK, log, print_summary, signals, start_robot, summary_figures,
+    with_backend_name,
 )
 
 
@@ -217,4 +218,9 @@ def _drive(loop, config, session, args, foxglove=None):
             loop.backend.close()  # boards: disarm, hold the posture
     if signals.stop:
         log.info("stopped by %s", signals.signal_name)
-    return (EXIT_LINK_LOST if loop.link_lost else EXIT_OK), tracker
+    if loop.link_lost:
+        return EXIT_LINK_LOST, tracker
+    if loop.stats.controlled_steps == 0 and loop.stats.steps and not signals.stop:
+        log.error("the run never drove the robot: %s (%s)", loop.supervisor.state.value, loop.supervisor.reason)
+        return EXIT_NEVER_DROVE, tracker
+    return EXIT_OK, tracker

@@ -53,6 +53,7 @@ class LoopStats:
     """Running figures for the live status and the end-of-run summary (cheap to update)."""
 
     steps: int = 0
+    controlled_steps: int = 0  # cycles in which the controller drove the robot (RUNNING)
     overruns: int = 0
     invalid_cycles: int = 0
     slack_cycles: int = 0
@@ -110,6 +111,7 @@ class ControlLoop:
         self._jog_step = JOG_SPEED_PER_S * self.period_s
         self.observers: list[Observer] = []
         self._last_cycle_start: float | None = None  # monotonic, real-time runs: the freeze check
+        self._begun = False  # backend.begin() called (the first run)
 
     # -- observers (``myod.control.observer``) -------------------------------------------------------------
     def add_observer(self, observer: Observer) -> None:
@@ -252,6 +254,7 @@ class ControlLoop:
         self.supervisor.start(now)
         self.trips.backend(self.backend.faults(), now, self.stats.steps)
         y = self._control(measurement)
+        self.stats.controlled_steps += y is not None
         command, trips = self.watchdog.filter(self._target(y), measurement)
         for reason in trips:
             self.supervisor.trip(reason, now)
@@ -339,6 +342,9 @@ class ControlLoop:
         robot link is lost (``link_lost`` says why)."""
         if lockstep and not self.backend.supports_lockstep:
             raise RuntimeError("this backend cannot run in lockstep (only simulators can)")
+        if not self._begun:  # arm the boards now, with everything else built: nothing slow comes between
+            self._begun = True
+            self.backend.begin()
         max_steps = None if duration_s is None else round(duration_s / self.period_s)
         self._last_cycle_start = None  # a pause between two runs is the caller's, not a freeze
         start = time.monotonic()

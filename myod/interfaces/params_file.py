@@ -8,8 +8,11 @@ the section lacks is added at its end. The result is read back and checked befor
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
+import stat
+import tempfile
 from pathlib import Path
 
 from myod.yaml_safe import load_yaml
@@ -57,19 +60,52 @@ def _number(value: float) -> str:
     return repr(float(value)) if not float(value).is_integer() else f"{float(value):.1f}"
 
 
-def write_params(path: str | Path, values: dict[str, float]) -> str:
-    """Write ``values`` into the config at ``path``; returns the new text. ParamsFileError: unchanged."""
+def write_params(path: str | Path, values: dict[str, float], *, read_before: str | None = None) -> str:
+    """Write ``values`` into the config at ``path``; returns the new text. ParamsFileError (one line, the
+    file unchanged, no temporary file left) when it cannot be done safely:
+
+    - a symlink is followed on purpose: its target is what gets updated, the link stays a link;
+    - the new text goes into a temporary file created exclusively beside the target (never an existing
+      file or link), with the target's mode, and replaces it atomically;
+    - a read-only file (no write bit) is refused, even for root;
+    - ``read_before``: the text the caller read earlier (the TUI, at start); if the file differs now, or
+      changes while this writes, it is refused rather than overwriting an edit.
+    """
     path = Path(path)
+    target = Path(os.path.realpath(path))
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ParamsFileError(f"{path}: cannot read ({exc.strerror})") from None
+        text = target.read_text()
+        mode = stat.S_IMODE(target.stat().st_mode)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamsFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    if read_before is not None and text != read_before:
+        raise ParamsFileError(f"{path}: changed on disk since it was read; not overwritten")
+    if not mode & 0o222:
+        raise ParamsFileError(f"{path}: is read-only (mode {mode:04o}); not written")
     new = with_params(text, values)
-    written = (load_yaml(new) or {}).get(SECTION) or {}
-    wrong = {n: v for n, v in values.items() if written.get(n) != float(v)}
+    try:
+        written = (load_yaml(new) or {}).get(SECTION) or {}
+    except (ValueError, AttributeError) as exc:
+        raise ParamsFileError(f"{path}: cannot be edited safely ({str(exc).splitlines()[0]}); unchanged") from None
+    wrong = {n: v for n, v in values.items() if not isinstance(written, dict) or written.get(n) != float(v)}
     if wrong:
         raise ParamsFileError(f"{path}: could not write {sorted(wrong)} safely; the file is unchanged")
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(new)
-    os.replace(temporary, path)
+    temporary = None
+    try:
+        fd, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        with os.fdopen(fd, "w") as out:
+            os.fchmod(out.fileno(), mode)
+            out.write(new)
+            out.flush()
+            os.fsync(out.fileno())
+        if target.read_text() != text:
+            raise ParamsFileError(f"{path}: changed on disk while it was being written; not overwritten")
+        os.replace(temporary, target)
+        temporary = None
+    except OSError as exc:
+        raise ParamsFileError(f"{path}: not written ({exc.strerror or exc}); the file is unchanged") from None
+    finally:
+        if temporary is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(temporary)
     return new

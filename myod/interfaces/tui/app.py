@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from pathlib import Path
 
 from textual.app import App, ComposeResult
 from textual.binding import Binding
@@ -76,6 +77,7 @@ class MyodTui(App):
         self.connect = connect
         self.robot = robot
         self.config_path = config_path
+        self._config_text = self._read_config()  # what w may overwrite: an edit made meanwhile is refused
         self.client: MyodClient | None = None
         self.alive: set[str] = set()
         self.state: dict | None = None
@@ -194,6 +196,14 @@ class MyodTui(App):
         self._request(f"{name} = {value:g}", lambda: self.client.set_params(self.robot, **{name: value}),
                       params.outside_recommended(name, value))
 
+    def _read_config(self) -> str | None:
+        if self.config_path is None:
+            return None
+        try:
+            return Path(self.config_path).read_text()
+        except (OSError, UnicodeDecodeError):
+            return None  # w will say why it cannot
+
     def action_write_params(self) -> None:
         """The live parameters into the config file given with --config (comments kept)."""
         if self.config_path is None:
@@ -201,10 +211,16 @@ class MyodTui(App):
             return
 
         def write() -> None:
-            from myod.interfaces.params_file import write_params
+            from myod.interfaces.params_file import ParamsFileError, write_params
 
             values = {name: p["value"] for name, p in self.client.params(self.robot).items()}
-            write_params(self.config_path, values)
+            try:
+                self._config_text = write_params(self.config_path, values, read_before=self._config_text)
+            except ParamsFileError as exc:
+                if "changed on disk" in str(exc):  # the next w writes over the edit, as the user then means
+                    self._config_text = self._read_config()
+                    raise ParamsFileError(f"{exc}: press w again to write anyway") from None
+                raise
 
         self._request(f"parameters written to {self.config_path}", write)
 
