@@ -9,6 +9,7 @@ recording of the real arm has no pose and is refused. Offscreen OpenGL comes fro
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +23,11 @@ import mujoco  # noqa: E402
 
 from myod.config import Config, ConfigError, parse_config, parse_yaml  # noqa: E402
 from myod.interfaces.foxglove_messages import tension_rgba  # noqa: E402
-from myod.interfaces.record import read_attachments, read_messages  # noqa: E402
+from myod.interfaces.record import RecordingReader  # noqa: E402
 from sim_backend.arm import VirtualArm  # noqa: E402
 from sim_backend.scene import tendon_ids  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -39,20 +42,40 @@ class Track:
     s: np.ndarray  # one row per state message, config order
 
 
-def load_track(path: str | Path) -> Track:
-    attached = read_attachments(path).get("config.yaml")
+def _numbers(value: object, n: int | None = None) -> bool:
+    return isinstance(value, list) and (n is None or len(value) == n) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+
+
+def load_track(path: str | Path, partial: bool = False) -> Track:
+    """The pose and spring track of a recording; messages of another shape are skipped and counted."""
+    reader = RecordingReader(path, partial)
+    attached = reader.attachments().get("config.yaml")
     if attached is None:
         raise ConfigError(f"{path}: holds no config (not a myod run --record file?)")
     config = parse_config(parse_yaml(attached, str(path)), f"{path} (config.yaml)")
     pose_time, qpos, mocap, spring_time, s = [], [], [], [], []
-    for topic, _, message in read_messages(path):
-        if topic.endswith("/ground_truth") and "qpos" in message:
-            pose_time.append(message["time"])
-            qpos.append(message["qpos"])
-            mocap.append(message.get("mocap_pos"))
+    n, skipped = len(config.muscles), 0
+    for topic, _, message in reader.messages():
+        if not _numbers([message.get("time")]):
+            skipped += topic.endswith(("/ground_truth", "/state"))
+        elif topic.endswith("/ground_truth") and "qpos" in message:
+            mocap_pos = message.get("mocap_pos")
+            if _numbers(message["qpos"], len(qpos[0]) if qpos else None) and (
+                    mocap_pos is None or (isinstance(mocap_pos, list) and all(_numbers(p, 3) for p in mocap_pos))):
+                pose_time.append(message["time"])
+                qpos.append(message["qpos"])
+                mocap.append(mocap_pos)
+            else:
+                skipped += 1
         elif topic.endswith("/state"):
-            spring_time.append(message["time"])
-            s.append(message["s"])
+            if _numbers(message.get("s"), n):
+                spring_time.append(message["time"])
+                s.append(message["s"])
+            else:
+                skipped += 1
+    if skipped:
+        log.warning("%s: skipped %d malformed message(s)", path, skipped)
     if not qpos:
         raise ConfigError(f"{path}: no simulator pose in it (ground_truth with qpos): only recordings of the "
                           "virtual arm (backends sim, sim-can, sim-motor, recorded by myod run --record) can be "
@@ -77,13 +100,13 @@ def _camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
 
 
 def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, height: int = 480,
-           start_s: float | None = None, end_s: float | None = None) -> int:
+           start_s: float | None = None, end_s: float | None = None, partial: bool = False) -> int:
     """Writes the video; returns its number of frames."""
     if width % 2 or height % 2 or not 16 <= width <= 3840 or not 16 <= height <= 2160:
         raise ConfigError(f"--size: {width}x{height}: even numbers, 16x16 up to 3840x2160 (H.264 needs even sizes)")
     if not 1 <= fps <= 120:
         raise ConfigError(f"--fps: {fps}: 1 to 120")
-    track = load_track(path)
+    track = load_track(path, partial)
     arm = _arm(track.config)
     model, data = arm.model, arm.data
     if track.qpos.shape[1] != model.nq:

@@ -12,14 +12,17 @@ are in ``myod.analysis.measures``.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from myod.analysis import measures
-from myod.interfaces.record import read_attachments, read_messages
+from myod.interfaces.record import RecordingReader
+from myod.yaml_safe import load_yaml
+
+log = logging.getLogger(__name__)
 
 WINDOW_S = 5.0  # sliding windows for frequency and lag
 
@@ -70,19 +73,56 @@ class Recording:
         return int((self.config.get("dep") or {}).get("theta", 1))
 
 
-def load(path: str | Path, progress=None) -> Recording:
+def _vector(value: object, n: int) -> bool:
+    return isinstance(value, list) and len(value) == n and all(
+        v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in value)
+
+
+def _well_formed(kind: str, m: dict, n: int) -> bool:
+    """Only what the analysis can use: a message of another shape is skipped and counted."""
+    if not isinstance(m.get("time"), (int, float)) or isinstance(m.get("time"), bool):
+        return False
+    if kind == "state":
+        return all(_vector(m.get(key), n) for key in ("x", "y", "s")) and isinstance(m.get("state"), str) \
+            and isinstance(m.get("muscles"), list) and len(m["muscles"]) == n
+    if kind == "controller":
+        return isinstance(m.get("C"), list) and all(_vector(row, len(m["C"])) for row in m["C"]) and \
+            isinstance(m.get("eigenvalues"), list) and all(_vector(v, 2) for v in m["eigenvalues"]) and \
+            all(_vector(v, 2) for v in m.get("lbar_eigenvalues", []))
+    if kind == "ground_truth":
+        return _vector(m.get("tip_position_m"), 3)
+    return True
+
+
+def load(path: str | Path, progress=None, partial: bool = False) -> Recording:
     states, controller, truth = [], [], []
-    for topic, _, message in read_messages(path):
+    skipped = 0
+    reader = RecordingReader(path, partial)
+    for topic, _, message in reader.messages():
         kind = topic.rsplit("/", 1)[-1]
-        (states if kind == "state" else controller if kind == "controller" else
-         truth if kind == "ground_truth" else []).append(message)
+        bucket = states if kind == "state" else controller if kind == "controller" else \
+            truth if kind == "ground_truth" else None
+        if bucket is not None:
+            n = len(states[0]["muscles"]) if states else len(message.get("x") or [])
+            if _well_formed(kind, message, n):
+                bucket.append(message)
+            else:
+                skipped += 1
         if progress is not None:
             progress()
+    if skipped:
+        log.warning("%s: skipped %d malformed message(s)", path, skipped)
     if not states:
-        raise ValueError(f"{path}: no state messages")
+        raise ValueError(f"{path}: no state messages" + (f" ({skipped} malformed ones skipped)" if skipped else ""))
     nan = float("nan")
     as_array = lambda key: np.array([[nan if v is None else v for v in m[key]] for m in states])  # noqa: E731
-    config = yaml.safe_load(read_attachments(path).get("config.yaml", b"{}")) or {}
+    try:  # bounded (an alias bomb in a hostile file's config), as every config is read
+        config = load_yaml(reader.attachments().get("config.yaml", b"{}")) or {}
+    except ValueError as exc:
+        log.warning("%s: its config attachment is not used: %s", path, str(exc).splitlines()[0])
+        config = {}
+    if not isinstance(config, dict):
+        config = {}
     return Recording(
         t=np.array([m["time"] for m in states]), x=as_array("x"), y=as_array("y"), s=as_array("s"),
         muscles=states[0]["muscles"], states=[m["state"] for m in states],
@@ -383,13 +423,14 @@ def overview(rec: Recording, path: Path, title: str, muscle: int = 0) -> Path:
     return path
 
 
-def analyze(path: str | Path, out: str | Path, muscles: list[int] | None = None, show_progress: bool = True) -> dict:
+def analyze(path: str | Path, out: str | Path, muscles: list[int] | None = None, show_progress: bool = True,
+            partial: bool = False) -> dict:
     from rich.progress import Progress
 
     out = Path(out)
     with Progress(transient=True, disable=not show_progress) as progress:
         task = progress.add_task(f"reading {Path(path).name}", total=None)
-        rec = load(path, progress=lambda: progress.advance(task))
+        rec = load(path, progress=lambda: progress.advance(task), partial=partial)
     summary = summarise(rec)
     summary["figures"] = [p.name for p in figures(rec, out, muscles)]
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

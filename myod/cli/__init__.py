@@ -74,6 +74,7 @@ def _add_run(sub, default_config) -> None:
                      "(default: the last one)")
     run.add_argument("--controller-only", action="store_true",
                      help="with --resume: restore the controller's history only, not the simulated arm")
+    run.add_argument("--partial", action="store_true", help="with --resume: " + PARTIAL_HELP)
     run.add_argument("--no-zenoh", action="store_true", help="do not start the Zenoh interface")
     run.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
                      help="listen here instead of zenoh.listen, e.g. tcp/127.0.0.1:7448 for a second daemon "
@@ -104,6 +105,7 @@ def _add_viewers(sub) -> None:
     analyze.add_argument("file", metavar="FILE.mcap")
     analyze.add_argument("--out", required=True, metavar="DIR")
     analyze.add_argument("--muscles", help="comma-separated muscle names for the per-muscle figures")
+    analyze.add_argument("--partial", action="store_true", help=PARTIAL_HELP)
     render = sub.add_parser("render", help="a video (MP4, H.264) of a simulated run's recording: the arm drawn by "
                             "MuJoCo offscreen, its tendons coloured by tension")
     render.add_argument("file", metavar="FILE.mcap", help="written by myod run --record on a simulator backend")
@@ -112,6 +114,7 @@ def _add_viewers(sub) -> None:
     render.add_argument("--size", default="640x480", metavar="WxH", help="pixels (default 640x480)")
     render.add_argument("--start", type=float, metavar="S", help="from this robot time, s")
     render.add_argument("--end", type=float, metavar="S", help="until this robot time, s")
+    render.add_argument("--partial", action="store_true", help=PARTIAL_HELP)
     record = sub.add_parser("record", help="record a running robot over Zenoh into an MCAP file")
     record.add_argument("file", metavar="FILE.mcap")
     record.add_argument("--robot", default="arm", help="robot name (default: %(default)s)")
@@ -159,6 +162,10 @@ def _add_robot_tools(sub, default_config) -> None:
     dbc = sub.add_parser("dbc", help="write the DBC of a config's boards (motor-board profile: for its IDs)")
     dbc.add_argument("--config", required=True)
     dbc.add_argument("--out", metavar="FILE", help="write here (default: standard output)")
+
+
+PARTIAL_HELP = ("a damaged or truncated recording: use what comes before the damage (without it: refused, naming "
+                "the offset)")
 
 
 def _add_sim(sub, default_config) -> None:

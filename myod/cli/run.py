@@ -45,8 +45,8 @@ def _run_config(args: argparse.Namespace):
         from myod.interfaces.record import read_attachments, read_snapshot
 
         try:
-            snapshot = read_snapshot(args.resume, args.at)
-            recorded = read_attachments(args.resume).get("config.yaml")
+            snapshot = read_snapshot(args.resume, args.at, args.partial)
+            recorded = read_attachments(args.resume, args.partial).get("config.yaml")
         except (OSError, ValueError) as exc:
             raise ConfigError(f"--resume: {exc}") from None
         if args.config is None:
@@ -55,8 +55,8 @@ def _run_config(args: argparse.Namespace):
             config = parse_config(parse_yaml(recorded, args.resume), f"{args.resume} (config.yaml)")
         else:
             config = load_config(args.config)
-    elif args.at is not None or args.controller_only:
-        raise ConfigError("--at and --controller-only: only with --resume")
+    elif args.at is not None or args.controller_only or args.partial:
+        raise ConfigError("--at, --controller-only and --partial: only with --resume")
     else:
         config = load_config(args.config)
     if args.seed is not None:

@@ -39,8 +39,14 @@ def render(args: argparse.Namespace) -> int:
     started = time.monotonic()
     from sim_backend.render import render as render_video  # sets MUJOCO_GL before MuJoCo is imported
 
-    frames = render_video(args.file, args.out, fps=args.fps, width=width, height=height, start_s=args.start,
-                          end_s=args.end)
+    from myod.interfaces.record import RecordingError
+
+    try:
+        frames = render_video(args.file, args.out, fps=args.fps, width=width, height=height, start_s=args.start,
+                              end_s=args.end, partial=args.partial)
+    except (OSError, RecordingError) as exc:
+        print(f"myod render: {exc}", file=sys.stderr)
+        return 1
     print(f"{args.out}: {frames} frames ({frames / args.fps:.1f} s at {args.fps} fps, {width}x{height}), "
           f"rendered in {time.monotonic() - started:.1f} s")
     return 0
@@ -52,7 +58,11 @@ def analyze(args: argparse.Namespace) -> int:
 
     indices = None
     if args.muscles:
-        names = load(args.file).muscles
+        try:
+            names = load(args.file, partial=args.partial).muscles
+        except (OSError, ValueError) as exc:
+            print(f"myod analyze: {exc}", file=sys.stderr)
+            return 1
         wanted = [n.strip() for n in args.muscles.split(",")]
         unknown = [n for n in wanted if n not in names]
         if unknown:
@@ -60,7 +70,7 @@ def analyze(args: argparse.Namespace) -> int:
         indices = [names.index(n) for n in wanted]
     try:
         with signals.interruptible():  # the imports are done: Ctrl-C ends a long analysis at once
-            summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty())
+            summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty(), partial=args.partial)
     except (OSError, ValueError) as exc:
         print(f"myod analyze: {exc}", file=sys.stderr)
         return 1

@@ -14,15 +14,17 @@ byte in their messages).
 from __future__ import annotations
 
 import json
+import logging
 import time
+from collections import Counter
 from pathlib import Path
 from typing import IO, Iterator
 
 import yaml
 from foxglove import Schema
 from mcap.data_stream import RecordBuilder
-from mcap.records import Attachment, Footer, Message
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, Footer, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from myod.interfaces import messages
@@ -31,6 +33,7 @@ from myod.interfaces.messages import SCHEMAS, MessageBuilder
 from myod.control.observer import Observer
 
 CHUNK_BYTES = 32 * 1024
+log = logging.getLogger(__name__)
 
 
 def _provisional_end() -> bytes:
@@ -124,26 +127,89 @@ class Recorder:
         self._file.close()
 
 
-def read_messages(path: str | Path) -> Iterator[tuple[str, float, dict]]:
-    """(topic, log time in s, decoded message) for every JSON message, tolerating a file cut off
-    mid-chunk (Foxglove's protobuf topics are left to Foxglove)."""
-    channels: dict[int, str | None] = {}
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f).records:
-                if hasattr(record, "topic") and hasattr(record, "schema_id"):
-                    channels[record.id] = record.topic if record.message_encoding == "json" else None
-                elif isinstance(record, Message) and channels[record.channel_id] is not None:
-                    yield channels[record.channel_id], record.log_time / 1e9, json.loads(record.data)
-        except Exception:  # the truncated tail: everything before it has been read
-            return
+MAX_RECORD_BYTES = 64 << 20  # no record of a myod file comes near this
+MAX_CHUNK_BYTES = 16 << 20  # a chunk's uncompressed size (myod writes 32 KiB): bounds what decompression takes
 
 
-def read_snapshot(path: str | Path, at: float | None = None) -> dict:
+class RecordingError(ValueError):
+    """A recording that is corrupt or truncated; the message names the offset."""
+
+
+class RecordingReader:
+    """A recording read defensively, for files from anywhere: every chunk's CRC checked, record lengths
+    and decompressed sizes bounded, a damaged or truncated part named with its offset (RecordingError;
+    with ``partial``, what comes before it is read and ``damage`` says where it stopped); JSON messages
+    that do not decode to an object are skipped and counted in ``skipped``."""
+
+    def __init__(self, path: str | Path, partial: bool = False) -> None:
+        self.path, self.partial = Path(path), partial
+        self.skipped: Counter[str] = Counter()
+        self.damage: str | None = None
+
+    def records(self) -> Iterator:
+        with open(self.path, "rb") as f:
+            records = iter(StreamReader(f, emit_chunks=True, validate_crcs=True,
+                                        record_size_limit=MAX_RECORD_BYTES).records)
+            while True:
+                offset = f.tell()
+                try:
+                    record = next(records)
+                    if isinstance(record, Chunk):
+                        if record.uncompressed_size > MAX_CHUNK_BYTES:
+                            raise RecordingError(f"a chunk declares {record.uncompressed_size} bytes uncompressed "
+                                                 f"(at most {MAX_CHUNK_BYTES} are read)")
+                        yield from breakup_chunk(record, validate_crc=True)
+                    else:
+                        yield record
+                except StopIteration:
+                    return
+                except Exception as exc:  # noqa: BLE001 - whatever the damage, the same report
+                    self._damaged(offset, exc)
+                    return
+
+    def _damaged(self, offset: int, exc: Exception) -> None:
+        what = f"{self.path}: corrupt or truncated at byte {offset} ({type(exc).__name__}: {exc})"
+        if not self.partial:
+            raise RecordingError(f"{what}; --partial reads what comes before it")
+        self.damage = what
+        log.warning("%s: read up to there (--partial)", what)
+
+    def messages(self) -> Iterator[tuple[str, float, dict]]:
+        """(topic, log time in s, decoded message) for every JSON message (Foxglove's protobuf topics
+        are left to Foxglove)."""
+        channels: dict[int, str | None] = {}
+        for record in self.records():
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic if record.message_encoding == "json" else None
+            elif isinstance(record, Message):
+                topic = channels.get(record.channel_id, "")
+                if topic is None:
+                    continue
+                try:
+                    message = json.loads(record.data)
+                except ValueError:
+                    message = None
+                if not topic or not isinstance(message, dict):
+                    self.skipped["malformed message" if topic else "message on no channel"] += 1
+                    continue
+                yield topic, record.log_time / 1e9, message
+        if self.skipped:
+            log.warning("%s: skipped %s", self.path, ", ".join(f"{n} {why}" for why, n in self.skipped.items()))
+
+    def attachments(self) -> dict[str, bytes]:
+        return {r.name: r.data for r in self.records() if isinstance(r, Attachment)}
+
+
+def read_messages(path: str | Path, partial: bool = False) -> Iterator[tuple[str, float, dict]]:
+    """``RecordingReader(path, partial).messages()``."""
+    return RecordingReader(path, partial).messages()
+
+
+def read_snapshot(path: str | Path, at: float | None = None, partial: bool = False) -> dict:
     """The last controller snapshot at or before ``at`` seconds (None: the last one in the file)."""
     found = None
-    for topic, _, message in read_messages(path):
-        if topic.endswith("/snapshot") and (at is None or message["time"] <= at + 1e-9):
+    for topic, _, message in read_messages(path, partial):
+        if topic.endswith("/snapshot") and (at is None or message.get("time", float("inf")) <= at + 1e-9):
             found = message
     if found is None:
         raise ValueError(f"{path}: no controller snapshot" + ("" if at is None else f" at or before t = {at:g} s")
@@ -151,16 +217,8 @@ def read_snapshot(path: str | Path, at: float | None = None) -> dict:
     return found
 
 
-def read_attachments(path: str | Path) -> dict[str, bytes]:
-    found = {}
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f).records:
-                if isinstance(record, Attachment):
-                    found[record.name] = record.data
-        except Exception:
-            pass
-    return found
+def read_attachments(path: str | Path, partial: bool = False) -> dict[str, bytes]:
+    return RecordingReader(path, partial).attachments()
 
 
 class LoopRecorder(Observer):
