@@ -274,6 +274,7 @@ class MotorBoardBackend(Backend):
         self._session = int.from_bytes(os.urandom(4), "little")
         self._heartbeat_seq = 0
         self._beat_every = max(1, round(HEARTBEAT_PERIOD_S * config.rate_hz))  # cycles
+        self._silent_bus_cycles = max(stale_after_cycles + 1, round(config.rate_hz))  # a second: the bus is lost
         self._foreign: dict[str, tuple[int, set[str]]] = {}  # bus -> (cycle of the last, muscles commanded)
         self.sample_ages: deque[float] = deque(maxlen=10_000)
         self.tracking_errors_m: deque[np.ndarray] = deque(maxlen=1000)
@@ -366,7 +367,18 @@ class MotorBoardBackend(Backend):
         return found
 
     def link_lost(self) -> str | None:
-        return next((t.lost for t in self.transports if t.lost is not None), None)
+        """A transport that failed, or a bus on which no motor has reported for a second (its adapter or
+        cable gone on the receive side, where sending may still seem to work): the run ends in FAULT."""
+        lost = next((t.lost for t in self.transports if t.lost is not None), None)
+        if lost is None and self._cycle > self._silent_bus_cycles:
+            newest = self._seen.max(axis=0)
+            for i, transport in enumerate(self.transports):
+                on_bus = [k for k, b in enumerate(self._bus_of) if b == i]
+                if on_bus and self._cycle - newest[on_bus].max() > self._silent_bus_cycles:
+                    return (f"robot link lost (receive: nothing from any motor for "
+                            f"{self._silent_bus_cycles * self.config.period_s:g} s on {transport.channel_name}): the "
+                            "motor boards keep their last duty: myod guard must stop them")
+        return lost
 
     def estop(self) -> None:
         """These boards have no E-stop of their own: duty 0 to every motor, at once and every cycle until

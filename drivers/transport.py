@@ -22,6 +22,7 @@ log = logging.getLogger(__name__)
 
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit (linux/can/error.h)
 MAX_FRAMES_PER_READ = 2000  # bounds a drain even on a flooded bus
+RECV_ERRORS_LOST = 200  # receive attempts failing in a row, none between them answered: the link is gone
 _GONE = {errno.EBADF, errno.ENODEV, errno.ENXIO, errno.ENOTCONN, errno.ESHUTDOWN}
 
 
@@ -125,6 +126,7 @@ class CanTransport:
         self.bus_off = False
         self.lost: str | None = None  # why the link is gone, once it is
         self._lost_means = lost_means
+        self._recv_errors_in_a_row = 0
         self._logger: can.Listener | None = can.Logger(can_log) if can_log else None
 
     def send(self, msg: can.Message) -> bool:
@@ -161,12 +163,15 @@ class CanTransport:
             try:
                 msg = self.bus.recv(timeout=0)
             except (can.CanError, OSError) as exc:
-                if link_failure(exc):
-                    self._lose(f"receive: {short_error(exc)}")
+                self._recv_errors_in_a_row += 1
+                if link_failure(exc) or self._recv_errors_in_a_row >= RECV_ERRORS_LOST:
+                    self._lose(f"receive: {short_error(exc)}" + (f" ({self._recv_errors_in_a_row} times in a row)"
+                                                                 if self._recv_errors_in_a_row > 1 else ""))
                     return
                 self.counters["recv_errors"] += 1
                 self.warn("recv_error", "CAN receive failed: %s", short_error(exc))
                 return
+            self._recv_errors_in_a_row = 0
             if msg is None:
                 return
             if self._logger is not None:
@@ -195,7 +200,7 @@ class CanTransport:
                     rejected(exc)
 
     def _lose(self, what: str) -> None:
-        self.lost = f"robot link lost ({what}): {self._lost_means}"
+        self.lost = f"robot link lost ({what} on {self.channel_name}): {self._lost_means}"
         log.error("%s", self.lost)
 
     def close(self) -> None:

@@ -119,8 +119,9 @@ class SafetyConfig(_Section):
                                   "tendon is not shortened further; below the spring's full scale 1 - alpha")
     reflex_rate_per_s: float = Field(default=4.0, gt=0, le=100, description="how fast the reflex takes up "
                                      "(l units/s)")
-    reflex_reach: float = Field(default=1.0, ge=0, le=10, description="how far beyond l = -1 the reflex may shorten "
-                                "(l units; keep it inside the motors' travel)")
+    reflex_reach: float = Field(default=1.0, ge=0, le=2, description="how far beyond l = -1 the reflex may shorten "
+                                "(l units: at most one calibrated range, 2, further; keep it inside the motors' "
+                                "travel)")
     setpoint_rate_per_s: float = Field(default=20.0, gt=0, le=1000, description="set-point rate limit (l units/s)")
     invalid_cycles_fault: int = Field(default=10, ge=1, description="consecutive cycles with invalid sensors "
                                       "(at most one second's worth)")
@@ -456,11 +457,24 @@ def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = F
     return data
 
 
+def _loopback(host: str) -> bool:
+    host = host.strip("[]")
+    return host == "localhost" or host == "::1" or host.startswith("127.")
+
+
 def config_warnings(config: Config) -> list[str]:
     """What a valid config switches off that a user must know about, at every start and in check-config."""
     from myod.registry import backend_entry
 
     warnings = []
+    exposed = [e for e in config.zenoh.listen if not _loopback(e.split("/", 1)[-1].rsplit(":", 1)[0])]
+    if exposed and config.zenoh.config_file is None:
+        what = "read its state" if config.zenoh.read_only else "change its parameters and command the robot"
+        warnings.append(f"zenoh.listen: {', '.join(exposed)} listens beyond this machine without authentication "
+                        f"(no zenoh.config_file): anyone on the network can {what}")
+    if config.foxglove.enabled and not _loopback(config.foxglove.host):
+        warnings.append(f"foxglove.host: {config.foxglove.host} serves the robot's state and scene to anyone on the "
+                        "network (the Foxglove server has no authentication)")
     if not config.safety.enabled:
         hardware = backend_entry(config.backend.name).drives_hardware
         warnings.append("safety.enabled: false: no tension reflex, no release block, no rate limit and no trips"

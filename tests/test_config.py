@@ -291,3 +291,21 @@ def test_the_robot_configs_drive_socketcan_can0_and_no_simulator(name, profile):
     script = (REPO / "tools" / "install-service").read_text()
     assert 'config="$repo/configs/motorboard-robot.yaml"' in script
     assert '--simulator) simulator=1; config="$repo/configs/sim-tcp.yaml"' in script
+
+
+def test_listening_beyond_this_machine_without_authentication_is_warned_about(default_data):
+    from myod.config import config_warnings
+
+    assert config_warnings(make_config(default_data)) == []  # the control: loopback only
+    warnings = config_warnings(make_config(default_data, **{"zenoh.listen": ["tcp/0.0.0.0:7447"],
+                                                            "foxglove.enabled": True, "foxglove.host": "0.0.0.0"}))
+    assert any(w.startswith("zenoh.listen: tcp/0.0.0.0:7447") and "command the robot" in w for w in warnings)
+    assert any(w.startswith("foxglove.host: 0.0.0.0") for w in warnings)
+    quiet = make_config(default_data, **{"zenoh.listen": ["tcp/[::1]:7447", "tcp/localhost:7448"]})
+    assert config_warnings(quiet) == []
+
+
+def test_the_reflex_reach_is_bounded_by_the_calibrated_range(default_data):
+    with pytest.raises(ConfigError, match=r"safety.reflex_reach: .*less than or equal to 2"):
+        make_config(default_data, **{"safety.reflex_reach": 10})
+    make_config(default_data, **{"safety.reflex_reach": 2})

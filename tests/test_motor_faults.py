@@ -187,3 +187,41 @@ def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kin
             (report, daemon.stderr[-3000:])
     assert "motor of biceps" in daemon.stderr and "latched at duty 0" in daemon.stderr, daemon.stderr[-3000:]
     assert int(summary_of(out)["dislocations"]) == 0
+
+
+def two_bus_loop():
+    from myod.config import parse_config
+    from myod.yaml_safe import load_yaml
+
+    data = load_yaml(SIM.read_text())
+    data["backend"]["options"]["extra_buses"] = [["biceps", "triceps", "biarticular"]]
+    config = parse_config(data)
+    backend = create_backend(config)
+    return ControlLoop(config, backend), backend
+
+
+@pytest.mark.parametrize("bus", [0, 1])
+@pytest.mark.parametrize("how", ["silent", "errors"])
+def test_a_link_dead_on_the_receive_side_of_either_bus_is_a_fault(bus, how):
+    """The adapter's receive side dies (a socketcand peer gone: recv answers nothing for ever; or every
+    recv raises) while sending still seems to work: on either bus the run ends in FAULT, naming the bus.
+    The control: the same two buses, healthy, run on."""
+    import can
+
+    loop, backend = two_bus_loop()
+    try:
+        loop.run(duration_s=2.0, lockstep=True)
+        assert loop.link_lost is None and loop.supervisor.state.value == "RUNNING"  # the control
+        transport = backend.transports[bus]
+
+        def dead(timeout=None):
+            if how == "errors":
+                raise can.CanOperationError("Failed to receive: connection reset")
+            return None
+
+        transport.bus.recv = dead
+        loop.run(duration_s=5.0, lockstep=True)
+        assert loop.link_lost is not None and f"on can{bus})" in loop.link_lost
+        assert loop.supervisor.state.value == "FAULT" and "robot link lost (receive" in loop.supervisor.reason
+    finally:
+        backend.close()
