@@ -274,6 +274,7 @@ class MotorBoardBackend(Backend):
         self._session = int.from_bytes(os.urandom(4), "little")
         self._heartbeat_seq = 0
         self._beat_every = max(1, round(HEARTBEAT_PERIOD_S * config.rate_hz))  # cycles
+        self._last_write_wall = -1e9  # monotonic
         self._silent_bus_cycles = max(stale_after_cycles + 1, round(config.rate_hz))  # a second: the bus is lost
         self._foreign: dict[str, tuple[int, set[str]]] = {}  # bus -> (cycle of the last, muscles commanded)
         self.sample_ages: deque[float] = deque(maxlen=10_000)
@@ -346,7 +347,12 @@ class MotorBoardBackend(Backend):
         duty[~self._valid | self.latches.latched | ~self.connected] = 0.0
         if self._estopped:
             duty[:] = 0.0
-        self._send_duty(duty, beat=self._cycle % self._beat_every == 0)
+        # Every HEARTBEAT_PERIOD_S of cycles, and whenever the loop was late: a guard must never see this
+        # cycle's commands after a silence without the heartbeat before them.
+        now = time.monotonic()
+        late = now - self._last_write_wall > HEARTBEAT_PERIOD_S
+        self._last_write_wall = now
+        self._send_duty(duty, beat=late or self._cycle % self._beat_every == 0)
         self._target_m = np.where(np.isfinite(target), target, position)
         self.tracking_errors_m.append(np.abs(error[self.connected & self._valid]))
         self._cycles_written += 1

@@ -38,22 +38,33 @@ class SimProcess:
             options = SimOptions.model_validate({k: v for k, v in config.backend.options.items()
                                                  if k in SimOptions.model_fields})
         self.setup = VirtualArmSetup(config, options)
-        self.server: SocketcandServer | None = None
+        self.servers: list[SocketcandServer] = []
+        # Motor boards on several buses (the sim-motor option extra_buses): one TCP port each, in order.
+        extra = list(getattr(options, "extra_buses", None) or []) if self.profile == "motor-board" else []
         if interface is not None:
-            self.bus = can.Bus(interface=interface, channel=channel)
+            if extra:
+                raise ConfigError("backend.options.extra_buses: myod sim serves several buses over TCP only")
+            self.buses = [can.Bus(interface=interface, channel=channel)]
             self.where = f"{interface} {channel}"
         else:
-            virtual = f"myod-sim-{next(_channels)}"
-            self.bus = can.Bus(interface="virtual", channel=virtual, receive_own_messages=False)
-            self.server = SocketcandServer(virtual, host=listen[0], port=listen[1])
-            host, port = self.server.address[:2]
-            self.where = f"socketcand tcp {host}:{port}, bus can0"
+            self.buses, where = [], []
+            for i in range(1 + len(extra)):
+                virtual = f"myod-sim-{next(_channels)}"
+                self.buses.append(can.Bus(interface="virtual", channel=virtual, receive_own_messages=False))
+                self.servers.append(SocketcandServer(virtual, host=listen[0], port=listen[1] + i if listen[1] else 0,
+                                                     bus_name=f"can{i}"))
+                host, port = self.servers[-1].address[:2]
+                where.append(f"socketcand tcp {host}:{port}, bus can{i}")
+            self.where = "; ".join(where)
+        self.bus = self.buses[0]
+        self.server = self.servers[0] if self.servers else None
         if self.profile == "motor-board":
-            from drivers.motorboard import profile_protocol
+            from drivers.motorboard import bus_assignment, profile_protocol
             from sim_backend.sim_motor import build_emulator
 
-            self.emulator = build_emulator(config, options, self.setup, self.bus,
-                                           profile_protocol(config, options.motor_board))
+            self.emulator = build_emulator(config, options, self.setup, self.buses,
+                                           profile_protocol(config, options.motor_board),
+                                           bus_assignment(config, extra))
         else:
             bus_ids = [0] * len(self.setup.arm.muscles)
             for muscle, model_index in zip(config.muscles, self.setup.order):
@@ -67,8 +78,8 @@ class SimProcess:
         """Real time until ``should_stop()`` or ``duration_s``: 1 ms ticks on absolute deadlines.
         ``power_on_after_s``: the bus is there at once, the boards only after this long (powered after the
         PC): until then nothing answers, and what the host sent meanwhile is lost, as on a real bus."""
-        if self.server is not None:
-            self.server.start()
+        for server in self.servers:
+            server.start()
         powered = time.monotonic() + power_on_after_s
         while time.monotonic() < powered and not should_stop():
             time.sleep(0.01)
@@ -119,7 +130,9 @@ class SimProcess:
         profile; ``sim_backend.motorboards.InjectedFault``)."""
         from sim_backend.motorboards import InjectedFault
 
-        if faults and self.profile != "motor-board":
+        if not faults:
+            return
+        if self.profile != "motor-board":
             raise ConfigError("--fault: only the motor-board profile's boards (a sim-motor config) take faults")
         self.emulator.injected += [InjectedFault(*fault) for fault in faults]
 
@@ -145,6 +158,7 @@ class SimProcess:
         return float(np.linalg.norm(np.std(np.array(self.tips), axis=0)))
 
     def close(self) -> None:
-        if self.server is not None:
-            self.server.stop()
-        self.bus.shutdown()
+        for server in self.servers:
+            server.stop()
+        for bus in self.buses:
+            bus.shutdown()

@@ -266,3 +266,42 @@ def test_check_wiring_names_swapped_ids_and_a_reversed_motor_on_motor_boards(tmp
     assert "biceps and triceps look swapped" in proc.stdout
     assert "shoulder_lat: the springs answered the opposite way" in proc.stdout
     assert "flip the sign of motor_board.direction for shoulder_lat" in proc.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["myod", "motor-board"])
+def test_a_daemon_frozen_by_sigstop_is_in_a_latched_fault_after_sigcont(tmp_path, profile):
+    """SIGSTOP for 2 s (a debugger, a stalled VM), then SIGCONT: meanwhile the boards held (myod's
+    protocol) or the motors kept their duty (motor boards, no guard here); afterwards the daemon must not
+    drive on as if nothing happened: FAULT, latched, every motor held, until an operator clears it."""
+    port = free_port()
+    sim_config, run_config = (("sim.yaml", "sim-tcp.yaml") if profile == "myod" else
+                              ("motorboard-sim.yaml", "motorboard-tcp.yaml"))
+    config = yaml.safe_load((REPO / "configs" / run_config).read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    daemon_config = tmp_path / "daemon.yaml"
+    daemon_config.write_text(yaml.safe_dump(config))
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(REPO / "configs" / sim_config), "--listen",
+                                   f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    daemon = None
+    try:
+        assert wait_for_port(port)
+        daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config), "--no-zenoh"], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        time.sleep(6.0)
+        assert daemon.poll() is None
+        daemon.send_signal(signal.SIGSTOP)
+        time.sleep(2.0)
+        daemon.send_signal(signal.SIGCONT)
+        time.sleep(2.0)  # it runs again: long enough to drive on, if it did
+        daemon.send_signal(signal.SIGTERM)
+        out, err = daemon.communicate(timeout=60)
+        sim.send_signal(signal.SIGTERM)
+        sim_out, _ = sim.communicate(timeout=30)
+    finally:
+        sim.kill()
+        if daemon is not None:
+            daemon.kill()
+    state = summary_of(out)["state"]
+    assert state.startswith("FAULT (the loop was frozen for"), (state, err[-2000:])
+    assert "nothing drives until clear_fault" in state

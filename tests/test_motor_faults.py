@@ -225,3 +225,44 @@ def test_a_link_dead_on_the_receive_side_of_either_bus_is_a_fault(bus, how):
         assert loop.supervisor.state.value == "FAULT" and "robot link lost (receive" in loop.supervisor.reason
     finally:
         backend.close()
+
+
+@pytest.mark.parametrize("pause_s, frozen", [(0.5, True), (0.05, False)])
+def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, frozen):
+    """In real time, a cycle that starts 0.5 s after the previous one (the process was stopped): FAULT,
+    duty 0 to every motor from then on, until clear_fault. The control: a 50 ms hiccup only warns."""
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    duties = []
+
+    def on_cycle(cycle) -> None:
+        if cycle.index == 100:
+            time.sleep(pause_s)
+        if cycle.index > 100:
+            duties.append(backend.duty.copy())
+
+    try:
+        loop.run(duration_s=1.5, on_cycle=on_cycle)
+        if frozen:
+            assert loop.supervisor.state.value == "FAULT" and "the loop was frozen for" in loop.supervisor.reason
+            assert not np.any(duties[1:]) and np.all(backend.emulator.duty == 0.0)
+            loop.command("clear_fault")
+            loop.command("resume")
+            loop.run(duration_s=0.5)
+            assert np.any(backend.duty != 0.0)  # driven again, once an operator cleared it
+        else:
+            assert "frozen" not in loop.supervisor.reason and np.any(duties)
+    finally:
+        backend.close()
+
+
+def test_myod_sim_refuses_a_fault_it_cannot_inject(tmp_path):
+    bad = [(["--fault", "biceps:stalled@1+1"], "only the motor-board profile's boards"),  # myod's protocol
+           (["--config", str(SIM), "--fault", "bicep:stalled@1+1"], "no such muscle 'bicep'"),
+           (["--config", str(SIM), "--fault", "biceps:melted@1+1"], "kind 'melted' is not one of"),
+           (["--config", str(SIM), "--fault", "biceps:stalled"], "expected MUSCLE:KIND@START+DURATION")]
+    for args, message in bad:
+        proc = subprocess.run(MYOD + ["sim", "--listen", "127.0.0.1:0", "--duration", "0.1"] + args,
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and message in proc.stderr, (args, proc.stderr)

@@ -203,22 +203,69 @@ def test_a_silent_motor_is_trusted_for_exactly_stale_after_cycles_more_and_only_
 
 
 # -- the guard, across processes: kill -9 of the daemon -------------------------------------------------------
-def tcp_config(tmp_path, port: int) -> str:
+SECOND_BUS = ["biceps", "triceps", "biarticular"]
+
+
+def tcp_config(tmp_path, port: int, two_buses: bool = False) -> str:
     data = yaml.safe_load(TCP.read_text())
     data["backend"]["options"]["bus_kwargs"]["port"] = port
+    if two_buses:  # myod sim serves the second bus on the next port
+        data["backend"]["options"]["extra_buses"] = [{"channel": "can1", "muscles": SECOND_BUS, "bus_kwargs": {
+            "host": "127.0.0.1", "port": port + 1, "tcp_tune": True}}]
     path = tmp_path / "motor-tcp.yaml"
     path.write_text(yaml.safe_dump(data))
     return str(path)
 
 
-def kill_the_daemon(tmp_path, with_guard: bool, after_s: float = 10.0) -> dict:
+def two_bus_sim(tmp_path) -> str:
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["extra_buses"] = [SECOND_BUS]
+    path = tmp_path / "motor-sim-2.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+class ForeignSender:
+    """Another host on the bus (a second PC, myod jog, a second guard): duty 0 to one motor, every 10 ms."""
+
+    def __init__(self, port: int, motor: int = 3) -> None:
+        import threading
+
+        self.bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
+        protocol = profile_protocol(load_config(TCP), MotorBoardOptions())
+        self.frame = protocol.encode("MotorCommand", motor, DutyCycle=0.0, Unused=0.0)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.wait(0.01):
+                self.bus.send(self.frame)
+                while self.bus.recv(timeout=0) is not None:
+                    pass
+        except (can.CanError, OSError):  # the simulator (its bus) left first
+            return
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.bus.shutdown()
+
+
+def kill_the_daemon(tmp_path, with_guard: bool, after_s: float = 10.0, foreign: bool = False,
+                    two_buses: bool = False) -> dict:
     port = free_port()
-    sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    guard = None
+    while two_buses and not _free(port + 1):
+        port = free_port()
+    sim = subprocess.Popen(MYOD + ["sim", "--config", two_bus_sim(tmp_path) if two_buses else str(SIM), "--listen",
+                                   f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    guard = sender = None
     try:
         assert wait_for_port(port)
-        config = tcp_config(tmp_path, port)
+        config = tcp_config(tmp_path, port, two_buses)
+        if foreign:
+            sender = ForeignSender(port)
         if with_guard:
             guard = subprocess.Popen(MYOD + ["guard", "--config", config], stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
@@ -234,14 +281,30 @@ def kill_the_daemon(tmp_path, with_guard: bool, after_s: float = 10.0) -> dict:
         out, err = sim.communicate(timeout=30)
         assert sim.returncode == 0, err
     finally:
+        if sender is not None:
+            sender.close()
         sim.kill()
         if guard is not None:
             guard.send_signal(signal.SIGTERM)
             guard_out, guard_err = guard.communicate(timeout=30)
             guard.kill()
             assert "sending duty 0 to every motor" in guard_err, guard_err
-            assert guard.returncode in (0, 3), guard_err  # 3: the simulator (its bus) left first
+            # 3: the simulator (its bus) left first; -15: SIGTERM came while it was exiting for that reason
+            assert guard.returncode in (0, 3, -15), guard_err
+            if foreign:
+                assert "another sender, not taken for the daemon" in guard_err, guard_err
     return summary_of(out)
+
+
+def _free(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
 
 
 @pytest.mark.slow
@@ -256,6 +319,18 @@ def test_kill_9_with_the_guard_stops_every_motor(tmp_path):
     # Not asserted: every tendon taut. For up to the guard's 50 ms of silence the motors keep the duty the
     # killed daemon last sent, which can pay a tendon out to slack (seen in 2 of many runs); duty 0 then
     # holds it there. Boards without a timeout cannot promise more (docs/hardware.md).
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("foreign, two_buses", [(True, False), (False, True)])
+def test_kill_9_with_the_guard_stops_every_motor_whoever_else_sends_and_on_every_bus(tmp_path, foreign, two_buses):
+    """The guard knows the daemon by its heartbeat: another sender commanding one motor (duty 0, every 10
+    ms) does not make it take that for the daemon, and the motors of both buses are stopped."""
+    figures = kill_the_daemon(tmp_path, with_guard=True, after_s=4.0, foreign=foreign, two_buses=two_buses)
+    duties = yaml.safe_load(figures["duties"])
+    assert len(duties) == 11 and all(d == 0.0 for d in duties), duties
+    assert float(figures["max_command_gap_ms"]) < 2000.0, figures
+    assert int(figures["dislocations"]) == 0
 
 
 @pytest.mark.slow
