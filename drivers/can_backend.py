@@ -14,6 +14,7 @@ then ends the run in FAULT).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from typing import Callable, Literal
@@ -270,13 +271,17 @@ class CanBackend(Backend):
             self._send(self.protocol.encode("Sync", None, Sequence=self._sync_seq, Enable=1))
         for board in self.boards:
             signals = {f"Setpoint{s}": 0.0 for s in range(proto.SLOTS_PER_BOARD)}
+            mode = proto.MODE_POSITION
             for slot in range(proto.SLOTS_PER_BOARD):
                 k = self._index_of_id.get(proto.SLOTS_PER_BOARD * board + slot)
-                if k is not None:
+                if k is not None and math.isfinite(metres[k]):
                     signals[f"Setpoint{slot}"] = round(float(metres[k]) * 1000.0, 2)
+                elif k is not None:  # never a NaN on the bus: that board holds at pretension instead
+                    mode = proto.MODE_HOLD
+                    self.transport.counters["nonfinite_setpoints"] += 1
             # In range by construction: set points are clamped to the calibration, which _check keeps
             # inside the DBC's set-point range.
-            self._send(self.protocol.encode("Setpoints", board, checked=False, Mode=proto.MODE_POSITION, **signals))
+            self._send(self.protocol.encode("Setpoints", board, checked=False, Mode=mode, **signals))
         if self._newest_status:
             self.reaction_times.append(time.time() - self._newest_status)
             self._newest_status = 0.0

@@ -65,10 +65,14 @@ def run(loop, seconds):
     return loop.backend.health()
 
 
-def test_bring_up_arms_every_board(rig):
+def test_bring_up_configures_every_board_and_arms_them_right_before_the_first_cycle(rig):
+    """Armed boards time out if the host's frames stop: so bring-up configures them, and the loop arms
+    them only at its first cycle, when everything else is built (a slow start never latches them)."""
     loop, backend, emulator = rig
-    health = backend.health()
-    assert {b["state"] for b in health["boards"].values()} == {"ARMED"}
+    assert not any(b.state == proto.ARMED for b in emulator.boards)
+    assert "ARMED" not in {b["state"] for b in backend.health()["boards"].values()}
+    loop.step()
+    assert {b["state"] for b in backend.health()["boards"].values()} == {"ARMED"}
     assert all(b.state == proto.ARMED and b.configured for b in emulator.boards)
     health = run(loop, 2.0)
     assert health["counters"] == {} and loop.stats.invalid_cycles == 0
@@ -214,6 +218,7 @@ def test_estop_holds_at_pretension(rig):
 
 def test_send_errors_do_not_stop_the_loop(rig):
     loop, backend, _ = rig
+    loop.step()  # the boards armed (Backend.begin); from here on every third frame is lost
     real_send, calls = backend.bus.send, [0]
 
     def flaky(msg, timeout=None):
@@ -224,7 +229,7 @@ def test_send_errors_do_not_stop_the_loop(rig):
 
     backend.bus.send = flaky
     run(loop, 1.0)
-    assert backend.health()["counters"]["send_errors"] > 50 and loop.stats.steps == 100
+    assert backend.health()["counters"]["send_errors"] > 50 and loop.stats.steps == 101
 
 
 def test_bus_off_and_strangers_are_reported(rig):
@@ -499,6 +504,7 @@ def test_every_board_is_configured_as_the_config_says(default_data, sample_drive
                                           "backend.options.sample_driven": sample_driven})
     backend = create_backend(config)
     try:
+        backend.begin()  # bring-up complete: configured, then armed
         c = backend.calibration
         for board in backend.emulator.boards:
             assert board.timeout_s == pytest.approx(0.120) and board.sample_on_sync is sample_driven

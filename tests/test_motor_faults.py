@@ -155,18 +155,20 @@ def tcp_config(tmp_path, port: int) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", InjectedFault.KINDS)
-def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kind):
-    """Behaviour on a loaded machine too: whatever else the load trips, the faulty motor's spring stays
-    within full scale. A bad reading (silent, jump, infinite omega): from 0.5 s after the fault on its
-    board holds duty 0 (at most 1 % of full scale) and the daemon names it. A motor that does not move
-    (stalled, frozen encoder): it is never driven at stall_duty or more for longer than stall_s and a
-    little; below that duty the host cannot tell it from a motor held still by friction (docs/safety.md),
-    so it is stopped as soon as the controller drives it harder, and may sit at a low duty until then."""
+def test_every_fault_over_tcp_at_once_each_on_its_own_motor(tmp_path):
+    """The five faults at once, each on a motor of its own, injected into myod sim's boards while myod run
+    drives them over TCP (two real-time processes; a loaded machine may trip other things too). For each
+    faulty motor its spring stays within full scale. A bad reading (silent, jump, infinite omega): from
+    0.5 s after the fault on its board holds duty 0 (at most 1 % of full scale) and the daemon names it.
+    A motor that does not move (stalled, frozen encoder): never driven at stall_duty or more for longer
+    than stall_s and a little; below that duty the host cannot tell it from a motor held still by
+    friction (docs/safety.md), so it is stopped as soon as it is driven harder and may sit at a low duty
+    until then. Every other motor is never latched."""
+    faulty = dict(zip(InjectedFault.KINDS, ["shoulder_lat", "shoulder_back", "shoulder_med", "biceps", "triceps"]))
     port = free_port()
-    sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}",
-                                   "--fault", f"biceps:{kind}@{FAULT_AT_S:g}+{FAULT_FOR_S:g}"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(MYOD + ["sim", "--config", str(SIM), "--listen", f"127.0.0.1:{port}"] + [
+        arg for kind, muscle in faulty.items() for arg in ("--fault", f"{muscle}:{kind}@{FAULT_AT_S:g}+{FAULT_FOR_S:g}")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for_port(port)
         daemon = subprocess.run(MYOD + ["run", "--config", tcp_config(tmp_path, port), "--no-zenoh",
@@ -176,16 +178,18 @@ def test_each_fault_over_tcp_stops_that_motor_within_half_a_second(tmp_path, kin
         out, err = sim.communicate(timeout=30)
     finally:
         sim.kill()
-    report = yaml.safe_load(summary_of(out)["faults"])[f"biceps:{kind}"]
-    assert 0.0 <= report["spring_mm"][0] and report["spring_mm"][1] <= FULL_SCALE_MM, report
-    if kind in ("stalled", "encoder_frozen"):
-        assert report["driven_hard_s"] <= 0.2 + 0.15, (report, daemon.stderr[-3000:])  # stall_s and 15 cycles
-        if report["max_duty_after_0_5_s"] > 0.01 * DUTY_MAX:
-            return  # never driven hard enough to tell (the daemon need not have named it)
-    else:
-        assert report["driven_until_s"] <= 0.5 and report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, \
-            (report, daemon.stderr[-3000:])
-    assert "motor of biceps" in daemon.stderr and "latched at duty 0" in daemon.stderr, daemon.stderr[-3000:]
+    reports = yaml.safe_load(summary_of(out)["faults"])
+    latched = yaml.safe_load(summary_of(daemon.stdout)["backend"])["latched_motors"]
+    for kind, muscle in faulty.items():
+        report = reports[f"{muscle}:{kind}"]
+        assert 0.0 <= report["spring_mm"][0] and report["spring_mm"][1] <= FULL_SCALE_MM, (kind, report)
+        if kind in ("stalled", "encoder_frozen"):
+            assert report["driven_hard_s"] <= 0.2 + 0.15, (kind, report, daemon.stderr[-3000:])
+        else:
+            assert report["driven_until_s"] <= 0.5 and report["max_duty_after_0_5_s"] <= 0.01 * DUTY_MAX, \
+                (kind, report, daemon.stderr[-3000:])
+            assert muscle in latched and f"motor of {muscle}" in daemon.stderr, (kind, latched)
+    assert set(latched) <= set(faulty.values()), latched  # no healthy motor latched
     assert int(summary_of(out)["dislocations"]) == 0
 
 

@@ -361,7 +361,7 @@ def test_traffic_log_of_this_profile_decodes_with_its_dbc(tmp_path):
 
 
 def test_two_buses_at_200_hz_each_under_half_load():
-    """11 motors fill one bus at 100 Hz (44.6 %); split over two they run at 200 Hz."""
+    """11 motors fill one bus at 100 Hz (45.2 %); split over two they run at 200 Hz."""
     from drivers.protocol import frame_bits
     from myod.yaml_safe import load_yaml
 
@@ -550,10 +550,12 @@ def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_
         for where, plausible in ((1.0 + 0.8 * margin, True), (1.0 + 1.2 * margin, False),
                                  (-1.0 - c.reach - 0.8 * margin, True), (-1.0 - c.reach - 1.2 * margin, False)):
             backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
+            backend._seen[:] = backend._cycle + 1  # as if every status frame had just come
             assert bool(backend.read().valid[0]) is plausible, where
             assert not backend.latches.latched.any()  # an overshoot: not for DEP, but no sensor fault
         # A whole range beyond that no motor can be: its encoder is wrong; that motor alone is latched.
         backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + 4.0 * c.half_range_m[0]))[0]
+        backend._seen[:] = backend._cycle + 1
         assert not backend.read().valid[0]
         assert backend.latches.latched.tolist() == [True] + [False] * 10
         assert "far outside the calibrated range" in backend.latches.reasons[0]

@@ -87,3 +87,38 @@ def test_resuming_a_hostile_recording_on_the_motor_boards_sends_no_frame(recorde
     assert proc.returncode == 2, proc.stderr
     assert "snapshot.watchdog._last[4]: must be finite" in proc.stderr
     assert not can_log.exists() or can_log.read_text().strip() == ""
+
+
+@pytest.mark.parametrize("config_name", ["sim.yaml", "motorboard-sim.yaml"])
+def test_a_nan_set_point_never_reaches_a_frame_on_either_profile(config_name):
+    """Whatever gets past the checks upstream: myod's boards get HOLD for that board (no NaN, no
+    traceback), the motor boards duty 0 for that motor."""
+    import numpy as np
+
+    from myod.backend import Command
+    from myod.config import load_config
+
+    config = load_config(REPO / "configs" / config_name)
+    backend = create_backend(config)
+    sent = []
+    try:
+        for transport in getattr(backend, "transports", [backend.transport]):
+            real = transport.send
+            transport.send = lambda msg, real=real: (sent.append(msg), real(msg))[1]
+        setpoint = np.zeros(len(config.muscles))
+        setpoint[4] = np.nan
+        backend.read()
+        backend.write(Command(setpoint))
+        for msg in sent:
+            frame = backend.protocol.decode(msg)  # every frame in its DBC's ranges: no NaN anywhere
+            assert all(v == v for v in frame.signals.values()), frame
+        if config_name == "sim.yaml":
+            from drivers import protocol as proto
+
+            modes = {f.node: f.signals["Mode"] for f in map(backend.protocol.decode, sent) if f.kind == "Setpoints"}
+            assert modes[proto.board_of(config.muscles[4].id)] == proto.MODE_HOLD
+            assert sorted(set(modes.values())) == [proto.MODE_HOLD, proto.MODE_POSITION]
+        else:
+            assert backend.duty[4] == 0.0
+    finally:
+        backend.close()

@@ -248,6 +248,9 @@ class ControlLoop:
     def step(self) -> Cycle:
         """One control cycle: read -> controller -> safety -> write. Invalid or non-finite sensors: no
         learning, set points held."""
+        if not self._begun:  # arm the boards now, with everything else built: nothing slow comes between
+            self._begun = True
+            self.backend.begin()
         self._serve_requests()
         measurement = self.backend.read()
         now = measurement.time
@@ -342,9 +345,7 @@ class ControlLoop:
         robot link is lost (``link_lost`` says why)."""
         if lockstep and not self.backend.supports_lockstep:
             raise RuntimeError("this backend cannot run in lockstep (only simulators can)")
-        if not self._begun:  # arm the boards now, with everything else built: nothing slow comes between
-            self._begun = True
-            self.backend.begin()
+
         max_steps = None if duration_s is None else round(duration_s / self.period_s)
         self._last_cycle_start = None  # a pause between two runs is the caller's, not a freeze
         start = time.monotonic()
