@@ -333,18 +333,16 @@ class MotorBoardBackend(Backend):
         # Positive "lengthening duty" pays the tendon out; the board's sign is the mechanics' direction.
         target_speed = (target - self._target_m) / self.config.period_s
         lengthen = o.kp_duty_per_m * error - o.kd_duty_per_m_s * velocity + o.kff_duty_per_m_s * target_speed
-        spring = self.mechanics.spring_m(self._ticks)
-        low, high = spring < self._floor_m, spring > self._ceiling_m
-        lengthen[low] = np.minimum(lengthen[low], 0.0)  # the tension floor: never pay out a slack tendon
-        lengthen[high] = np.maximum(lengthen[high], 0.0)  # the ceiling: never wind in an over-stretched one
         duty = np.clip(lengthen * self.mechanics.direction, -o.duty_limit, o.duty_limit)
         duty = self.duty + np.clip(duty - self.duty, -self._duty_step, self._duty_step)
-        # What the floor and ceiling forbid stops at once, not at the slew rate.
+        # The tension floor (never pay out a slack tendon) and ceiling (never wind in an over-stretched
+        # one), from the spring's own sensor whatever the encoder says; what they forbid stops at once, not
+        # at the slew rate.
+        spring = self.mechanics.spring_m(self._ticks)
         paying_out = duty * self.mechanics.direction
-        duty[(low & (paying_out > 0)) | (high & (paying_out < 0))] = 0.0
+        duty[((spring < self._floor_m) & (paying_out > 0)) | ((spring > self._ceiling_m) & (paying_out < 0))] = 0.0
         self.latches.check_drive(duty, self._current_ma)
-        duty[~np.isfinite(duty)] = 0.0  # never a NaN on the bus (a NaN set point cannot get here either)
-        duty[~self._valid | self.latches.latched | ~self.connected] = 0.0
+        duty[~self._valid | self.latches.latched | ~self.connected] = 0.0  # (NaN: _send_duty sends 0)
         if self._estopped:
             duty[:] = 0.0
         # Every HEARTBEAT_PERIOD_S of cycles, and whenever the loop was late: a guard must never see this

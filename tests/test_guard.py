@@ -136,6 +136,10 @@ def test_every_bus_is_watched_and_stopped_on_its_own():
     try:
         for _ in range(30):
             bench.cycle()
+        bench.zeros(0), bench.zeros(1)  # the guard's start, before the first heartbeat
+        for _ in range(10):
+            bench.cycle()
+        assert bench.zeros(0) == set() and bench.zeros(1) == set()  # both buses beat: nothing
         for _ in range(10):  # the daemon's second bus went quiet (its adapter, or the daemon on it)
             bench.cycle(beat=(True, False), commands=[k for k in range(N) if bus_of[k] == 0])
         assert bench.zeros(0) == set() and bench.zeros(1) == {8, 9, 10}

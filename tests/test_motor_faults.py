@@ -50,6 +50,10 @@ def _keep(cycle, states, last) -> None:
     last[:] = [cycle]
 
 
+REASONS = {"silent": "sends no status", "encoder_jump": "reports an encoder jump", "omega_inf": "status frame myod "
+           "rejects", "encoder_frozen": "does not move when driven", "stalled": "does not move when driven"}
+
+
 @pytest.mark.parametrize("kind", InjectedFault.KINDS)
 def test_a_faulty_motor_is_stopped_named_and_alone(kind):
     loop, backend, states = run_with(kind)
@@ -59,6 +63,8 @@ def test_a_faulty_motor_is_stopped_named_and_alone(kind):
     assert 0.0 <= low and high <= FULL_SCALE_MM, report
     latched = backend.health()["latched_motors"]
     assert list(latched) == ["biceps"], latched  # that motor, and no other
+    assert REASONS[kind] in latched["biceps"], latched  # for the right reason
+    assert not loop.last_cycle.measurement.valid[8]  # and its readings are never used again
     assert loop.supervisor.state.value == "SAFE_HOLD" and "motor of biceps" in loop.supervisor.reason
     assert "duty 0 until clear_fault" in loop.supervisor.reason
     assert backend.ground_truth()["dislocations"] == 0
@@ -98,6 +104,88 @@ def test_a_latch_survives_the_faults_end_until_clear_fault_and_comes_back_if_it_
         assert backend.latches.latched[8] and "sends no status" in backend.latches.reasons[8]
     finally:
         backend.close()
+
+
+def test_the_floor_and_ceiling_stop_a_motor_at_once_whatever_its_encoder_says():
+    """A spring above the over-tension level: a motor winding that tendon in at full duty gets duty 0 in
+    the same cycle (not 1000 less per cycle), whatever the set point asks; a spring below the release
+    level: a motor paying it out likewise. The control: a spring in between is slewed as usual."""
+    config = load_config(SIM)
+    backend = create_backend(config)
+    try:
+        backend.read()
+        k, direction = 8, backend.mechanics.direction[8]
+        from myod.backend import Command
+
+        for spring_m, previous, wanted, expect_zero in ((0.049, -4000.0, -1.0, True), (0.001, 4000.0, 1.0, True),
+                                                       (0.02, -4000.0, -1.0, False)):
+            backend._ticks[k] = spring_m / backend.mechanics.spring_m_per_tick
+            backend.duty[k] = previous * direction  # winding in (-) or paying out (+) at full duty
+            setpoint = np.zeros(11)
+            setpoint[k] = wanted
+            backend.write(Command(setpoint))
+            assert bool(backend.duty[k] == 0.0) is expect_zero, (spring_m, backend.duty[k])
+    finally:
+        backend.close()
+
+
+def test_another_sender_on_the_bus_is_reported_and_holds_the_arm():
+    """Motor commands the daemon did not send (a second host, myod jog, a guard): SAFE_HOLD naming the bus
+    and the motor, for as long as they come; gone, clear_fault clears it. The control: a clean run."""
+    from drivers.motorboard import profile_protocol
+
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    try:
+        loop.run(duration_s=1.0, lockstep=True)
+        assert loop.supervisor.state.value == "RUNNING"  # the control
+        stranger = profile_protocol(config, MotorBoardOptions()).encode("MotorCommand", 3, DutyCycle=0.0, Unused=0.0)
+        for _ in range(20):
+            backend.emulator.buses[0].send(stranger)
+            loop.step()
+        assert loop.supervisor.state.value == "SAFE_HOLD"
+        assert "motor commands from another sender on can0 for shoulder_back_lat" in loop.supervisor.reason
+        loop.run(duration_s=1.5, lockstep=True)  # the sender has gone
+        loop.command("clear_fault")
+        loop.command("resume")
+        loop.run(duration_s=0.5, lockstep=True)
+        assert loop.supervisor.state.value == "RUNNING" and backend.faults() == []
+    finally:
+        backend.close()
+
+
+def test_a_receiver_that_only_fails_is_a_lost_link_after_200_tries():
+    """The transport's own rule (myod guard, jog and scan rely on it too): 199 failing receives are counted,
+    the 200th in a row is a lost link; one that answers in between starts the count over."""
+    import can
+
+    from drivers.transport import RECV_ERRORS_LOST, CanTransport
+
+    class Failing:
+        answer = False
+
+        def recv(self, timeout=None):
+            if self.answer:
+                return None
+            raise can.CanOperationError("Failed to receive")
+
+        def shutdown(self):
+            pass
+
+    bus = Failing()
+    transport = CanTransport(bus, channel_name="can1")
+    for _ in range(RECV_ERRORS_LOST - 1):
+        list(transport.receive())
+    assert transport.lost is None and transport.counters["recv_errors"] == RECV_ERRORS_LOST - 1
+    bus.answer = True
+    list(transport.receive())
+    bus.answer = False
+    for _ in range(RECV_ERRORS_LOST - 1):
+        list(transport.receive())
+    assert transport.lost is None
+    list(transport.receive())
+    assert transport.lost is not None and "on can1" in transport.lost
 
 
 def latches(**options) -> MotorLatches:

@@ -79,6 +79,17 @@ def test_a_chunk_that_declares_gigabytes_is_refused_without_decompressing(record
         states(path)
 
 
+def test_a_chunk_whose_crc_does_not_match_its_content_is_refused(recording, tmp_path):
+    """The content decompresses, but not to what was written: only the CRC tells."""
+    def wrong_crc(data: bytearray) -> None:
+        at = data.index(b"\x04\x00\x00\x00zstd") - 4  # a chunk's uncompressed CRC precedes its compression
+        struct.pack_into("<I", data, at, struct.unpack_from("<I", data, at)[0] ^ 0x5A5A5A5A)
+
+    path = damaged(recording, tmp_path, "crc.mcap", wrong_crc)
+    with pytest.raises(RecordingError, match="CRC"):
+        states(path)
+
+
 def test_malformed_messages_and_a_config_bomb_are_skipped_and_counted(recording, tmp_path, caplog):
     good = [m for topic, _, m in read_messages(recording) if topic.endswith("/state")][:50]
     bomb = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(

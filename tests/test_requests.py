@@ -276,6 +276,21 @@ def test_the_start_is_an_event_at_the_first_cycles_robot_time(loop):
     assert [e.time for e in started] == [cycle.measurement.time] and isinstance(started[0].time, float)
 
 
+def test_an_estop_refuses_what_still_waits_in_the_queue_too(direct_data):
+    """More requests than one cycle serves (MAX_GROUPS_PER_CYCLE), then an E-stop: the clear_fault still
+    waiting for a later cycle was asked before the E-stop took effect, and is refused too."""
+    loop = ControlLoop(make_config(direct_data), create_backend(make_config(direct_data)))
+    loop.run(duration_s=0.5, lockstep=True)
+    futures = [loop.submit(a) for a in ("reset", "hold") * MAX_GROUPS_PER_CYCLE + ("clear_fault", "resume")]
+    loop.submit("estop")
+    for _ in range(4):
+        loop.step()
+    assert loop.supervisor.state is State.ESTOP
+    for future in futures[-2:]:
+        with pytest.raises(CommandRejected, match="an E-stop came at the same time"):
+            future.result(timeout=0)
+
+
 @pytest.mark.parametrize("before", [True, False])
 def test_an_estop_is_final_within_its_cycle(direct_data, before):
     """clear_fault, resume and reset in the same cycle as an E-stop, asked before or after it: it stays
