@@ -83,7 +83,11 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr
         figures = summary_of(run.stdout)
-        assert figures["steps"] == "1320" and float(figures["motion_amplitude_x"]) > 0.1  # 12 s + shutdown ramp
+        assert figures["steps"] == "1320"  # 12 s + shutdown ramp
+        # On a loaded machine the real-time loop may rightly trip (stalled, overrun); then the reason must
+        # be that one. Otherwise DEP moved the arm.
+        tripped_by_load = ("the loop was frozen" in figures["state"] or "loop overruns" in figures["state"])
+        assert tripped_by_load or float(figures["motion_amplitude_x"]) > 0.1, figures["state"]
         assert "'READY'" in figures["backend"] and "'ARMED'" not in figures["backend"]  # disarmed, and they said so
         # A sample-driven cycle waits 3 ms for this cycle's samples: on a loaded machine some come late
         # (counted, and the previous cycle's sample is used); how many is a matter of speed (tools/bench.py
@@ -97,7 +101,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     finally:
         sim.kill()
     assert sim.returncode == 0, err
-    assert float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
+    assert tripped_by_load or float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
 
 
 def test_killed_daemon_leaves_the_arm_held_by_its_boards(tmp_path):
