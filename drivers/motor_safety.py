@@ -36,6 +36,7 @@ class MotorLatches:
         self.m_per_count = m_per_count
         n = len(names)
         self.reasons: list[str | None] = [None] * n
+        self.latched = np.zeros(n, dtype=bool)  # kept with reasons: read several times a cycle
         self._pushing_s = np.zeros(n)
         self._moved_m = np.zeros(n)
         self._over_current_s = np.zeros(n)
@@ -43,14 +44,11 @@ class MotorLatches:
         self._cycle_then = np.zeros(n)
         self.latch_count = 0  # latches so far (health)
 
-    @property
-    def latched(self) -> np.ndarray:
-        return np.array([r is not None for r in self.reasons])
-
     def latch(self, k: int, reason: str) -> None:
         """Motor k gets duty 0 until cleared; the first reason is the one kept and reported."""
         if self.reasons[k] is None:
             self.reasons[k] = reason
+            self.latched[k] = True
             self.latch_count += 1
             log.error("motor of %s %s: latched at duty 0 until clear_fault", self.names[k], reason)
 
@@ -109,6 +107,7 @@ class MotorLatches:
     def clear(self) -> None:
         """The operator cleared: every motor may be driven again; the rules start over."""
         self.reasons = [None] * len(self.names)
+        self.latched[:] = False
         self._pushing_s[:] = 0.0
         self._moved_m[:] = 0.0
         self._over_current_s[:] = 0.0

@@ -36,6 +36,7 @@ from myod.config import Config, ConfigError, ConfigModel
 log = logging.getLogger(__name__)
 
 DUTY_MAX = 4000.0  # the API's full scale
+HEARTBEAT_ID = 0x7F0  # the host heartbeat's default ID (myod's, not the boards' API)
 HEARTBEAT_PERIOD_S = 0.02  # the host heartbeat's period (myod guard's silence, 50 ms, spans two and more)
 
 
@@ -80,7 +81,7 @@ class MotorBoardOptions(ConfigModel):
     over_current_s: float = Field(default=0.2, gt=0, le=10, description="see over_current_ma")
     max_tendon_speed_m_s: float = Field(default=0.5, gt=0, le=10, description="faster than twice this, as the "
                                         "encoder's step or omega, is implausible: the motor is latched")
-    heartbeat_id: int = Field(default=0x7F0, ge=0, le=0x7FF, description="11-bit ID of the host's heartbeat "
+    heartbeat_id: int = Field(default=HEARTBEAT_ID, ge=0, le=0x7FF, description="11-bit ID of the host's heartbeat "
                               "(sequence and session) on every bus, by which myod guard knows the daemon; the "
                               "boards ignore it")
     exit_flush_s: float = Field(default=0.5, ge=0, le=5, description="after the final duty 0, wait this long so "
@@ -148,14 +149,11 @@ def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
         raise ConfigError("\n".join(problems))
 
 
-HEARTBEAT_ID = 0x7F0  # MotorBoardOptions.heartbeat_id's default
-
-
 def motor_board_dbc(names: list[str], ids: list[MotorIds], heartbeat_id: int = HEARTBEAT_ID) -> str:
     """The DBC text of the motor-board API for these muscles and IDs. Frames are named
     ``MotorCommand_M<k>``, ``MotorStatus_M<k>``, ``MotorAux_M<k>`` (k: the muscle's place in the config);
     a comment on each names the muscle. ``HostHeartbeat`` is myod's own (the boards ignore it): the
-    daemon sends it every cycle on every bus so that ``myod guard`` can tell it from any other sender."""
+    daemon sends it every HEARTBEAT_PERIOD_S on every bus so that ``myod guard`` can tell it from any other sender."""
     lines = ['VERSION ""', "", "NS_ :", "", "BS_:", "", "BU_: Host MotorBoard", "",
              f"BO_ {heartbeat_id} HostHeartbeat: 8 Host",
              ' SG_ Sequence : 0|32@1+ (1,0) [0|4294967295] "" MotorBoard',

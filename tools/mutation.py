@@ -63,7 +63,7 @@ SCOPE: dict[str, list[str]] = {
                            "MotorBoardBackend.faults", "MotorBoardBackend.estop", "MotorBoardBackend.clear_faults",
                            "MotorBoardBackend._send_duty", "MotorBoardBackend._rejected",
                            "MotorBoardBackend._drain_one", "MotorBoardBackend._note_foreign"],
-    "drivers.motor_safety": ["MotorLatches.latched", "MotorLatches.latch", "MotorLatches.rejected",
+    "drivers.motor_safety": ["MotorLatches.latch", "MotorLatches.rejected",
                              "MotorLatches.check_readings", "MotorLatches.check_drive", "MotorLatches.faults",
                              "MotorLatches.clear"],
     "drivers.transport": ["CanTransport.receive"],
