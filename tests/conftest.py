@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from myod.config import DEFAULT_CONFIG, Config, parse_config
+from tiers import _kept_in_its_tier, pytest_collection_modifyitems, pytest_configure  # noqa: F401 (hooks)
 
 REPO = Path(__file__).resolve().parent.parent
 MYOD = [sys.executable, "-m", "myod.cli"]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from myod.analysis.analyze import Recording, analyze, longest_shaking, slack_fraction, time_until_motion
 from myod.interfaces.messages import CONTROLLER, STATE
@@ -57,6 +58,7 @@ def test_finds_the_known_frequency_and_the_complex_pair(tmp_path):
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["lbar_rotation_at_end_hz"] is not None
 
 
+@pytest.mark.slow
 def test_analyze_a_real_run_from_the_command_line(tmp_path):
     path = tmp_path / "run.mcap"
     run = subprocess.run(MYOD + ["run", "--duration", "12", "--lockstep", "--no-zenoh", "--backend", "sim",

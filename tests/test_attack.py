@@ -38,6 +38,7 @@ def test_the_supervisor_leaves_a_shutdown_only_for_estop():
     assert supervisor.ramping_home and not supervisor.controlling
 
 
+@pytest.mark.realtime
 def test_no_zenoh_client_can_cancel_the_shutdown(tmp_path):
     """SIGTERM, then clear_fault + resume from a client during the ramp: once DEP drove 109 of the 121 cycles
     after SIGTERM and the daemon exited RUNNING with set points near +-0.9."""
@@ -155,6 +156,7 @@ def tcp_daemon_config(tmp_path, port: int, **options) -> str:
     return str(path)
 
 
+@pytest.mark.realtime
 def test_a_link_lost_mid_run_ends_in_fault_with_a_summary(tmp_path):
     """Kill `myod sim` under a running daemon: once a BrokenPipeError traceback, exit 1, no summary."""
     port = free_port()
@@ -178,6 +180,7 @@ def test_a_link_lost_mid_run_ends_in_fault_with_a_summary(tmp_path):
     assert "robot link lost" in err
 
 
+@pytest.mark.realtime
 def test_no_robot_at_start_up_is_a_quiet_bounded_wait(tmp_path):
     """Nothing listens: once 277,000 "Failed to connect" lines in 10 s and a TimeoutError traceback."""
     port = free_port()
@@ -192,6 +195,7 @@ def test_no_robot_at_start_up_is_a_quiet_bounded_wait(tmp_path):
     assert len(proc.stderr.splitlines()) < 15, proc.stderr[:2000]
 
 
+@pytest.mark.realtime
 def test_a_signal_ends_the_wait_for_a_robot(tmp_path):
     port = free_port()
     proc = subprocess.Popen(MYOD + ["run", "--no-zenoh", "--config", tcp_daemon_config(tmp_path, port,
@@ -207,6 +211,7 @@ def test_a_signal_ends_the_wait_for_a_robot(tmp_path):
     assert proc.returncode == 0 and "stopped by SIGTERM" in err and "Traceback" not in err
 
 
+@pytest.mark.realtime
 def test_zenoh_problems_are_config_errors_before_the_robot_is_armed(tmp_path):
     """A port another process holds, an address that is not this machine's: exit 2 naming zenoh.listen."""
     with socket.socket() as holder:
@@ -226,6 +231,7 @@ def test_zenoh_problems_are_config_errors_before_the_robot_is_armed(tmp_path):
             assert "running arm" not in proc.stderr and ".rs:" not in proc.stderr
 
 
+@pytest.mark.realtime
 def test_a_second_daemon_on_the_same_port_names_the_first_and_runs_with_zenoh_listen(tmp_path):
     port = free_port()
     first = start_daemon(tmp_path, port)
@@ -250,6 +256,7 @@ def test_a_second_daemon_on_the_same_port_names_the_first_and_runs_with_zenoh_li
 
 
 # -- signals -----------------------------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_sighup_stops_with_the_ramp_and_sigusr1_logs_the_status(tmp_path):
     proc = subprocess.Popen(MYOD + ["run", "--no-zenoh"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -279,6 +286,7 @@ def handlers_installed(pid: int) -> bool:
     return bool(caught & (1 << (signal.SIGHUP - 1)))
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.3, 0.6])
 def test_a_signal_early_in_start_up_prints_no_traceback(delay_s):
     """From the moment myod's handlers are in place (the first thing main does; before, for a few tens of
@@ -295,6 +303,7 @@ def test_a_signal_early_in_start_up_prints_no_traceback(delay_s):
 
 
 # -- the simulator's socketcand server ---------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_myod_sim_survives_megabytes_without_a_frame_end(tmp_path):
     """5 MB with no ">": the old parser rescanned its buffer for every chunk and stalled."""
     port = free_port()

@@ -107,6 +107,7 @@ def check_against_truth(written, summary: dict, truth: dict, wrong: dict, known:
     assert max(off) > 0.005  # the test is not vacuous: the config's zeros were far off
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config_name", ["sim.yaml", "motorboard-sim.yaml"], ids=["myod-profile", "motor-board"])
 def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_path, config_name):
     sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / config_name).read_text()))
@@ -159,6 +160,7 @@ class Prompts:
 @pytest.mark.parametrize("sim_config, run_config", [("sim.yaml", "sim-tcp.yaml"),
                                                    ("motorboard-sim.yaml", "motorboard-tcp.yaml")],
                          ids=["myod-profile", "motor-board"])
+@pytest.mark.realtime
 def test_calibrate_over_two_processes_then_run_60_s(tmp_path, sim_config, run_config):
     """As an operator does it: answer the prompts, taking the arm off its stand in between (SIGUSR1 to
     `myod sim`)."""
@@ -208,6 +210,7 @@ def test_calibrate_over_two_processes_then_run_60_s(tmp_path, sim_config, run_co
     assert summary_of(sim_output[0])["dislocations"] == "0"
 
 
+@pytest.mark.realtime
 def test_ctrl_c_ramps_to_hold_and_writes_nothing(tmp_path):
     sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()), stand_s=1000.0)
     config = write(tmp_path / "arm.yaml", wrong_calibration(sim_data))
@@ -229,6 +232,7 @@ def test_ctrl_c_ramps_to_hold_and_writes_nothing(tmp_path):
     assert summary_of(out)["complete"] == "False"
 
 
+@pytest.mark.realtime
 def test_calibrate_refuses_what_it_cannot_do(tmp_path):
     config = write(tmp_path / "arm.yaml", with_encoder_spread(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())))
 

@@ -64,6 +64,7 @@ def test_can_log_in_asc_and_blf(tmp_path):
         assert {0x100, 0x200, 0x280} <= ids
 
 
+@pytest.mark.realtime
 def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     """The two-process path works: the daemon drives the arm of another process over TCP. Behaviour, not
     speed: on a loaded machine a process can stall for more than the boards' 100 ms host timeout, and the
@@ -104,6 +105,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     assert tripped_by_load or float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
 
 
+@pytest.mark.realtime
 def test_killed_daemon_leaves_the_arm_held_by_its_boards(tmp_path):
     """SIGKILL: no shutdown ramp, no goodbye frame. The boards' host timeout must catch it."""
     port = free_port()
@@ -189,6 +191,7 @@ def virtual_robot(tmp_path, sim_config: str, run_config: str, sim_args: tuple = 
     ("sim.yaml", "sim-tcp.yaml", "waiting for the heartbeat of board(s) [0, 1, 2]"),
     ("motorboard-sim.yaml", "motorboard-tcp.yaml", "waiting for the status of the motor(s) of shoulder_front"),
 ], ids=["myod-profile", "motor-board"])
+@pytest.mark.realtime
 def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_config, waiting_for):
     """The daemon waits, saying once a second what it waits for, and then runs: no restart needed."""
     with virtual_robot(tmp_path, sim_config, run_config, ("--power-on-after", "10")) as (path, port):
@@ -209,6 +212,7 @@ def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_
     ("sim.yaml", "sim-tcp.yaml", "board 0"),  # shoulder_lat is on board 0
     ("motorboard-sim.yaml", "motorboard-tcp.yaml", "shoulder_lat"),
 ], ids=["myod-profile", "motor-board"])
+@pytest.mark.realtime
 def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim_config, run_config, silent_row):
     import threading
 
@@ -249,6 +253,7 @@ def swap_ids(config) -> None:
             muscle["id"] = {"biceps": 9, "triceps": 8}[muscle["name"]]
 
 
+@pytest.mark.realtime
 def test_check_wiring_passes_a_right_config_and_names_swapped_ids(tmp_path):
     right = wiring_check(tmp_path, "sim.yaml", "sim-tcp.yaml", lambda config: None)
     assert right.returncode == 0 and "wiring ok" in right.stdout, right.stdout + right.stderr[-2000:]
@@ -258,6 +263,7 @@ def test_check_wiring_passes_a_right_config_and_names_swapped_ids(tmp_path):
     assert wrong.stdout.count("swapped") == 1 and "wrong way" not in wrong.stdout
 
 
+@pytest.mark.realtime
 def test_check_wiring_names_swapped_ids_and_a_reversed_motor_on_motor_boards(tmp_path):
     def mistakes(config) -> None:
         board = config["backend"]["options"]["motor_board"]

@@ -34,6 +34,7 @@ def test_lockstep_needs_a_duration():
     assert proc.returncode == 2 and "--lockstep: needs --duration" in proc.stderr
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
     proc = subprocess.Popen(MYOD + ["run"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -86,6 +86,7 @@ def test_cli_reports_unreadable_and_invalid_yaml(tmp_path, capsys):
     assert "not valid YAML" in capsys.readouterr().err
 
 
+@pytest.mark.realtime
 def test_installed_command_exits_2_without_traceback(tmp_path, default_data):
     default_data["surprise"] = 1
     proc = subprocess.run([sys.executable, "-m", "myod.cli", "run", "--config", write(tmp_path, default_data)],

@@ -88,6 +88,7 @@ def test_commands_stay_in_calibrated_range_whatever_the_controller_says(direct_d
     assert np.all(motor >= cal.length_min_m - 1e-12) and np.all(motor <= cal.length_max_m + 1e-12)
 
 
+@pytest.mark.realtime
 def test_real_time_loop_keeps_its_rate_and_counts_overruns(direct_data):
     config = make_config(direct_data)
     loop = ControlLoop(config, create_backend(config))
@@ -100,6 +101,7 @@ def test_real_time_loop_keeps_its_rate_and_counts_overruns(direct_data):
         assert slow.supervisor.state.value == "RUNNING"  # fewer than overruns_fault within 1 s: no trip
 
 
+@pytest.mark.realtime
 def test_a_stalled_cycle_is_logged_with_how_late_it_was(direct_data, caplog):
     """Boards and guards time out on a silent host: the operator should see the stall that caused it."""
     config = make_config(direct_data)
@@ -139,6 +141,7 @@ def test_lockstep_refused_for_backends_that_cannot(direct_data):
         ControlLoop(config, backend).run(duration_s=1.0, lockstep=True)
 
 
+@pytest.mark.realtime
 def test_shutdown_in_real_time_takes_the_ramp_s_time_on_the_clock(direct_data):
     """Without lockstep the ramp home is paced by the clock (a load can only make it slower)."""
     config = make_config(direct_data, **{"safety.hold_ramp_s": 0.3})

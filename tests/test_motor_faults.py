@@ -322,6 +322,7 @@ def test_a_link_dead_on_the_receive_side_of_either_bus_is_a_fault(bus, how):
         backend.close()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("pause_s, frozen", [(0.5, True), (0.05, False)])
 def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, frozen):
     """In real time, a cycle that starts 0.5 s after the previous one (the process was stopped): FAULT,
@@ -352,6 +353,7 @@ def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, frozen):
         backend.close()
 
 
+@pytest.mark.realtime
 def test_myod_sim_refuses_a_fault_it_cannot_inject(tmp_path):
     bad = [(["--fault", "biceps:stalled@1+1"], "only the motor-board profile's boards"),  # myod's protocol
            (["--config", str(SIM), "--fault", "bicep:stalled@1+1"], "no such muscle 'bicep'"),

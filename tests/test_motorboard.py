@@ -81,6 +81,7 @@ def run_lockstep(config, seconds: float):
     return loop, backend
 
 
+@pytest.mark.slow
 def test_dep_drives_the_arm_through_duty_cycles():
     """The free arm through the motor-board API: it moves, no tendon at zero tension, no dislocation, the
     inner loop tracks within millimetres and is rarely at the duty limit."""
@@ -342,6 +343,7 @@ def test_kill_9_without_the_guard_leaves_the_motors_running(tmp_path):
     assert float(figures["max_command_gap_ms"]) > 9000.0
 
 
+@pytest.mark.realtime
 def test_the_guard_refuses_a_config_whose_boards_hold_by_themselves(tmp_path):
     proc = subprocess.run(MYOD + ["guard", "--config", str(REPO / "configs" / "sim-tcp.yaml"), "--duration", "1"],
                           capture_output=True, text=True, timeout=60)
@@ -407,6 +409,7 @@ def test_bus_assignment_and_sample_rate_are_checked():
         parse_config(data)
 
 
+@pytest.mark.realtime
 def test_the_can_backend_drives_motor_boards_on_two_interfaces_in_real_time(tmp_path):
     """The hardware path (backend can, profile motor-board, extra_buses) against emulated boards on two
     python-can virtual channels, run in real time by a thread as `myod sim` runs them."""

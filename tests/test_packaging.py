@@ -7,9 +7,12 @@ import subprocess
 import sys
 import sysconfig
 
+import pytest
+
 from conftest import REPO, summary_of
 
 
+@pytest.mark.slow
 def test_the_wheel_installs_into_a_fresh_venv_and_runs_from_any_directory(tmp_path):
     wheels = tmp_path / "wheels"
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(REPO)],

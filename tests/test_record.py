@@ -12,6 +12,8 @@ import time
 import yaml
 from mcap.reader import make_reader
 
+import pytest
+
 from conftest import REPO, free_port, wait_for_port
 from myod.backend import SIM_EPOCH_S
 from myod.interfaces.record import read_attachments, read_messages
@@ -48,6 +50,7 @@ def test_run_records_every_channel_with_schemas_and_the_config(tmp_path):
     assert first.log_time == round((SIM_EPOCH_S + states[0]["time"]) * 1e9)
 
 
+@pytest.mark.realtime
 def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path)],
@@ -69,6 +72,7 @@ def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
         "foxglove.FrameTransforms", "foxglove.SceneUpdate", "foxglove.Log"}
 
 
+@pytest.mark.realtime
 def test_remote_recorder_over_zenoh(tmp_path):
     port = free_port()
     config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())

@@ -139,6 +139,7 @@ def test_nan_sensors_hold_then_trip(direct_data):
     assert loop.step().y is not None
 
 
+@pytest.mark.realtime
 def test_loop_stall_trips_safe_hold(direct_data):
     loop, backend = rig(direct_data)
     loop.run(duration_s=1.0, on_cycle=lambda c: time.sleep(0.03) if c.index > 5 else None)

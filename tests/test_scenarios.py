@@ -227,6 +227,7 @@ def test_a_resumed_run_matches_the_recorded_one(tmp_path):
     assert all(a[t]["x"] == b[t]["x"] and a[t]["y"] == b[t]["y"] for t in overlap)
 
 
+@pytest.mark.realtime
 def test_resume_errors_are_clear(tmp_path):
     recorded = tmp_path / "short.mcap"
     subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--no-zenoh", "--duration", "0.5",
@@ -239,6 +240,7 @@ def test_resume_errors_are_clear(tmp_path):
     assert alone.returncode == 2 and "only with --resume" in alone.stderr
 
 
+@pytest.mark.slow
 def test_the_behaviour_report_runs_records_and_tabulates(tmp_path):
     """tools/experiments.py end to end on one short scenario: it and its control recorded, a table row
     each, a verdict that compares them, a figure."""

@@ -58,6 +58,7 @@ def drain(sock, seconds):
     return messages
 
 
+@pytest.mark.realtime
 def test_notify_sequence_of_a_real_daemon(tmp_path, direct_data):
     sock, path = notify_socket(tmp_path)
     config = tmp_path / "config.yaml"
@@ -83,6 +84,7 @@ def test_notify_sequence_of_a_real_daemon(tmp_path, direct_data):
     assert any(m.startswith("STATUS=SAFE_HOLD: shutdown") for m in texts[stopping[0]:])
 
 
+@pytest.mark.realtime
 def test_a_stalled_loop_stops_the_watchdog_pings(tmp_path, direct_data):
     sock, path = notify_socket(tmp_path)
     notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000"})  # ping every 50 ms

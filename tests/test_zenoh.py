@@ -11,6 +11,8 @@ import pytest
 
 from conftest import free_port, get, plain_session, start_daemon, stop, wait_for
 
+pytestmark = pytest.mark.realtime  # every test talks to a daemon running in real time
+
 @pytest.fixture
 def daemon(tmp_path):
     port = free_port()
