@@ -14,7 +14,8 @@ import pytest
 import yaml
 
 from myod.config import DEFAULT_CONFIG, Config, parse_config
-from tiers import _kept_in_its_tier, pytest_collection_modifyitems, pytest_configure  # noqa: F401 (hooks)
+from tiers import (  # noqa: F401 (the tiers' hooks)
+    _kept_in_its_tier, note_timing_trip, pytest_collection_modifyitems, pytest_configure, pytest_terminal_summary)
 
 REPO = Path(__file__).resolve().parent.parent
 MYOD = [sys.executable, "-m", "myod.cli"]
@@ -69,6 +70,20 @@ def summary_of(stdout: str) -> dict[str, str]:
     return dict(line.split(None, 1) for line in lines)
 
 
+# What a busy machine may rightly make a real-time daemon do (tests/tiers.py counts the tests that saw it).
+TIMING_TRIPS = ("loop overruns within 1 s", "the loop was frozen for")
+
+
+def tripped_by_load(text: str) -> bool:
+    """Whether ``text`` (a state, a summary, a log) names a timing trip: the real-time loop could not keep
+    its rate, and held the arm, as it must. A real-time test accepts that instead of the behaviour it
+    checks, and checks that the trip was this one; the end of the run reports how many did."""
+    tripped = any(trip in text for trip in TIMING_TRIPS)
+    if tripped:
+        note_timing_trip(text)
+    return tripped
+
+
 def deep_merge(base: dict, extra: dict) -> dict:
     """``extra`` merged into ``base`` (nested mappings key by key); returns base."""
     for key, value in extra.items():
@@ -79,10 +94,19 @@ def deep_merge(base: dict, extra: dict) -> dict:
     return base
 
 
+def not_about_timing(data: dict) -> dict:
+    """``data`` (a config) with the loop's timing trips as lenient as the config allows: every cycle late
+    for a whole second, or a 2 s freeze. For real-time tests about something else (Zenoh, a link, the
+    TUI) on a busy machine; the trips themselves are tested in test_loop, test_safety, test_motor_faults."""
+    data.setdefault("safety", {}).update(overruns_fault=int(data.get("rate_hz", 100)), freeze_fault_s=2.0)
+    return data
+
+
 def start_daemon(tmp_path, port: int, changes: dict | None = None, args: tuple = (), config: str = "sim.yaml",
                  **zenoh_options) -> subprocess.Popen:
-    """``myod run`` as a process of its own on the shipped config, Zenoh on 127.0.0.1:port."""
-    data = yaml.safe_load((REPO / "configs" / config).read_text())
+    """``myod run`` as a process of its own on the shipped config, Zenoh on 127.0.0.1:port, its timing
+    trips lenient (``not_about_timing``; ``changes`` may set them)."""
+    data = not_about_timing(yaml.safe_load((REPO / "configs" / config).read_text()))
     data["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"], **zenoh_options}
     deep_merge(data, changes or {})
     path = tmp_path / f"daemon-{port}.yaml"

@@ -16,8 +16,8 @@ import can
 import pytest
 import yaml
 
-from conftest import (MYOD, REPO, free_port, get, plain_session, start_daemon, stop, summary_of, wait_alive, wait_for,
-                      wait_for_port)
+from conftest import (MYOD, REPO, free_port, get, not_about_timing, plain_session, start_daemon, stop, summary_of,
+                      wait_alive, wait_for, wait_for_port)
 from myod.events import EventLog, State
 from myod.safety.supervisor import CommandRejected, Supervisor
 
@@ -148,7 +148,7 @@ def test_a_request_flood_is_bounded_and_estop_still_goes_first(attacked):
 
 # -- the robot link ----------------------------------------------------------------------------------------------
 def tcp_daemon_config(tmp_path, port: int, **options) -> str:
-    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config = not_about_timing(yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text()))
     config["backend"]["options"]["bus_kwargs"]["port"] = port
     config["backend"]["options"].update(options)
     path = tmp_path / f"tcp-{port}.yaml"

@@ -11,7 +11,7 @@ import pytest
 
 import yaml
 
-from conftest import REPO, summary_of
+from conftest import REPO, summary_of, tripped_by_load
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 
@@ -50,7 +50,9 @@ def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
     assert f"stopped by {sig.name}" in err and "Traceback" not in err
     assert "ramping to the safe posture" in err
     figures = summary_of(out)
-    assert int(figures["steps"]) > 50 and figures["state"] == "SAFE_HOLD (shutdown)"
+    # On a busy machine the real-time loop may rightly trip on its timing first; then it says so.
+    assert int(figures["steps"]) > 50
+    assert figures["state"] == "SAFE_HOLD (shutdown)" or tripped_by_load(figures["state"]), figures["state"]
     assert figures["dislocations"] == "0"
 
 

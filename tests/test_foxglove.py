@@ -154,7 +154,7 @@ def _decoder(channel: dict):
                                                                data=data))
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_a_foxglove_client_receives_the_live_scene_and_state():
     proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--foxglove-port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)

@@ -242,7 +242,7 @@ def tcp_config(tmp_path, port: int) -> str:
     return str(path)
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_every_fault_over_tcp_at_once_each_on_its_own_motor(tmp_path):
     """The five faults at once, each on a motor of its own, injected into myod sim's boards while myod run
     drives them over TCP (two real-time processes; a loaded machine may trip other things too). For each

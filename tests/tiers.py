@@ -14,6 +14,7 @@ grow with the machine's load).
 
 from __future__ import annotations
 
+import os
 import resource
 import subprocess
 import time
@@ -29,6 +30,23 @@ FAST_CPU_S = 20.0
 def pytest_configure(config) -> None:
     config.addinivalue_line("markers", "slow: more than about 10 s, or real time: not in the README's command")
     config.addinivalue_line("markers", "realtime: needs the wall clock (processes in real time); implies slow")
+
+
+_timing_trips: dict[str, str] = {}
+
+
+def note_timing_trip(text: str) -> None:
+    """Record that the running test saw the daemon trip on timing (reported at the end of the run)."""
+    test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
+    line = next((line for line in text.splitlines() if "overruns" in line or "frozen" in line), text)
+    _timing_trips.setdefault(test, line.strip()[:160])
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if _timing_trips:
+        terminalreporter.section("real-time tests that saw a timing trip (a busy machine; accepted, checked)")
+        for test, line in _timing_trips.items():
+            terminalreporter.write_line(f"{test}: {line}")
 
 
 def pytest_collection_modifyitems(items) -> None:
