@@ -331,6 +331,10 @@ def main() -> int:
         if not names:
             return report()
         before = _metas()
+    link = REPO / "mutants" / "myod" / "configs"  # mutmut copies files, not the package's link to configs/
+    if not link.is_symlink():
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(Path("..") / "configs")
     subprocess.run(MUTMUT + ["run", "--max-children", str(args.max_children), *names], cwd=REPO, check=True)
     if before:
         keep_earlier_verdicts(before)
