@@ -238,7 +238,10 @@ class MotorBoardBackend(Backend):
 
     def __init__(self, config: Config, transports: CanTransport | list[CanTransport], options: MotorBoardOptions,
                  calibration: Calibration, *, bus_of: list[int] | None = None, stale_after_cycles: int = 3,
-                 bringup_timeout_s: float = 30.0, max_length_excursion: float = 1.5) -> None:
+                 bringup_timeout_s: float = 30.0, max_length_excursion: float = 1.5,
+                 clock: Callable[[], float] = time.monotonic, session: int | None = None) -> None:
+        """``clock`` tells a late cycle (the heartbeat follows at once): the wall clock on a bus, a
+        simulator's own time in lockstep. ``session``: the heartbeat's, random unless given (lockstep)."""
         self.transports = transports if isinstance(transports, list) else [transports]
         self.transport = self.transports[0]
         self._bus_of = list(bus_of) if bus_of is not None else [0] * len(config.muscles)
@@ -269,10 +272,11 @@ class MotorBoardBackend(Backend):
         self._duty_step = options.duty_slew_per_cycle
         self._estopped = False
         self._newest_status = 0.0
-        self._session = int.from_bytes(os.urandom(4), "little")
+        self._session = int.from_bytes(os.urandom(4), "little") if session is None else session
         self._heartbeat_seq = 0
         self._beat_every = max(1, round(HEARTBEAT_PERIOD_S * config.rate_hz))  # cycles
-        self._last_write_wall = -1e9  # monotonic
+        self._clock = clock
+        self._last_write_time = -1e9
         self._silent_bus_cycles = max(stale_after_cycles + 1, round(config.rate_hz))  # a second: the bus is lost
         self._foreign: dict[str, tuple[int, set[str]]] = {}  # bus -> (cycle of the last, muscles commanded)
         self.sample_ages: deque[float] = deque(maxlen=10_000)
@@ -345,9 +349,9 @@ class MotorBoardBackend(Backend):
             duty[:] = 0.0
         # Every HEARTBEAT_PERIOD_S of cycles, and whenever the loop was late: a guard must never see this
         # cycle's commands after a silence without the heartbeat before them.
-        now = time.monotonic()
-        late = now - self._last_write_wall > HEARTBEAT_PERIOD_S
-        self._last_write_wall = now
+        now = self._clock()
+        late = now - self._last_write_time > HEARTBEAT_PERIOD_S
+        self._last_write_time = now
         self._send_duty(duty, beat=late or self._cycle % self._beat_every == 0)
         self._target_m = np.where(np.isfinite(target), target, position)
         self.tracking_errors_m.append(np.abs(error[self.connected & self._valid]))

@@ -59,7 +59,8 @@ class SimMotorBackend(EmulatedBoardsMixin, MotorBoardBackend):
                                            "them", clock=lambda: SIM_EPOCH_S + self.setup.arm.time))
         super().__init__(config, transports, options.motor_board, self.setup.calibration, bus_of=bus_of,
                          stale_after_cycles=options.stale_after_cycles, bringup_timeout_s=options.bringup_timeout_s,
-                         max_length_excursion=options.max_length_excursion)
+                         max_length_excursion=options.max_length_excursion,
+                         clock=lambda: self.setup.arm.time, session=config.seed & 0xFFFFFFFF)
         self.emulator = build_emulator(config, options, self.setup, board_buses, self.protocol, bus_of)
         try:
             self.start(pump=self._pump_bringup)

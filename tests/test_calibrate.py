@@ -196,6 +196,9 @@ def test_calibrate_two_muscles_over_two_processes_then_run(tmp_path, sim_config,
                        sim_output=sim_output, sim_process=sim_process) as (path, _):
         wrong = yaml.safe_load(path.read_text())
         chosen = farthest_off(wrong, truth)
+        for muscle in (m for m in wrong["muscles"] if m["name"] in chosen):  # not vacuous: far off before
+            centre = 0.5 * (muscle["calibration"]["length_min_m"] + muscle["calibration"]["length_max_m"])
+            assert abs(centre - truth[muscle["name"]]["zero_m"]) > 0.004, muscle
         proc = subprocess.Popen(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "arm.cal.yaml"),
                                         "--muscles", ",".join(chosen)],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -100,14 +100,22 @@ def test_dep_drives_the_arm_through_duty_cycles():
 
 
 def test_lockstep_is_deterministic():
+    """The arm's trajectory and every frame the host sends (duties, heartbeats: their timing follows the
+    simulator's clock in lockstep, not how fast this machine runs)."""
     def trajectory():
         backend = create_backend(load_config(SIM))
+        sent = []
+        real_send = backend.transport.bus.send
+        backend.transport.bus.send = lambda msg, timeout=None: (sent.append((msg.arbitration_id, bytes(msg.data))),
+                                                                 real_send(msg, timeout))[1]
         loop, xs = ControlLoop(backend.config, backend), []
         loop.run(duration_s=3.0, lockstep=True, on_cycle=lambda c: xs.append(c.measurement.x.copy()))
         backend.close()
-        return np.array(xs)
+        return np.array(xs), sent
 
-    assert np.array_equal(trajectory(), trajectory())
+    (first, sent_first), (second, sent_second) = trajectory(), trajectory()
+    assert np.array_equal(first, second)
+    assert len(sent_first) > 11 * 300 and sent_first == sent_second
 
 
 def test_estop_means_duty_zero_until_cleared():
