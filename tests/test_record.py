@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 import pytest
 
-from conftest import REPO, free_port, wait_for_port
+from conftest import REPO, free_port, wait_for, wait_for_port
 from myod.backend import SIM_EPOCH_S
 from myod.interfaces.record import read_attachments, read_messages
 
@@ -55,11 +55,19 @@ def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(5.0)
+    def states_so_far() -> int:  # the file as a reader sees it while it is written (complete chunks)
+        try:
+            return sum(topic == "myod/arm/state" for topic, _, _ in read_messages(path))
+        except Exception:  # noqa: BLE001 - not even its header yet
+            return 0
+
+    # Killed once 250 states (2.5 s) are in complete chunks, however long a busy machine took to get there.
+    assert wait_for(lambda: proc.poll() is None and states_so_far() >= 250, timeout=120, step=0.5), proc.poll()
+    time.sleep(0.5)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
     states = [m for topic, _, m in read_messages(path) if topic == "myod/arm/state"]
-    assert len(states) >= 250  # ~4 s of the ~4.5 s that ran; a 32 KiB chunk holds well under 1 s
+    assert len(states) >= 250  # what was complete before the kill is kept
     assert [s["seq"] for s in states] == list(range(1, len(states) + 1))  # nothing lost in between
     assert "config.yaml" in read_attachments(path)
     with path.open("rb") as f:  # the standard reader too: a valid MCAP file up to its last chunk
