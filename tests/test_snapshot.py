@@ -33,6 +33,8 @@ def recorded():
     return config, json.loads(json.dumps(loop.snapshot(cycles[-1])))
 
 
+DELETE = object()  # the field is left out
+
 HOSTILE = [
     (("watchdog", "_last", 3), float("nan"), "snapshot.watchdog._last[3]: must be finite"),
     (("watchdog", "_last", 0), 5.0, "snapshot.watchdog._last[0]: 5 is outside"),
@@ -44,6 +46,32 @@ HOSTILE = [
     (("time",), float("nan"), "snapshot.time: must be finite"),
     (("params", "kappa"), float("inf"), "snapshot.params: kappa: must be finite"),
     (("robot", "mj_state", 7), float("nan"), "snapshot.robot.mj_state[7]: must be finite"),
+    # Each field of the controller's and the watchdog's state: its type, its range, its presence.
+    (("controller",), [], "snapshot.controller: expected an object"),
+    (("controller", "t"), DELETE, "snapshot.controller.t: missing"),
+    (("controller", "xs"), DELETE, "snapshot.controller.xs: missing"),
+    (("controller", "t"), 1.5, "snapshot.controller.t: expected an integer, got float"),
+    (("controller", "t"), -1, "snapshot.controller.t: -1 is outside [0,"),
+    (("controller", "t"), 0, None),  # the lower bound itself is a valid count of updates
+    (("controller", "Cd"), [[0.0] * 11] * 3, "snapshot.controller.Cd: expected 11 rows"),
+    (("controller", "Cd", 4, 5), 2e6, "snapshot.controller.Cd[4][5]: 2e+06 is outside [-1e+06, 1e+06]"),
+    (("controller", "Cd", 4, 5), -2e6, "snapshot.controller.Cd[4][5]: -2e+06 is outside [-1e+06, 1e+06]"),
+    (("controller", "x_prev"), [0.0] * 3, "snapshot.controller.x_prev: expected a list of 11, got 3"),
+    (("controller", "x_prev", 2), 5e3, "snapshot.controller.x_prev[2]: 5000 is outside [-1000, 1000]"),
+    (("controller", "x_prev"), None, None),  # before the first update there is none
+    (("controller", "xdots"), {}, "snapshot.controller.xdots: expected a list"),
+    (("controller", "xdots", 0, 1), -5e3, "snapshot.controller.xdots[0][1]: -5000 is outside [-1000, 1000]"),
+    (("controller", "xs", 0, 1), 5e3, "snapshot.controller.xs[0][1]: 5000 is outside [-1000, 1000]"),
+    (("watchdog",), 3, "snapshot.watchdog: expected an object"),
+    (("watchdog", "over_tension"), DELETE, "snapshot.watchdog.over_tension: missing"),
+    (("watchdog", "reflex_count"), DELETE, "snapshot.watchdog.reflex_count: missing"),
+    (("watchdog", "slack_time", 0), -0.5, "snapshot.watchdog.slack_time[0]: -0.5 is outside [0, 1e+06]"),
+    (("watchdog", "slack_time", 0), 2e6, "snapshot.watchdog.slack_time[0]: 2e+06 is outside [0, 1e+06]"),
+    (("watchdog", "_last", 1), -3.5, "snapshot.watchdog._last[1]: -3.5 is outside [-2, 1]"),
+    (("watchdog", "over_tension", 4), 1, "snapshot.watchdog.over_tension[4]: expected true or false"),
+    (("watchdog", "release_blocked", 4), None, "snapshot.watchdog.release_blocked[4]: expected true or false"),
+    (("watchdog", "reflex_count"), 2.5, "snapshot.watchdog.reflex_count: expected an integer, got float"),
+    (("watchdog", "reflex_count"), -1, "snapshot.watchdog.reflex_count: -1 is outside [0,"),
 ]
 
 
@@ -55,7 +83,13 @@ def test_each_hostile_field_is_refused_by_name(recorded, path, value, message):
     node = bad
     for key in path[:-1]:
         node = node[key]
-    node[path[-1]] = value
+    if value is DELETE:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    if message is None:  # a value at the edge of what is valid
+        check_snapshot(bad, config)
+        return
     with pytest.raises(ConfigError, match="snapshot is refused") as info:
         check_snapshot(bad, config)
     assert message in str(info.value)
