@@ -134,6 +134,38 @@ def plain_session(port: int):
     return zenoh.open(config)
 
 
+class Output:
+    """A process's output stream read as it comes, by a thread (prompts end without a newline): what a
+    test waits on instead of sleeping for as long as an idle machine needs."""
+
+    def __init__(self, proc: subprocess.Popen, stream) -> None:  # noqa: ANN001 - a pipe of proc
+        import codecs
+        import os
+        import threading
+
+        self.proc, self.text, self._fd = proc, "", stream.fileno()
+        self._decoder = codecs.getincrementaldecoder("utf-8")()  # a character may be split between reads
+        self._reader = threading.Thread(target=lambda: self._read(os), daemon=True)
+        self._reader.start()
+
+    def _read(self, os) -> None:  # noqa: ANN001
+        while chunk := os.read(self._fd, 4096):
+            self.text += self._decoder.decode(chunk)
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        """Whether ``text`` appeared within ``timeout`` s (False at once if the process ended without it)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.text and time.monotonic() < deadline and self.proc.poll() is None:
+            time.sleep(0.05)
+        time.sleep(0.1)  # what the process wrote just before it ended
+        return text in self.text
+
+    def finish(self, timeout: float) -> str:
+        self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return self.text
+
+
 def wait_for(predicate, timeout=20.0, step=0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -16,7 +16,7 @@ import can
 import pytest
 import yaml
 
-from conftest import (MYOD, REPO, free_port, get, not_about_timing, plain_session, start_daemon, stop, summary_of,
+from conftest import (MYOD, REPO, Output, free_port, get, not_about_timing, plain_session, start_daemon, stop, summary_of,
                       wait_alive, wait_for, wait_for_port)
 from myod.events import EventLog, State
 from myod.safety.supervisor import CommandRejected, Supervisor
@@ -165,11 +165,14 @@ def test_a_link_lost_mid_run_ends_in_fault_with_a_summary(tmp_path):
     try:
         assert wait_for_port(port)
         run = subprocess.Popen(MYOD + ["run", "--no-zenoh", "--config", tcp_daemon_config(tmp_path, port)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(4.0)
-        assert run.poll() is None, run.communicate()
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        log = Output(run, run.stderr)
+        assert log.wait_for("INIT -> RUNNING", timeout=120), log.text  # running on the robot, however slow
+        time.sleep(1.0)
+        assert run.poll() is None, log.text
         sim.kill()
-        out, err = run.communicate(timeout=30)
+        log.finish(timeout=30)
+        out, err = run.stdout.read().decode(), log.text
     finally:
         sim.kill()
         sim.communicate()

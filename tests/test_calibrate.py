@@ -9,19 +9,15 @@ neither a calibration that keeps the config's numbers nor one that returns the e
 from __future__ import annotations
 
 import ast
-import codecs
 import copy
-import os
 import signal
 import subprocess
-import threading
-import time
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import MYOD, REPO, not_about_timing, summary_of, tripped_by_load
+from conftest import MYOD, REPO, Output, not_about_timing, summary_of, tripped_by_load
 from myod.bringup.calibrate import Limits
 from myod.config import parse_config, read_calibration_file
 from sim_backend.truth import true_calibration
@@ -132,31 +128,6 @@ def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_
     assert float(figures["motion_amplitude_x"]) > 0.1  # and the arm did move
 
 
-class Prompts:
-    """A process's standard output read as it comes (prompts end without a newline)."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.proc, self.text = proc, ""
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        decoder = codecs.getincrementaldecoder("utf-8")()  # a character may be split between two reads
-        while chunk := os.read(self.proc.stdout.fileno(), 4096):
-            self.text += decoder.decode(chunk)
-
-    def wait_for(self, text: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while text not in self.text and time.monotonic() < deadline and self.proc.poll() is None:
-            time.sleep(0.05)
-        return text in self.text
-
-    def finish(self, timeout: float) -> str:
-        self.proc.wait(timeout=timeout)
-        self._reader.join(timeout=5)
-        return self.text
-
-
 def farthest_off(wrong: dict, truth: dict, n: int = 2) -> list[str]:
     """The ``n`` muscles whose calibration in ``wrong`` is farthest from the true zero."""
     off = {m["name"]: abs(0.5 * (m["calibration"]["length_min_m"] + m["calibration"]["length_max_m"])
@@ -202,7 +173,7 @@ def test_calibrate_two_muscles_over_two_processes_then_run(tmp_path, sim_config,
         proc = subprocess.Popen(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "arm.cal.yaml"),
                                         "--muscles", ",".join(chosen)],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        prompts = Prompts(proc)
+        prompts = Output(proc, proc.stdout)
         try:
             assert prompts.wait_for("Put the arm on its stand", 60)
             proc.stdin.write(b"\n")

@@ -11,7 +11,7 @@ import pytest
 
 import yaml
 
-from conftest import REPO, summary_of, tripped_by_load
+from conftest import REPO, Output, summary_of, tripped_by_load
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 
@@ -37,12 +37,15 @@ def test_lockstep_needs_a_duration():
 @pytest.mark.realtime
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
-    proc = subprocess.Popen(MYOD + ["run"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(MYOD + ["run"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    log = Output(proc, proc.stderr)
     try:
-        time.sleep(3.5)
-        assert proc.poll() is None, proc.stderr.read()  # runs until stopped
+        assert log.wait_for("rate=", timeout=120), log.text  # running, its first status line out
+        time.sleep(1.0)
+        assert proc.poll() is None, log.text  # runs until stopped
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
+        log.finish(timeout=30)
+        out, err = proc.stdout.read().decode(), log.text
     finally:
         proc.kill()
     assert proc.returncode == 0, err
