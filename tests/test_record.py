@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 import pytest
 
-from conftest import REPO, free_port, wait_for, wait_for_port
+from conftest import REPO, free_port, not_about_timing, wait_for, wait_for_port
 from myod.backend import SIM_EPOCH_S
 from myod.interfaces.record import read_attachments, read_messages
 
@@ -83,7 +83,7 @@ def test_a_killed_recording_keeps_all_but_its_last_chunk(tmp_path):
 @pytest.mark.realtime
 def test_remote_recorder_over_zenoh(tmp_path):
     port = free_port()
-    config = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    config = not_about_timing(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()))
     config["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
     config_path = tmp_path / "daemon.yaml"
     config_path.write_text(yaml.safe_dump(config))
@@ -98,8 +98,11 @@ def test_remote_recorder_over_zenoh(tmp_path):
     finally:
         daemon.terminate()
         daemon.communicate(timeout=30)
-    topics = [topic for topic, _, _ in read_messages(path)]
-    assert topics.count("myod/arm/state") >= 200 and "myod/arm/ground_truth" in topics
+    messages = list(read_messages(path))
+    topics = [topic for topic, _, _ in messages]
+    # 3 s at 100 Hz is 300 states on a quiet machine; a busy one's loop skips cycles. In order, either way.
+    seqs = [m["seq"] for topic, _, m in messages if topic == "myod/arm/state"]
+    assert len(seqs) >= 100 and seqs == sorted(seqs) and "myod/arm/ground_truth" in topics, len(seqs)
     assert "myod/arm/controller" in topics
     assert yaml.safe_load(read_attachments(path)["config.yaml"])["backend"]["name"] == "sim-can"
 

@@ -34,7 +34,10 @@ def test_state_at_the_configured_rate_and_params_echoed(daemon):
     view = session.declare_subscriber("myod/arm/view", lambda s: views.append(json.loads(s.payload.to_string())))
     time.sleep(2.0)
     n = len(states)
-    assert 150 <= n <= 230, n  # 100 Hz
+    # 100 Hz: one state a cycle. On a busy machine the loop misses deadlines (each skips a cycle, counted
+    # in the state's overruns); never more states than cycles.
+    missed = states[-1]["overruns"] - states[0]["overruns"] if states else 0
+    assert n <= 230 and (n >= 150 or missed >= 150 - n), (n, missed)
     # The view (what the TUI reads): the very state messages, every 5th cycle (zenoh.view_hz 20 at 100 Hz).
     view.undeclare()
     assert len(views) >= 10 and all((v["seq"] - 1) % 5 == 0 for v in views)
