@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import codecs
 import copy
 import json
+import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -139,16 +142,12 @@ class Output:
     test waits on instead of sleeping for as long as an idle machine needs."""
 
     def __init__(self, proc: subprocess.Popen, stream) -> None:  # noqa: ANN001 - a pipe of proc
-        import codecs
-        import os
-        import threading
-
         self.proc, self.text, self._fd = proc, "", stream.fileno()
         self._decoder = codecs.getincrementaldecoder("utf-8")()  # a character may be split between reads
-        self._reader = threading.Thread(target=lambda: self._read(os), daemon=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
-    def _read(self, os) -> None:  # noqa: ANN001
+    def _read(self) -> None:
         while chunk := os.read(self._fd, 4096):
             self.text += self._decoder.decode(chunk)
 
