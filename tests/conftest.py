@@ -98,10 +98,19 @@ def deep_merge(base: dict, extra: dict) -> dict:
 
 
 def not_about_timing(data: dict) -> dict:
-    """``data`` (a config) with the loop's timing trips as lenient as the config allows: every cycle late
-    for a whole second, or a 2 s freeze. For real-time tests about something else (Zenoh, a link, the
-    TUI) on a busy machine; the trips themselves are tested in test_loop, test_safety, test_motor_faults."""
-    data.setdefault("safety", {}).update(overruns_fault=int(data.get("rate_hz", 100)), freeze_fault_s=2.0)
+    """``data`` (a config) with the timing trips as lenient as the config allows, for real-time tests about
+    something else (Zenoh, a link, the TUI, the wiring) on a busy machine: the loop may be late every
+    cycle for a whole second or freeze for 2 s; over CAN, a board (another process, starved too) may be
+    silent for a quarter of a second, and the sensors invalid for half of one, and myod's boards wait 1 s
+    for the host. The trips themselves are tested in test_loop, test_safety, test_motor_faults, test_can."""
+    rate = int(data.get("rate_hz", 100))
+    data.setdefault("safety", {}).update(overruns_fault=rate, freeze_fault_s=2.0, invalid_cycles_fault=rate // 2)
+    backend = data.get("backend", {})
+    if backend.get("name") == "can":
+        options = backend.setdefault("options", {})
+        options["stale_after_cycles"] = max(options.get("stale_after_cycles", 3), rate // 4)
+        if options.get("profile", "myod") == "myod":
+            options["host_timeout_ms"] = 1000
     return data
 
 
@@ -163,6 +172,21 @@ class Output:
         self.proc.wait(timeout=timeout)
         self._reader.join(timeout=5)
         return self.text
+
+
+class VirtualClock:
+    """A real-time loop's clock for tests of its timing rules (overruns, a frozen loop) that must not
+    depend on the machine: time passes only while the loop sleeps, or when the test says a cycle took
+    long (``clock.now += 0.03`` in ``on_cycle``). ``ControlLoop(..., clock=c, sleep=c.sleep)``."""
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.now = start_s
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(0.0, seconds)
 
 
 def wait_for(predicate, timeout=20.0, step=0.05) -> bool:

@@ -261,14 +261,19 @@ def test_a_second_daemon_on_the_same_port_names_the_first_and_runs_with_zenoh_li
 # -- signals -----------------------------------------------------------------------------------------------------
 @pytest.mark.realtime
 def test_sighup_stops_with_the_ramp_and_sigusr1_logs_the_status(tmp_path):
-    proc = subprocess.Popen(MYOD + ["run", "--no-zenoh"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    config = tmp_path / "sim.yaml"  # about signals, not the loop's timing: lenient timing trips
+    config.write_text(yaml.safe_dump(not_about_timing(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()))))
+    proc = subprocess.Popen(MYOD + ["run", "--no-zenoh", "--config", str(config)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    log = Output(proc, proc.stderr)
     try:
-        time.sleep(4.0)
+        assert log.wait_for("INIT -> RUNNING", timeout=120), log.text
         proc.send_signal(signal.SIGUSR1)
         time.sleep(1.5)
-        assert proc.poll() is None, "SIGUSR1 killed the daemon"
+        assert proc.poll() is None, f"SIGUSR1 killed the daemon: {log.text}"
         proc.send_signal(signal.SIGHUP)
-        out, err = proc.communicate(timeout=30)
+        err = log.finish(timeout=30)
+        out = proc.stdout.read()
     finally:
         proc.kill()
     assert proc.returncode == 0, err

@@ -157,11 +157,7 @@ def test_calibrate_two_muscles_over_two_processes_then_run(tmp_path, sim_config,
     sim_process: list[subprocess.Popen] = []
     def edit(config: dict) -> None:
         miscalibrate(config)
-        not_about_timing(config)  # this test is about calibrating, not the loop's timing trips
-        if "profile" not in config["backend"]["options"]:
-            # Two real-time processes on a shared machine: a stall of either beyond the boards' 100 ms
-            # would make them hold (test_can_processes covers that); this test is about calibration.
-            config["backend"]["options"]["host_timeout_ms"] = 1000
+        not_about_timing(config)  # this test is about calibrating, not the timing trips
 
     with virtual_robot(tmp_path, str(sim_path), run_config, ("--stand", "3600"), edit=edit,
                        sim_output=sim_output, sim_process=sim_process) as (path, _):

@@ -15,7 +15,7 @@ import can
 import pytest
 import yaml
 
-from conftest import REPO, free_port, not_about_timing, note_timing_trip, summary_of, wait_for_port
+from conftest import REPO, Output, free_port, not_about_timing, note_timing_trip, summary_of, wait_for_port
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 DBC = str(REPO / "configs" / "myoarm.dbc")
@@ -310,20 +310,24 @@ def test_a_daemon_frozen_by_sigstop_is_in_a_latched_fault_after_sigcont(tmp_path
         assert wait_for_port(port)
         daemon = subprocess.Popen(MYOD + ["run", "--config", str(daemon_config), "--no-zenoh"], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
-        time.sleep(6.0)
-        assert daemon.poll() is None
+        log = Output(daemon, daemon.stderr)
+        assert log.wait_for("INIT -> RUNNING", timeout=120), log.text
+        time.sleep(2.0)  # driving the arm
+        assert daemon.poll() is None, log.text
         daemon.send_signal(signal.SIGSTOP)
         time.sleep(2.0)
         daemon.send_signal(signal.SIGCONT)
         time.sleep(2.0)  # it runs again: long enough to drive on, if it did
         daemon.send_signal(signal.SIGTERM)
-        out, err = daemon.communicate(timeout=60)
+        err = log.finish(timeout=60)
+        out = daemon.stdout.read()
         sim.send_signal(signal.SIGTERM)
         sim_out, _ = sim.communicate(timeout=30)
     finally:
         sim.kill()
         if daemon is not None:
             daemon.kill()
+    assert "summary:" in out, err[-3000:]
     state = summary_of(out)["state"]
     assert state.startswith("FAULT (the loop was frozen for"), (state, err[-2000:])
     assert "nothing drives until clear_fault" in state

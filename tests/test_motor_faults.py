@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import MYOD, REPO, free_port, summary_of, wait_for_port
+from conftest import MYOD, REPO, VirtualClock, free_port, summary_of, wait_for_port
 from drivers.motor_safety import MotorLatches
 from drivers.motorboard import DUTY_MAX, MotorBoardOptions
 from myod.config import load_config
@@ -322,33 +322,41 @@ def test_a_link_dead_on_the_receive_side_of_either_bus_is_a_fault(bus, how):
         backend.close()
 
 
-@pytest.mark.realtime
-@pytest.mark.parametrize("pause_s, frozen", [(0.5, True), (0.05, False)])
-def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, frozen):
-    """In real time, a cycle that starts 0.5 s after the previous one (the process was stopped): FAULT,
-    duty 0 to every motor from then on, until clear_fault. The control: a 50 ms hiccup only warns."""
+@pytest.mark.parametrize("pause_s, enabled, fault", [(0.5, True, True), (0.05, True, False), (0.5, False, False)],
+                         ids=["frozen", "hiccup", "frozen-safety-off"])
+def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, enabled, fault):
+    """A real-time loop (on a virtual clock: exact, whatever the machine's load) whose cycle 101 starts
+    0.5 s after cycle 100 (the process was stopped, the VM stalled): FAULT, duty 0 to every motor from
+    then on, until clear_fault. The controls: a 50 ms hiccup, and the same freeze with the safety off."""
     config = load_config(SIM)
+    config.safety.enabled = enabled
     backend = create_backend(config)
-    loop = ControlLoop(config, backend)
+    clock = VirtualClock()
+    loop = ControlLoop(config, backend, clock=clock, sleep=clock.sleep)
     duties = []
 
     def on_cycle(cycle) -> None:
         if cycle.index == 100:
-            time.sleep(pause_s)
+            clock.now += pause_s
         if cycle.index > 100:
             duties.append(backend.duty.copy())
 
     try:
         loop.run(duration_s=1.5, on_cycle=on_cycle)
-        if frozen:
-            assert loop.supervisor.state.value == "FAULT" and "the loop was frozen for" in loop.supervisor.reason
+        assert loop.stats.overruns == 1  # the late cycle, counted either way
+        if fault:
+            assert loop.supervisor.state.value == "FAULT"
+            assert loop.supervisor.reason.startswith("the loop was frozen for 510 ms")  # the pause and its cycle
             assert not np.any(duties[1:]) and np.all(backend.emulator.duty == 0.0)
             loop.command("clear_fault")
             loop.command("resume")
+            clock.now += 5.0  # between two runs: the caller's pause, not a freeze
             loop.run(duration_s=0.5)
+            assert loop.supervisor.state.value == "RUNNING"
             assert np.any(backend.duty != 0.0)  # driven again, once an operator cleared it
         else:
-            assert "frozen" not in loop.supervisor.reason and np.any(duties)
+            assert loop.supervisor.state.value == "RUNNING"
+            assert not any("frozen" in e.message for e in loop.events.recent) and np.any(duties[-1])
     finally:
         backend.close()
 

@@ -348,7 +348,9 @@ def test_kill_9_without_the_guard_leaves_the_motors_running(tmp_path):
     figures = kill_the_daemon(tmp_path, with_guard=False)
     duties = yaml.safe_load(figures["duties"])
     assert any(d != 0.0 for d in duties), duties
-    assert float(figures["max_command_gap_ms"]) > 9000.0
+    # No command for the rest of the run (10 s; the emulator's own time, which falls behind the wall clock
+    # on a busy machine: at least half of it). With the guard, duty 0 comes every 10 ms.
+    assert float(figures["max_command_gap_ms"]) > 5000.0
 
 
 @pytest.mark.realtime

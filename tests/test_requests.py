@@ -162,6 +162,13 @@ def test_wiring_diagnosis_on_synthetic_patterns_with_a_known_answer():
     still = responses(ds)
     still["m1"] = Response(dl=np.zeros(6), ds=ds[1], s_spread=0.01)
     assert any("m1: its length reading did not follow" in f for f in diagnose(still, model, idx))
+    # A run stopped after four jogs (a trip on a busy machine): those four judged, the rest named unchecked.
+    unchecked = ["m4: not checked (the run stopped before it)", "m5: not checked (the run stopped before it)"]
+    assert diagnose({n: model[n] for n in names[:4]}, model, idx) == unchecked
+    order = np.array([0, 2, 1, 3, 4, 5])  # m1 and m2 swapped, both among the four
+    swapped = responses(ds[order][:, order])
+    found = diagnose({n: swapped[n] for n in names[:4]}, model, idx)
+    assert found[:2] == unchecked and len(found) == 3 and "m1 and m2 look swapped" in found[2], found
 
 
 def run_for(loop, seconds: float) -> list:

@@ -13,7 +13,7 @@ import can
 import numpy as np
 import pytest
 
-from conftest import make_config
+from conftest import VirtualClock, make_config
 from myod.registry import create_backend
 from myod.events import State
 from myod.control.loop import ControlLoop
@@ -146,6 +146,40 @@ def test_loop_stall_trips_safe_hold(direct_data):
     assert loop.stats.overruns >= 20
     assert loop.supervisor.state == State.SAFE_HOLD and "overruns" in loop.supervisor.reason
     assert 0.0 < held_at(loop) <= loop.stats.robot_time_s
+
+
+def on_a_virtual_clock(data, **changes):
+    """A real-time loop (deadlines, sleeps, overruns, freezes) on a clock that only the loop's sleeps and
+    the test move: its timing rules tested exactly, whatever the machine's load."""
+    clock = VirtualClock()
+    config = make_config(data, **changes)
+    backend = create_backend(config)
+    return ControlLoop(config, backend, clock=clock, sleep=clock.sleep), backend, clock
+
+
+@pytest.mark.parametrize("slow_every", [1, 6])
+def test_overruns_fault_overruns_within_one_second_trip_safe_hold(direct_data, slow_every):
+    """From cycle 10 on, one cycle in ``slow_every`` takes 30 ms (three periods at 100 Hz). Every cycle
+    slow: the 20th overrun (``overruns_fault``), 0.6 s after the first, trips SAFE_HOLD and the arm goes
+    home. One in six: 12 overruns a second, counted, never 20 within one second: the run goes on (300
+    cycles, 4 s on the clock, so a window wider than one second would trip it)."""
+    loop, backend, clock = on_a_virtual_clock(direct_data)
+    seen = []
+
+    def on_cycle(cycle) -> None:
+        seen.append((cycle.state, loop.stats.overruns))
+        if cycle.index >= 10 and cycle.index % slow_every == 0:
+            clock.now += 0.03
+
+    loop.run(duration_s=3.0, on_cycle=on_cycle)
+    if slow_every == 1:
+        first_held = next(i for i, (state, _) in enumerate(seen) if state != "RUNNING")
+        assert seen[first_held] == ("SAFE_HOLD", 20)  # tripped at the 20th overrun, not before or after
+        assert loop.supervisor.reason == "20 loop overruns within 1 s"
+        assert held_home(loop)
+    else:
+        assert {state for state, _ in seen} == {"RUNNING"}
+        assert loop.stats.overruns == 48  # each one counted: every 6th of cycles 10-299
 
 
 def test_operator_commands_and_their_refusals(direct_data):

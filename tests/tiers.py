@@ -7,8 +7,8 @@
   machine these may see the daemon trip safely, and then check that it was the right trip.
 
 A test in the wrong tier fails, saying which mark it needs: one that is not ``realtime`` may not start
-a real-time ``myod`` command or run a control loop in real time; one that is not ``slow`` may not use
-more than ``FAST_CPU_S`` of CPU (its own and its children's: CPU time, unlike wall time, does not
+a real-time ``myod`` command or run a control loop on the wall clock (a virtual one is fine: ``VirtualClock``);
+one that is not ``slow`` may not use more than ``FAST_CPU_S`` of CPU (its own and its children's: CPU time, unlike wall time, does not
 grow with the machine's load).
 """
 
@@ -96,7 +96,7 @@ def _kept_in_its_tier(request, monkeypatch):
         original_run = ControlLoop.run
 
         def run_without_wall_clock(self, *args, lockstep: bool = False, **options):
-            if not lockstep:
+            if not lockstep and self.clock is time.monotonic:  # a virtual clock is no wall clock
                 pytest.fail("this test runs a control loop in real time: mark it @pytest.mark.realtime "
                             "(tests/tiers.py)", pytrace=False)
             return original_run(self, *args, lockstep=lockstep, **options)

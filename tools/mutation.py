@@ -7,6 +7,8 @@
     .venv/bin/python tools/mutation.py --survivors   # after adding tests: the survivors again (mutmut also
                                                      # re-tests what the changed tests cover: nearly a whole
                                                      # run; verdicts it does not reach are kept)
+    .venv/bin/python tools/mutation.py --resume      # an unfinished run (stopped, or code changed since):
+                                                     # only the mutants with no verdict yet
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
@@ -225,6 +227,9 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
 ]
 
 
+NOT_TESTED = "not checked"  # mutmut's status of a mutant with no verdict
+
+
 def function_of(name: str, compiled=re.compile(r"^(?P<module>[\w.]+?)\.(?:xǁ(?P<cls>\w+)ǁ|x_)(?P<fn>\w+?)"
                                                 r"__mutmut_\d+$")) -> str | None:
     """The in-scope function ("Class.method" or "function") a mutant name belongs to, or None."""
@@ -287,6 +292,9 @@ def report(elapsed_s: float | None = None) -> int:
     if not total:
         print("no mutants in scope: run without --report first", file=sys.stderr)
         return 2
+    untested = counts.pop(NOT_TESTED, 0)
+    statuses = {name: status for name, status in statuses.items() if status != NOT_TESTED}
+    total = len(statuses)
     lines, kinds, used = [], Counter(), set()
     for name, status in sorted(statuses.items()):
         if status == "killed":
@@ -309,6 +317,10 @@ def report(elapsed_s: float | None = None) -> int:
           + (f" (run took {elapsed_s / 60:.1f} min)" if elapsed_s is not None else ""))
     print(f"score, equivalent mutants left out: {caught}/{total - equivalent} = "
           f"{100.0 * caught / (total - equivalent):.1f} %")
+    if untested:
+        print(f"UNFINISHED: {untested} mutants in scope have no verdict yet (the run was stopped, or their code "
+              "changed since): the figures above are of the tested ones only; run --resume")
+        return 1
     for fn, pattern, _, _ in (entry for entry in EXPLAINED if entry not in used):
         print(f"note: no survivor of {fn} matches {pattern!r} any more (killed, or the code changed)")
     return 1 if kinds["UNEXPLAINED"] else 0
@@ -319,6 +331,8 @@ def main() -> int:
     parser.add_argument("--report", action="store_true", help="only the score of the last run")
     parser.add_argument("--survivors", action="store_true", help="run again only what survived the last run "
                         "(after adding tests to files already in the selection)")
+    parser.add_argument("--resume", action="store_true", help="test only the mutants in scope with no verdict "
+                        "yet (a run that was stopped; functions changed since the last run)")
     parser.add_argument("--max-children", type=int, default=2, help="mutants tested in parallel (default 2)")
     args = parser.parse_args()
     if args.report:
@@ -326,8 +340,10 @@ def main() -> int:
     start = time.monotonic()
     names = patterns()
     before = {}
-    if args.survivors:
-        names = [name for name, status in results().items() if in_scope(name) and status != "killed"]
+    if args.survivors or args.resume:
+        wanted = {NOT_TESTED} if args.resume else None
+        names = [name for name, status in results().items()
+                 if in_scope(name) and (status in wanted if wanted else status != "killed")]
         if not names:
             return report()
         before = _metas()

@@ -93,22 +93,25 @@ def diagnose(robot: dict[str, Response], model: dict[str, Response], connected_i
     judged as a whole: the model's patterns, muscles a and b exchanged both as the one jogged and among
     the readings, must fit every jog better than the patterns as they are (mean correlation, by more than
     ``margin``). Up to ``max_swaps`` swaps are found one after the other."""
-    names = [n for n in model if n in robot]
+    names = [n for n in model if n in robot]  # the jogged ones (all, unless the run stopped early)
     findings = [f"{n}: not checked (the run stopped before it)" for n in model if n not in robot]
     n = len(names)
+    slot = np.array([list(model).index(name) for name in names], dtype=int)  # its place among the readings
     ds_robot = np.array([robot[name].ds[connected_idx] for name in names])
     ds_model = np.array([model[name].ds[connected_idx] for name in names])
     for k, name in enumerate(names):
-        if not robot[name].dl[connected_idx][k] < 0.5 * STEP:  # it should have shortened by about STEP
+        if not robot[name].dl[connected_idx][slot[k]] < 0.5 * STEP:  # it should have shortened by about STEP
             findings.append(f"{name}: its length reading did not follow the set point: the motor does not move "
                             "(stalled, unplugged, or its commands go elsewhere)")
-        elif robot[name].s_spread == 0.0 and abs(ds_model[k, k]) > 0.005:
+        elif robot[name].s_spread == 0.0 and abs(ds_model[k, slot[k]]) > 0.005:
             findings.append(f"{name}: its spring reading did not change at all: a dead spring sensor "
                             "(or its cable)")
-    order = np.arange(n)  # order[k]: the model muscle that slot k really is
+    order = np.arange(n)  # order[k]: the jogged muscle that slot k really is
 
     def fit(order: np.ndarray) -> np.ndarray:
-        return np.array([_corr(ds_robot[k], ds_model[order[k]][order]) for k in range(n)])
+        readings = np.arange(len(connected_idx))  # the readings relabelled as ``order`` says, the rest as they are
+        readings[slot] = slot[order]
+        return np.array([_corr(ds_robot[k], ds_model[order[k]][readings]) for k in range(n)])
 
     for _ in range(max_swaps):
         now = fit(order).mean()

@@ -86,8 +86,11 @@ class LoopStats:
 class ControlLoop:
     """read -> (RUNNING: DEP) -> watchdog -> write, with the supervisor deciding what the set points aim at."""
 
-    def __init__(self, config: Config, backend: Backend, controller: DEP | None = None) -> None:
+    def __init__(self, config: Config, backend: Backend, controller: DEP | None = None, *,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+        """``clock`` and ``sleep``: the wall clock a real-time run keeps (tests: a virtual one)."""
         self.config = config
+        self.clock, self.sleep = clock, sleep
         self.backend = backend
         self.controller = controller or make_controller(config)
         self.connected = np.array([m.connected for m in config.muscles])
@@ -348,12 +351,12 @@ class ControlLoop:
 
         max_steps = None if duration_s is None else round(duration_s / self.period_s)
         self._last_cycle_start = None  # a pause between two runs is the caller's, not a freeze
-        start = time.monotonic()
+        start = self.clock()
         deadline = start
         k = 0
         while (max_steps is None or k < max_steps) and not should_stop() and self.link_lost is None:
             if not lockstep:
-                self._check_frozen(time.monotonic())
+                self._check_frozen(self.clock())
             cycle = self.step()
             for observer in self.observers:
                 observer.on_cycle(cycle)
@@ -362,17 +365,17 @@ class ControlLoop:
             k += 1
             if not lockstep:
                 deadline += self.period_s
-                now = time.monotonic()
+                now = self.clock()
                 if now > deadline:
                     self.stats.overruns += 1
-                    self.trips.overrun(self.stats.robot_time_s)
+                    self.trips.overrun(self.stats.robot_time_s, now)
                     if now - deadline > STALL_WARNING_S:
                         log.warning("cycle %d ended %.0f ms after its deadline: the loop stalled", self.stats.steps,
                                     1000 * (now - deadline))
                     missed = int((now - deadline) / self.period_s) + 1
                     deadline += missed * self.period_s
-                time.sleep(max(0.0, deadline - time.monotonic()))
-        self.stats.wall_s += time.monotonic() - start
+                self.sleep(max(0.0, deadline - self.clock()))
+        self.stats.wall_s += self.clock() - start
         return self.stats
 
     def _check_frozen(self, now: float) -> None:

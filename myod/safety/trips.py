@@ -8,7 +8,6 @@ reboot), loop overruns. Each trips the supervisor with a reason that names what 
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
@@ -70,9 +69,8 @@ class LoopTrips:
         self.invalid_run = 0
         self._grace_until = steps + grace_cycles
 
-    def overrun(self, robot_time_s: float) -> None:
-        """One overrun now: ``overruns_fault`` of them within one second trip SAFE_HOLD."""
-        now = time.monotonic()
+    def overrun(self, robot_time_s: float, now: float) -> None:
+        """One overrun at ``now`` (the loop's clock): ``overruns_fault`` of them within one second trip SAFE_HOLD."""
         self._overruns = [t for t in self._overruns if t >= now - 1.0] + [now]
         if len(self._overruns) == self.config.safety.overruns_fault:
             self.supervisor.trip(f"{len(self._overruns)} loop overruns within 1 s", robot_time_s)
