@@ -58,12 +58,16 @@ class Bench:
 
     def zeros(self, bus: int = 0) -> set[int]:
         """The motors the guard sent duty 0 to on ``bus`` since the last call."""
-        found = set()
+        return set(self.zero_frames(bus))
+
+    def zero_frames(self, bus: int = 0) -> list[int]:
+        """The motor of each duty-0 frame the guard sent on ``bus`` since the last call, in order."""
+        found = []
         while (msg := self.board[bus].recv(timeout=0)) is not None:
             frame = self.protocol.decode(msg)
             if frame.kind == "MotorCommand" and frame.signals["DutyCycle"] != 0.25:
                 assert frame.signals["DutyCycle"] == 0.0
-                found.add(frame.node)
+                found.append(frame.node)
         return found
 
     def close(self) -> None:
@@ -162,3 +166,63 @@ def test_bring_up_takes_one_line_then_a_count(bench, caplog):
     for _ in range(10):
         bench.cycle(beat=(False,), commands=())
     assert "took over 20 more time(s) (21 in all)" in caplog.records[-1].getMessage()
+
+
+def test_a_guard_started_before_any_daemon_stops_every_motor_at_its_first_poll(bench):
+    """Bring-up: the guard runs, no daemon yet. Its first poll, 100 ms on, already sends duty 0 to every
+    motor, and its count of frames is the frames on the bus."""
+    bench.clock.now += 0.1
+    bench.guard.poll()
+    assert bench.zero_frames() == list(range(N)) and bench.guard.zero_frames == N and bench.guard.episodes == 1
+
+
+def test_duty_0_goes_out_every_repeat_s_however_often_the_guard_polls(bench):
+    """The guard polls every millisecond; it repeats duty 0 every repeat_s (10 ms), not at every poll."""
+    bench.clock.now += 0.1
+    for _ in range(100):  # 100 ms of polls, 1 ms apart
+        bench.guard.poll()
+        bench.clock.now += 0.001
+    assert len(bench.zero_frames()) == 10 * N
+
+
+def test_a_second_daemon_session_and_another_sender_are_each_reported_once_then_counted(bench, caplog):
+    with caplog.at_level(logging.INFO, logger="drivers.guard"):
+        for _ in range(30):
+            bench.cycle()
+        sessions = [r for r in caplog.records if "another session" in r.getMessage()]
+        assert sessions == []  # one daemon, one session: nothing to say
+        bench.daemon[0].send(bench.protocol.encode("HostHeartbeat", None, Sequence=1, Session=8))  # a restart
+        for _ in range(10):
+            bench.cycle()
+        sessions = [r for r in caplog.records if "another session" in r.getMessage()]
+        assert len(sessions) == 1  # said once, not at every heartbeat
+        for _ in range(200):  # the daemon gone, another sender commanding every motor: 2200 commands
+            bench.cycle(beat=(False,))
+    counts = [r.getMessage().rpartition("(")[2] for r in caplog.records if "another sender" in r.getMessage()]
+    assert counts == ["1 so far)", "1000 so far)", "2000 so far)"], counts
+    back = [i for i, r in enumerate(caplog.records) if "heartbeat is back" in r.getMessage()]
+    assert back == []  # it never came back
+
+
+def test_the_daemon_coming_back_is_said_once_after_the_take_over(bench, caplog):
+    with caplog.at_level(logging.INFO, logger="drivers.guard"):
+        for _ in range(10):
+            bench.cycle()
+        for _ in range(10):
+            bench.cycle(beat=(False,), commands=())
+        for _ in range(10):
+            bench.cycle()
+    messages = [r.getMessage() for r in caplog.records]
+    took_over = next(i for i, m in enumerate(messages) if "sending duty 0" in m)
+    back = [i for i, m in enumerate(messages) if "heartbeat is back" in m]
+    assert len(back) == 1 and back[0] > took_over, messages
+
+
+def test_run_polls_until_told_to_stop_or_a_bus_is_lost(bench):
+    polls = []
+    bench.clock.now += 0.1
+    bench.guard.run(should_stop=lambda: len(polls) >= 5, tick=lambda: polls.append(bench.clock.now))
+    assert len(polls) == 5 and len(bench.zero_frames()) == N
+    bench.guard.buses[0].transport.lost = "receive: the adapter is gone"
+    bench.guard.run(should_stop=lambda: False, tick=lambda: polls.append(bench.clock.now))
+    assert len(polls) == 5  # a lost bus ends the run at once (exit 3: systemd restarts the guard)

@@ -6,10 +6,12 @@ run is compared with its control, the same run without the fault."""
 
 from __future__ import annotations
 
+import logging
 import signal
 import subprocess
 import time
 
+import can
 import numpy as np
 import pytest
 import yaml
@@ -155,6 +157,53 @@ def test_another_sender_on_the_bus_is_reported_and_holds_the_arm():
         backend.close()
 
 
+def test_another_sender_is_logged_once_and_every_motor_it_commands_is_named(caplog):
+    from drivers.motorboard import profile_protocol
+
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    protocol = profile_protocol(config, MotorBoardOptions())
+    try:
+        loop.run(duration_s=1.5, lockstep=True)
+        with caplog.at_level(logging.WARNING, logger="drivers.motorboard"):
+            for i in range(20):  # motors 3 and 4 in turn, for 20 cycles
+                backend.emulator.buses[0].send(protocol.encode("MotorCommand", 3 + i % 2, DutyCycle=0.0, Unused=0.0))
+                loop.step()
+        lines = [r.getMessage() for r in caplog.records if r.name == "drivers.motorboard"]
+        assert len(lines) == 1, lines
+        assert any("on can0 for shoulder_back, shoulder_back_lat" in f for f in backend.faults()), backend.faults()
+    finally:
+        backend.close()
+
+
+@pytest.mark.parametrize("kind, latched", [("MotorStatus", True), ("MotorAux", True), ("MotorCommand", False)])
+def test_a_short_frame_latches_the_motor_whose_status_it_was_and_nothing_else(kind, latched):
+    """A status or aux frame cut short (DLC 4): its motor is latched, the reason says why. A motor command
+    cut short comes from another sender: that is the foreign-sender fault, not this motor's status."""
+    from drivers.motorboard import profile_protocol
+
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    protocol = profile_protocol(config, MotorBoardOptions())
+    try:
+        loop.run(duration_s=1.0, lockstep=True)
+        signals = {"MotorCommand": {"DutyCycle": 0.0, "Unused": 0.0}, "MotorStatus": {"Omega": 0, "Position": 0},
+                   "MotorAux": {"Current": 0, "Spring": 0, "Unused1": 0, "Unused2": 0}}[kind]
+        frame = protocol.encode(kind, 5, **signals)
+        backend.emulator.buses[0].send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data[:4],
+                                                   is_extended_id=False))
+        loop.step()
+        reason = backend.latches.reasons[5]
+        if latched:
+            assert reason == f"sent a status frame myod rejects (wrong_length: {kind}_M5 has 4 bytes, expected 8)"
+        else:
+            assert reason is None and not backend.latches.latched.any()
+    finally:
+        backend.close()
+
+
 def test_a_receiver_that_only_fails_is_a_lost_link_after_200_tries():
     """The transport's own rule (myod guard, jog and scan rely on it too): 199 failing receives are counted,
     the 200th in a row is a lost link; one that answers in between starts the count over."""
@@ -213,6 +262,33 @@ def test_current_rules_stall_at_moderate_duty_and_over_current():
         rules.check_readings(cycle, seen, counts, np.zeros(2), np.zeros(2), (-2, 2))
         rules.check_drive(np.array([3000.0, 3000.0]), np.array([3600.0, 3400.0]))
     assert rules.latched.tolist() == [True, False] and "over-current" in rules.reasons[0]
+
+
+def test_after_clear_fault_the_current_rules_start_over_and_latch_again_on_time():
+    """The operator clears while the fault persists: a stalled motor (a) is latched again after exactly
+    stall_s of driving, an over-current one (b) after exactly over_current_s: neither at once (what the
+    rules had counted is forgotten), neither never."""
+    rules = latches()
+    stall_cycles, over_cycles = round(rules.options.stall_s / 0.01), round(rules.options.over_current_s / 0.01)
+    seen, counts = np.zeros((2, 2)), np.zeros(2)
+
+    def drive(cycles: range) -> list[int]:
+        """The cycle of each motor's latch (or -1)."""
+        at = [-1, -1]
+        for cycle in cycles:
+            seen[:] = cycle
+            counts[1] += 1000  # b turns, 1 mm a cycle
+            rules.check_readings(cycle, seen, counts.copy(), np.zeros(2), np.zeros(2), (-2, 2))
+            rules.check_drive(np.array([3000.0, 3000.0]), np.array([0.0, 3600.0]))
+            at = [c if c >= 0 else (cycle if rules.latched[k] else -1) for k, c in enumerate(at)]
+        return at
+
+    first = drive(range(1, 100))
+    assert first == [stall_cycles, over_cycles]
+    rules.clear()
+    assert not rules.latched.any()
+    again = drive(range(100, 200))
+    assert again == [100 + stall_cycles - 1, 100 + over_cycles - 1], (first, again)
 
 
 def test_implausible_readings_latch_at_once():
@@ -347,6 +423,8 @@ def test_a_frozen_loop_is_a_fault_and_every_motor_is_held(pause_s, enabled, faul
         if fault:
             assert loop.supervisor.state.value == "FAULT"
             assert loop.supervisor.reason.startswith("the loop was frozen for 510 ms")  # the pause and its cycle
+            entered = next(e for e in reversed(loop.events.recent) if e.kind == "state")
+            assert entered.time == pytest.approx(1.0)  # robot time: cycle 101, the first after the pause
             assert not np.any(duties[1:]) and np.all(backend.emulator.duty == 0.0)
             loop.command("clear_fault")
             loop.command("resume")

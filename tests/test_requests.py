@@ -29,6 +29,19 @@ def test_the_queue_is_bounded_and_refuses_at_once():
     assert estops == [estop] and [g.action for g in groups] == ["hold", "resume", "hold", "resume"]
 
 
+def test_requests_refused_by_an_estop_free_their_places_in_the_queue():
+    """An E-stop refuses the waiting resumes: the queue has room again for exactly that many, not fewer
+    (a queue that stays full after an E-stop answers every later request "busy")."""
+    queue = RequestQueue(max_pending=4)
+    resumes = [queue.submit("resume"), queue.submit("hold"), queue.submit("resume")]
+    queue.refuse_waiting(("resume",), CommandRejected("estop"))
+    assert all(f.exception(timeout=0) is not None for f in resumes[::2]) and not resumes[1].done()
+    later = [queue.submit(action) for action in ("hold", "resume", "hold")]  # 1 + 3 = 4 waiting: all taken
+    assert not any(f.done() for f in later)
+    with pytest.raises(Busy, match="busy: 4 requests are waiting"):
+        queue.submit("hold").result(timeout=0)
+
+
 def test_consecutive_requests_are_merged_and_groups_per_cycle_are_bounded():
     queue = RequestQueue()
     for i in range(10):

@@ -182,6 +182,18 @@ def test_overruns_fault_overruns_within_one_second_trip_safe_hold(direct_data, s
         assert loop.stats.overruns == 48  # each one counted: every 6th of cycles 10-299
 
 
+def test_a_real_time_shutdown_ramps_home_on_the_clock(direct_data):
+    """Stopping a real-time run ramps to the safe posture at the loop's rate: hold_ramp_s on the clock,
+    not in one burst of cycles (which would be a step on the robot)."""
+    loop, backend, clock = on_a_virtual_clock(direct_data)
+    loop.run(duration_s=8.0)  # DEP moves the arm: set points away from home
+    assert np.abs(loop.watchdog.last).max() > 0.05
+    started = clock.now
+    loop.shutdown()
+    assert held_home(loop)
+    assert clock.now - started >= loop.config.safety.hold_ramp_s
+
+
 def test_operator_commands_and_their_refusals(direct_data):
     loop, backend = rig(direct_data)
     loop.run(duration_s=1.0, lockstep=True)
