@@ -7,9 +7,9 @@
   machine these may see the daemon trip safely, and then check that it was the right trip.
 
 A test in the wrong tier fails, saying which mark it needs: one that is not ``realtime`` may not start
-a real-time ``myod`` command or run a control loop on the wall clock (a virtual one is fine: ``VirtualClock``);
-one that is not ``slow`` may not use more than ``FAST_CPU_S`` of CPU (its own and its children's: CPU time, unlike wall time, does not
-grow with the machine's load).
+a real-time ``myod`` command or run a control loop on the wall clock (a ``VirtualClock`` is fine); one
+that is not ``slow`` may not use more than ``FAST_CPU_S`` of CPU (its own and its children's: CPU time,
+unlike wall time, does not grow with the machine's load).
 """
 
 from __future__ import annotations
