@@ -10,6 +10,7 @@ import logging
 import signal
 import subprocess
 import time
+from contextlib import contextmanager
 
 import can
 import numpy as np
@@ -157,15 +158,24 @@ def test_another_sender_on_the_bus_is_reported_and_holds_the_arm():
         backend.close()
 
 
-def test_another_sender_is_logged_once_and_every_motor_it_commands_is_named(caplog):
+@contextmanager
+def motor_boards_running(seconds: float):
+    """The virtual arm on the motor-board profile after ``seconds`` of DEP in lockstep: (loop, backend,
+    the profile's protocol, to put frames of others on the bus)."""
     from drivers.motorboard import profile_protocol
 
     config = load_config(SIM)
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
-    protocol = profile_protocol(config, MotorBoardOptions())
     try:
-        loop.run(duration_s=1.5, lockstep=True)
+        loop.run(duration_s=seconds, lockstep=True)
+        yield loop, backend, profile_protocol(config, MotorBoardOptions())
+    finally:
+        backend.close()
+
+
+def test_another_sender_is_logged_once_and_every_motor_it_commands_is_named(caplog):
+    with motor_boards_running(1.5) as (loop, backend, protocol):
         with caplog.at_level(logging.WARNING, logger="drivers.motorboard"):
             for i in range(20):  # motors 3 and 4 in turn, for 20 cycles
                 backend.emulator.buses[0].send(protocol.encode("MotorCommand", 3 + i % 2, DutyCycle=0.0, Unused=0.0))
@@ -173,22 +183,13 @@ def test_another_sender_is_logged_once_and_every_motor_it_commands_is_named(capl
         lines = [r.getMessage() for r in caplog.records if r.name == "drivers.motorboard"]
         assert len(lines) == 1, lines
         assert any("on can0 for shoulder_back, shoulder_back_lat" in f for f in backend.faults()), backend.faults()
-    finally:
-        backend.close()
 
 
 @pytest.mark.parametrize("kind, latched", [("MotorStatus", True), ("MotorAux", True), ("MotorCommand", False)])
 def test_a_short_frame_latches_the_motor_whose_status_it_was_and_nothing_else(kind, latched):
     """A status or aux frame cut short (DLC 4): its motor is latched, the reason says why. A motor command
     cut short comes from another sender: that is the foreign-sender fault, not this motor's status."""
-    from drivers.motorboard import profile_protocol
-
-    config = load_config(SIM)
-    backend = create_backend(config)
-    loop = ControlLoop(config, backend)
-    protocol = profile_protocol(config, MotorBoardOptions())
-    try:
-        loop.run(duration_s=1.0, lockstep=True)
+    with motor_boards_running(1.0) as (loop, backend, protocol):
         signals = {"MotorCommand": {"DutyCycle": 0.0, "Unused": 0.0}, "MotorStatus": {"Omega": 0, "Position": 0},
                    "MotorAux": {"Current": 0, "Spring": 0, "Unused1": 0, "Unused2": 0}}[kind]
         frame = protocol.encode(kind, 5, **signals)
@@ -200,8 +201,6 @@ def test_a_short_frame_latches_the_motor_whose_status_it_was_and_nothing_else(ki
             assert reason == f"sent a status frame myod rejects (wrong_length: {kind}_M5 has 4 bytes, expected 8)"
         else:
             assert reason is None and not backend.latches.latched.any()
-    finally:
-        backend.close()
 
 
 def test_a_receiver_that_only_fails_is_a_lost_link_after_200_tries():
