@@ -77,11 +77,18 @@ def summary_of(stdout: str) -> dict[str, str]:
 TIMING_TRIPS = ("loop overruns within 1 s", "the loop was frozen for")
 
 
-def tripped_by_load(text: str) -> bool:
+# With the boards in another process (``myod sim`` over TCP) that falls behind real time, its arm in slow
+# motion and its frames late, a motor board's host-side latches rightly stop what they see too: a current
+# at the emulated driver's limit (duty saturated on late samples), a motor that went silent.
+SLOW_MOTION_TRIPS = ("(over-current)", "sends no status")
+
+
+def tripped_by_load(text: str, *, boards_in_another_process: bool = False) -> bool:
     """Whether ``text`` (a state, a summary, a log) names a timing trip: the real-time loop could not keep
     its rate, and held the arm, as it must. A real-time test accepts that instead of the behaviour it
     checks, and checks that the trip was this one; the end of the run reports how many did."""
-    tripped = any(trip in text for trip in TIMING_TRIPS)
+    trips = TIMING_TRIPS + (SLOW_MOTION_TRIPS if boards_in_another_process else ())
+    tripped = any(trip in text for trip in trips)
     if tripped:
         note_timing_trip(text)
     return tripped

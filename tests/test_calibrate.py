@@ -182,7 +182,7 @@ def test_calibrate_two_muscles_over_two_processes_then_run(tmp_path, sim_config,
         finally:
             proc.kill()
         err = proc.stderr.read().decode()
-        if tripped_by_load(err) and proc.returncode != 0:
+        if tripped_by_load(err, boards_in_another_process=True) and proc.returncode != 0:
             assert "calibration incomplete (SAFE_HOLD:" in err and "not written" in err, err[-3000:]
             assert not (tmp_path / "arm.cal.yaml").exists() and summary_of(out)["complete"] == "False"
             return
@@ -207,7 +207,8 @@ def test_calibrate_two_muscles_over_two_processes_then_run(tmp_path, sim_config,
         assert abs(zero - truth[name]["zero_m"]) <= 0.05 * truth[name]["half_range_m"], (name, zero, truth[name])
     assert run.returncode == 0, run.stderr[-3000:]
     state = summary_of(run.stdout)["state"]
-    assert state == "SAFE_HOLD (shutdown)" or tripped_by_load(state), run.stderr[-3000:]
+    assert state == "SAFE_HOLD (shutdown)" or tripped_by_load(state, boards_in_another_process=True), \
+        run.stderr[-3000:]
     assert summary_of(sim_output[0])["dislocations"] == "0"
 
 

@@ -15,7 +15,7 @@ import can
 import pytest
 import yaml
 
-from conftest import REPO, Output, free_port, not_about_timing, note_timing_trip, summary_of, wait_for_port
+from conftest import REPO, Output, free_port, not_about_timing, summary_of, tripped_by_load, wait_for_port
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 DBC = str(REPO / "configs" / "myoarm.dbc")
@@ -87,8 +87,8 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         assert figures["steps"] == "1320"  # 12 s + shutdown ramp
         # On a loaded machine the real-time loop may rightly trip (stalled, overrun); then the reason must
         # be that one. Otherwise DEP moved the arm.
-        tripped_by_load = ("the loop was frozen" in figures["state"] or "loop overruns" in figures["state"])
-        assert tripped_by_load or float(figures["motion_amplitude_x"]) > 0.1, figures["state"]
+        held = tripped_by_load(figures["state"])
+        assert held or float(figures["motion_amplitude_x"]) > 0.1, figures["state"]
         assert "'READY'" in figures["backend"] and "'ARMED'" not in figures["backend"]  # disarmed, and they said so
         # A sample-driven cycle waits 3 ms for this cycle's samples: on a loaded machine some come late
         # (counted, and the previous cycle's sample is used); how many is a matter of speed (tools/bench.py
@@ -102,7 +102,7 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
     finally:
         sim.kill()
     assert sim.returncode == 0, err
-    assert tripped_by_load or float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
+    assert held or float(summary_of(out)["tip_motion_std_m"]) > 0.02  # the arm itself moved
 
 
 @pytest.mark.realtime
@@ -207,12 +207,9 @@ def test_boards_powered_10_s_after_the_daemon_started(tmp_path, sim_config, run_
     assert figures["steps"] == "420", figures  # 3 s and the 1.2 s ramp
     # RUNNING until the end, every cycle valid. On a busy machine `myod sim` may fall behind real time: its
     # arm then moves in slow motion, samples come late (counted, never used), and a motor board's
-    # host-side latches rightly stop what they see (a current at the emulated driver's limit, a silent
-    # motor): the trip must then be one of those.
+    # host-side latches rightly stop what they see: the trip must then be one of those.
     if figures["state"] != "SAFE_HOLD (shutdown)":
-        slow_motion = ("loop overruns", "the loop was frozen", "(over-current)", "sends no status")
-        assert any(why in figures["state"] for why in slow_motion), run.stdout + run.stderr[-4000:]
-        note_timing_trip(figures["state"])
+        assert tripped_by_load(figures["state"], boards_in_another_process=True), run.stdout + run.stderr[-4000:]
     else:
         assert int(figures["invalid_cycles"]) <= 0.5 * 420, run.stdout + run.stderr[-4000:]
 

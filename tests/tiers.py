@@ -38,7 +38,7 @@ _timing_trips: dict[str, str] = {}
 def note_timing_trip(text: str) -> None:
     """Record that the running test saw the daemon trip on timing (reported at the end of the run)."""
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" ", 1)[0]
-    line = next((line for line in text.splitlines() if "overruns" in line or "frozen" in line), text)
+    line = next((line for line in text.splitlines() if "SAFE_HOLD" in line or "FAULT" in line), text)
     _timing_trips.setdefault(test, line.strip()[:160])
 
 
