@@ -227,7 +227,10 @@ def test_tui_jogs_the_selected_muscle_while_paused(tmp_path):
             assert "> biceps" in console.export_text()  # the selection is shown
             await pilot.pause(0.5)
             held = list(app.state["setpoint"])
-            key, step = ("j", -0.05) if held[biceps] > 0 else ("J", 0.05)  # away from the nearer end of [-1, 1]
+            # Shortening where the watchdog allows it (a slack-ish tendon is never paid out further, a taut one
+            # never shortened beyond the over-tension level): the test is about the keys, not those blocks.
+            shorten = held[biceps] - 0.2 >= -0.95 and app.state["s"][biceps] < 0.3
+            key, step = ("j", -0.05) if shorten else ("J", 0.05)
             await pilot.press(*[key] * 4)
             goal = round(held[biceps] + 4 * step, 4)
             assert await until(lambda: abs(app.state["setpoint"][biceps] - goal) < 0.011), (app.message, goal)
