@@ -42,17 +42,24 @@ def test_myod_check_config_unmarked():
 @pytest.mark.realtime
 def test_wall_clock_loop_marked(direct_data):
     loop(direct_data).run(duration_s=0.05)
+
+def test_cpu_hungry_unmarked():  # the last test: it lowers the fast tier's budget for itself
+    import time, tiers
+    tiers.FAST_CPU_S = 0.05
+    end = time.process_time() + 0.3
+    while time.process_time() < end:
+        pass
 '''
 
 
-def run_inner(tmp_path, *args: str) -> str:
+def run_inner(tmp_path, *args: str, **env: str) -> str:
     for name in ("conftest.py", "tiers.py"):
         shutil.copy(REPO / "tests" / name, tmp_path / name)
     (tmp_path / "test_inner.py").write_text(TESTS)
     proc = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p", "no:xdist", "-rA",
                            "--rootdir", str(tmp_path), str(tmp_path), *args],
                           capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                          env={**os.environ, "COLUMNS": "300"})  # the summary's reasons in full
+                          env={**os.environ, "COLUMNS": "300", **env})  # the summary's reasons in full
     return proc.stdout
 
 
@@ -62,6 +69,8 @@ def test_a_test_in_the_wrong_tier_fails_naming_the_mark_it_needs(tmp_path):
            "mark it @pytest.mark.realtime" in out, out
     assert "FAILED test_inner.py::test_myod_run_unmarked - Failed: this test starts `myod run` in real time: mark it " \
            "@pytest.mark.realtime" in out, out
+    assert "ERROR test_inner.py::test_cpu_hungry_unmarked - Failed: this test used 0 s of CPU (the fast tier's " \
+           "tests take at most about 10 s): mark it @pytest.mark.slow" in out, out
     for right in ("virtual_clock_loop_unmarked", "lockstep_loop_unmarked", "myod_check_config_unmarked",
                   "wall_clock_loop_marked"):
         assert f"PASSED test_inner.py::test_{right}" in out, out
@@ -70,3 +79,10 @@ def test_a_test_in_the_wrong_tier_fails_naming_the_mark_it_needs(tmp_path):
 def test_a_realtime_test_is_in_the_slow_tier(tmp_path):
     out = run_inner(tmp_path, "-m", "not slow")
     assert "wall_clock_loop_marked" not in out and "1 deselected" in out, out
+
+
+def test_the_cpu_budget_is_not_enforced_on_mutated_code(tmp_path):
+    """Under mutmut the code runs through its trampolines, slower by a factor that says nothing about a
+    test's tier: a mutant the budget failed would count as killed by no behaviour (tools/mutation.py)."""
+    out = run_inner(tmp_path, "-k", "cpu_hungry", MUTANT_UNDER_TEST="a_mutant")
+    assert "PASSED test_inner.py::test_cpu_hungry_unmarked" in out and "ERROR" not in out, out

@@ -105,6 +105,10 @@ def _kept_in_its_tier(request, monkeypatch):
     cpu_before = time.process_time() + _children_cpu_s()
     yield
     used = time.process_time() + _children_cpu_s() - cpu_before
-    if used > FAST_CPU_S and not node.get_closest_marker("slow"):
+    # Under mutmut the code runs through its trampolines (and, collecting stats, a stack walk per call):
+    # slower by a factor that says nothing about the test's tier, and a mutant "killed" by this check
+    # would be killed by no behaviour.
+    under_mutmut = bool(os.environ.get("MUTANT_UNDER_TEST"))
+    if used > FAST_CPU_S and not node.get_closest_marker("slow") and not under_mutmut:
         pytest.fail(f"this test used {used:.0f} s of CPU (the fast tier's tests take at most about 10 s): "
                     "mark it @pytest.mark.slow (tests/tiers.py)", pytrace=False)
