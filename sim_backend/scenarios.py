@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 import mujoco
 import numpy as np
@@ -39,15 +39,22 @@ def _list_to_tuple(value: object) -> object:
 
 
 class Pendulum(_Model):
-    """A weight on a string hung from the tip: a free body held by a length-limited tendon (taut, cheap)."""
+    """A weight on a string hung from the tip: a free body held by a length-limited tendon (taut, cheap).
+    The weight is a sphere of ``WEIGHT_RADIUS_M``; the string is knotted at its top."""
+
+    WEIGHT_RADIUS_M: ClassVar[float] = 0.03
 
     type: Literal["pendulum"]
     mass_kg: float = Field(default=0.3, gt=0, le=2.0)
     length_m: float = Field(default=0.35, gt=0.02, le=1.0, description="string length at the start")
 
     def frequency_hz(self, length_m: float | None = None) -> float:
-        """The small-swing frequency of the weight on a string of ``length_m`` (default: the start's)."""
-        return math.sqrt(GRAVITY / (self.length_m if length_m is None else length_m)) / (2 * math.pi)
+        """The small-swing frequency with a string of ``length_m`` (default: the start's), as the model
+        builds it: pivot to the weight's centre is the string plus the weight's radius, and the sphere
+        turns with the string (a physical pendulum, I = m d^2 + 2/5 m r^2). From the string alone the
+        35 cm pendulum would be 0.843 Hz; it swings at 0.808 (tests/test_scenarios.py runs it)."""
+        d = (self.length_m if length_m is None else length_m) + self.WEIGHT_RADIUS_M
+        return math.sqrt(GRAVITY * d / (d * d + 0.4 * self.WEIGHT_RADIUS_M ** 2)) / (2 * math.pi)
 
 
 class Bottle(_Model):
@@ -181,11 +188,12 @@ def add_to_spec(spec: mujoco.MjSpec, physics: ScenarioPhysics) -> None:
     load = physics.load
     if isinstance(load, Pendulum):
         tip_z = _tip_height(spec)
-        weight = spec.worldbody.add_body(name="scenario/weight", pos=[0, 0, tip_z - load.length_m])
+        # Hung with the string taut: its knot a string's length below the tip.
+        weight = spec.worldbody.add_body(name="scenario/weight", pos=[0, 0, tip_z - load.length_m - load.WEIGHT_RADIUS_M])
         weight.add_freejoint(name="scenario/weight")
-        weight.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], mass=load.mass_kg,
+        weight.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[load.WEIGHT_RADIUS_M, 0, 0], mass=load.mass_kg,
                         rgba=[0.2, 0.4, 0.9, 1], **NO_CONTACT)
-        weight.add_site(name="scenario/weight_knot", pos=[0, 0, 0.03])
+        weight.add_site(name="scenario/weight_knot", pos=[0, 0, load.WEIGHT_RADIUS_M])
         string = spec.add_tendon(name="scenario/string", limited=True, range=[0, load.length_m],
                                  width=0.002, rgba=[0.9, 0.9, 0.9, 1], solref_limit=[0.005, 1])
         string.wrap_site("tip")

@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -146,8 +147,6 @@ def test_slosh_model_follows_the_formulas():
 def test_the_bottle_water_rings_at_its_slosh_frequency(name):
     """The slosh mass as built into the model oscillates at the formula's frequency (a bottle held by a
     fixed hand, so that no arm mode mixes in)."""
-    import mujoco
-
     from sim_backend.scenarios import add_to_spec
 
     spec = mujoco.MjSpec()
@@ -164,6 +163,38 @@ def test_the_bottle_water_rings_at_its_slosh_frequency(name):
         samples.append(data.qpos[adr])
     measured = dominant_frequency(np.array(samples), 1.0 / model.opt.timestep)
     assert measured == pytest.approx(physics.load.slosh_frequency_hz(), abs=0.1)
+
+
+@pytest.mark.parametrize("length_m", [0.35, 0.18, 0.7])
+def test_the_pendulums_known_answer_is_the_models_own(length_m):
+    """The weight swinging from a fixed pivot, nothing else: the frequency the analyses compare with is
+    the one the built model swings at (string plus the weight's radius, the sphere turning with it), not
+    the string's alone (0.843 Hz at 35 cm, 4 % off)."""
+    from sim_backend.scenarios import Pendulum, add_to_spec
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_body(name="hand", pos=[0, 0, 1.5]).add_site(name="tip")
+    physics = load_scenario("pendulum").physics("pendulum")
+    physics.load.length_m = length_m
+    add_to_spec(spec, physics)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    adr = model.joint("scenario/weight").qposadr[0]
+    mujoco.mj_forward(model, data)
+    knot_to_tip = data.site("tip").xpos - data.site("scenario/weight_knot").xpos
+    assert np.linalg.norm(knot_to_tip) == pytest.approx(length_m, abs=1e-9)  # hung taut: no drop at the start
+    d, angle = length_m + Pendulum.WEIGHT_RADIUS_M, 0.05
+    data.qpos[adr] += d * math.sin(angle)
+    data.qpos[adr + 2] += d * (1 - math.cos(angle))
+    x = np.empty(30000)
+    for i in range(len(x)):
+        mujoco.mj_step(model, data)
+        x[i] = data.qpos[adr]
+    x -= x.mean()
+    up = np.flatnonzero((x[:-1] < 0) & (x[1:] >= 0)) * model.opt.timestep
+    measured = (len(up) - 1) / (up[-1] - up[0])
+    assert measured == pytest.approx(physics.load.frequency_hz(), rel=0.002)
+    assert abs(measured - math.sqrt(9.81 / length_m) / (2 * math.pi)) > 0.015 * measured  # the string alone: wrong
 
 
 def test_the_string_is_shortened_on_schedule(direct_data):
@@ -306,7 +337,7 @@ def test_the_string_sweep_says_whether_the_mode_follows_the_string(tmp_path, fol
     lines, verdict = experiments.sweep_table(rows)
     assert f"moves by {slope:.2f} Hz per Hz" in verdict
     assert f"locks to the pendulum at {5 if follows else 0} of 5 string lengths" in verdict
-    assert "| 3 cm (weight held at the hand) | 2.88 |" in lines and len(lines.splitlines()) == 2 + 6
+    assert "| 3 cm (weight held at the hand) | 1.94 |" in lines and len(lines.splitlines()) == 2 + 6
 
 
 def pendulum_frequency(path: str) -> float:
