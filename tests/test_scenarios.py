@@ -143,10 +143,22 @@ def test_slosh_model_follows_the_formulas():
     assert lying.slosh()[0] > quarter.slosh()[0] and lying.slosh_frequency_hz() > quarter.slosh_frequency_hz()
 
 
+def free_swing_hz(model: mujoco.MjModel, data: mujoco.MjData, qpos_adr: int, steps: int) -> float:
+    """The frequency a coordinate whose rest is 0 swings at, left alone from its present state: its
+    upward zero crossings over the run (far finer than a spectrum's bins, and not fooled by a decay)."""
+    x = np.empty(steps)
+    for i in range(steps):
+        mujoco.mj_step(model, data)
+        x[i] = data.qpos[qpos_adr]
+    up = np.flatnonzero((x[:-1] < 0) & (x[1:] >= 0)) * model.opt.timestep
+    return (len(up) - 1) / (up[-1] - up[0])
+
+
 @pytest.mark.parametrize("name", ["bottle-horizontal", "bottle-vertical-half"])
 def test_the_bottle_water_rings_at_its_slosh_frequency(name):
-    """The slosh mass as built into the model oscillates at the formula's frequency (a bottle held by a
-    fixed hand, so that no arm mode mixes in)."""
+    """The slosh mass as built into the model oscillates at the formula's frequency in each of its two
+    directions (a bottle held by a fixed hand, so that no arm mode mixes in; its 5 % damping lowers it
+    by 0.1 %)."""
     from sim_backend.scenarios import add_to_spec
 
     spec = mujoco.MjSpec()
@@ -155,14 +167,12 @@ def test_the_bottle_water_rings_at_its_slosh_frequency(name):
     add_to_spec(spec, physics)
     model = spec.compile()
     data = mujoco.MjData(model)
-    adr = model.joint("scenario/slosh_x").qposadr[0]
-    data.qpos[adr] = 0.01
-    samples = []
-    for _ in range(10000):
-        mujoco.mj_step(model, data)
-        samples.append(data.qpos[adr])
-    measured = dominant_frequency(np.array(samples), 1.0 / model.opt.timestep)
-    assert measured == pytest.approx(physics.load.slosh_frequency_hz(), abs=0.1)
+    for axis, w in physics.load.slosh()[1]:
+        mujoco.mj_resetData(model, data)
+        adr = model.joint(f"scenario/slosh_{axis}").qposadr[0]
+        data.qpos[adr] = 0.01
+        assert free_swing_hz(model, data, adr, 10000) == pytest.approx(w / (2 * math.pi), rel=0.005), axis
+    assert physics.load.slosh_frequency_hz() == pytest.approx(physics.load.slosh()[1][0][1] / (2 * math.pi))
 
 
 @pytest.mark.parametrize("length_m", [0.35, 0.18, 0.7])
@@ -186,13 +196,7 @@ def test_the_pendulums_known_answer_is_the_models_own(length_m):
     d, angle = length_m + Pendulum.WEIGHT_RADIUS_M, 0.05
     data.qpos[adr] += d * math.sin(angle)
     data.qpos[adr + 2] += d * (1 - math.cos(angle))
-    x = np.empty(30000)
-    for i in range(len(x)):
-        mujoco.mj_step(model, data)
-        x[i] = data.qpos[adr]
-    x -= x.mean()
-    up = np.flatnonzero((x[:-1] < 0) & (x[1:] >= 0)) * model.opt.timestep
-    measured = (len(up) - 1) / (up[-1] - up[0])
+    measured = free_swing_hz(model, data, adr, 30000)
     assert measured == pytest.approx(physics.load.frequency_hz(), rel=0.002)
     assert abs(measured - math.sqrt(9.81 / length_m) / (2 * math.pi)) > 0.015 * measured  # the string alone: wrong
 
