@@ -66,6 +66,24 @@ class Command:
     setpoint: np.ndarray
 
 
+class Observation:
+    """What ``ground_truth`` and ``scene`` say after one cycle, taken on the loop's thread and read on
+    another (``myod.interfaces.telemetry``). This default asks the backend at once; simulators copy their
+    state instead (microseconds) and build both only when asked."""
+
+    def __init__(self, backend: "Backend") -> None:
+        self._truth, self._scene = backend.ground_truth(), backend.scene()
+
+    def ground_truth(self) -> dict | None:
+        return self._truth
+
+    def scene(self) -> Scene | None:
+        return self._scene
+
+    def release(self) -> None:
+        """Read for the last time: whatever it holds may be reused."""
+
+
 class Backend(ABC):
     """A robot, real or simulated, as the control loop sees it."""
 
@@ -100,6 +118,11 @@ class Backend(ABC):
         """The links' and tendons' pose now, for 3D views (the simulators); None where the pose is not
         measured (the real arm has no joint sensors)."""
         return None
+
+    def observe(self) -> Observation:
+        """``ground_truth`` and ``scene`` as of now, to be read later on another thread. Called on the loop's
+        thread every cycle while telemetry runs on its own thread: must be cheap."""
+        return Observation(self)
 
     def snapshot(self) -> dict | None:
         """The robot's own state, JSON-ready, for ``myod run --resume``; None unless ``supports_snapshot``."""

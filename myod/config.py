@@ -199,6 +199,9 @@ def endpoint_problem(endpoint: str) -> str | None:
 class ProcessConfig(_Section):
     realtime_priority: int | None = Field(default=None, ge=1, le=99,
                                           description="SCHED_FIFO priority for the control loop; none: normal")
+    telemetry_thread: bool = Field(default=True, description="real time: Zenoh, Foxglove, the recording and the "
+                                   "status run on a thread of their own; false: on the loop's thread (a control "
+                                   "for tools/bench.py)")
 
 
 class BackendConfig(_Section):

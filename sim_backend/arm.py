@@ -266,8 +266,11 @@ class VirtualArm:
         self._noise_reads += 1
         return self._noise_block[row]
 
-    def ground_truth(self) -> GroundTruth:
-        d, j = self.data, self._joint
+    def ground_truth(self, data: mujoco.MjData | None = None, dislocation: tuple[bool, int] | None = None) -> GroundTruth:
+        """Read off ``data`` (a copy taken after a cycle, with the dislocation flag and count of that time;
+        None: the arm now)."""
+        d, j = (self.data, self._joint) if data is None else (data, self._joint)
+        dislocated, dislocations = (self.dislocated, self.dislocations) if dislocation is None else dislocation
         qadr = j["shoulder"].qposadr[0]
         quat = d.qpos[qadr : qadr + 4].copy()
         arm_axis = np.zeros(3)
@@ -276,7 +279,7 @@ class VirtualArm:
         azimuth = np.degrees(np.arctan2(arm_axis[1], arm_axis[0]))
         disp = np.array([d.qpos[j[n].qposadr[0]] for n in ("shoulder_dx", "shoulder_dy", "shoulder_dz")])
         return GroundTruth(
-            time=self.time,
+            time=float(d.time),
             shoulder_elevation_deg=float(elevation),
             shoulder_azimuth_deg=float(azimuth),
             shoulder_quat=quat,
@@ -284,8 +287,8 @@ class VirtualArm:
             shoulder_displacement_m=disp,
             tip_position_m=d.sensordata[self._tip_sensor : self._tip_sensor + 3].copy(),
             joint_speed_rad_s=float(np.linalg.norm(d.qvel[self._arm_dofs])),
-            dislocated=self.dislocated,
-            dislocations=self.dislocations,
+            dislocated=dislocated,
+            dislocations=dislocations,
         )
 
     def scenario_truth(self) -> dict:

@@ -9,10 +9,11 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 
+import mujoco
 import numpy as np
 from pydantic import Field
 
-from myod.backend import Backend, Command, Measurement, Scene
+from myod.backend import Backend, Command, Measurement, Observation, Scene
 from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
@@ -84,6 +85,7 @@ class VirtualArmSetup:
         # Config order may differ from model order: order[k] is the model index of config muscle k.
         self.order = self.arm.model_order(config.muscle_names)
         self._scene: ArmScene | None = None
+        self._pool: list[mujoco.MjData] = []  # observe's buffers, given back by ArmObservation.release
         n = len(self.order)
         spans = self.arm.joints_spanned()
         half = np.array([options.two_joint_half_range_m if len(spans[i]) > 1 else options.motor_half_range_m
@@ -115,8 +117,15 @@ class VirtualArmSetup:
         else:
             self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
 
-    def ground_truth(self) -> dict:
-        truth = self.arm.ground_truth()
+    def ground_truth(self, observed: "ArmObservation | None" = None) -> dict:
+        """The arm now, or as ``observed`` after an earlier cycle."""
+        arm = self.arm
+        if observed is None:
+            data, truth, scenario = arm.data, arm.ground_truth(), arm.scenario_truth()
+        else:
+            data = observed.data
+            truth = arm.ground_truth(data, observed.dislocation)
+            scenario = {} if arm.scenario is None else arm.scenario.truth(data, observed.string_length_m)
         return {
             "time": truth.time,
             "shoulder_elevation_deg": truth.shoulder_elevation_deg,
@@ -126,15 +135,42 @@ class VirtualArmSetup:
             "tip_position_m": truth.tip_position_m.tolist(),
             "dislocated": truth.dislocated,
             "dislocations": truth.dislocations,
-            "qpos": self.arm.data.qpos.tolist(),  # the whole pose, for myod render
-            **({"mocap_pos": self.arm.data.mocap_pos.tolist()} if self.arm.model.nmocap else {}),  # a hand
-            **self.arm.scenario_truth(),
+            "qpos": data.qpos.tolist(),  # the whole pose, for myod render
+            **({"mocap_pos": data.mocap_pos.tolist()} if arm.model.nmocap else {}),  # a hand
+            **scenario,
         }
 
-    def scene(self) -> Scene:
+    def scene(self, observed: "ArmObservation | None" = None) -> Scene:
         if self._scene is None:
             self._scene = ArmScene(self.arm.model, tendon_ids(self.arm.model, self.order))
-        return self._scene.scene(self.arm.data)
+        return self._scene.scene(self.arm.data if observed is None else observed.data)
+
+    def observe(self) -> "ArmObservation":
+        """The arm after this cycle, copied into a buffer of a pool (``mj_copyData``: about 12 us on the
+        development VM, where building the ground truth takes 65 us and the scene 240)."""
+        data = self._pool.pop() if self._pool else mujoco.MjData(self.arm.model)
+        mujoco.mj_copyData(data, self.arm.model, self.arm.data)
+        scenario = self.arm.scenario
+        return ArmObservation(self, data, (self.arm.dislocated, self.arm.dislocations),
+                              None if scenario is None else scenario.string_length_now())
+
+
+class ArmObservation(Observation):
+    """One cycle's copy of the arm (``VirtualArmSetup.observe``): ground truth and scene built from it on
+    demand, on whichever thread reads it; ``release`` gives the buffer back to the pool."""
+
+    def __init__(self, setup: VirtualArmSetup, data: mujoco.MjData, dislocation: tuple[bool, int],
+                 string_length_m: float | None) -> None:
+        self.setup, self.data, self.dislocation, self.string_length_m = setup, data, dislocation, string_length_m
+
+    def ground_truth(self) -> dict:
+        return self.setup.ground_truth(self)
+
+    def scene(self) -> Scene:
+        return self.setup.scene(self)
+
+    def release(self) -> None:
+        self.setup._pool.append(self.data)
 
 
 class EmulatedBoardsMixin:
@@ -153,6 +189,9 @@ class EmulatedBoardsMixin:
 
     def scene(self) -> Scene:
         return self.setup.scene()
+
+    def observe(self) -> Observation:
+        return self.setup.observe()
 
     def close(self) -> None:
         try:
@@ -198,6 +237,9 @@ class SimBackend(Backend):
 
     def scene(self) -> Scene:
         return self.setup.scene()
+
+    def observe(self) -> Observation:
+        return self.setup.observe()
 
     def snapshot(self) -> dict:
         return self.arm.snapshot()

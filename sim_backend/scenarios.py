@@ -265,7 +265,10 @@ class ScenarioRuntime:
 
     @property
     def holding(self) -> bool:
-        return self._grip is not None and bool(self.data.eq_active[self._grip])
+        return self._holding(self.data)
+
+    def _holding(self, data: mujoco.MjData) -> bool:
+        return self._grip is not None and bool(data.eq_active[self._grip])
 
     def before_advance(self, t: float) -> None:
         d = self.data
@@ -299,16 +302,22 @@ class ScenarioRuntime:
                 length += (action.length_m - length) * share
         return length
 
-    def truth(self) -> dict[str, Any]:
-        d, out = self.data, {"scenario": self.physics.name}
+    def string_length_now(self) -> float | None:
+        """The string's length in the model now (set before each advance); None without a pendulum."""
+        return None if self._weight is None else float(self.model.tendon_range[self._string, 1])
+
+    def truth(self, data: mujoco.MjData | None = None, string_length_m: float | None = None) -> dict[str, Any]:
+        """What the scenario's loads do, read off ``data`` (a copy taken after a cycle; None: the live
+        data) with the string length at that time (``string_length_now`` then)."""
+        d, out = self.data if data is None else data, {"scenario": self.physics.name}
         if self._weight is not None:
             out["weight_position_m"] = d.xpos[self._weight].tolist()
-            out["string_length_m"] = float(self.model.tendon_range[self._string, 1])
+            out["string_length_m"] = self.string_length_now() if string_length_m is None else string_length_m
         if self._bottle is not None:
             out["bottle_position_m"] = d.xpos[self._bottle].tolist()
             out["slosh_m"] = d.qpos[self._slosh].tolist()
         if self._grip is not None:
-            out["hand_holding"] = self.holding
+            out["hand_holding"] = self._holding(d)
         if self._post_dofs:
             out["post_tilt_rad"] = [float(d.qpos[self.model.jnt_qposadr[self.model.dof_jntid[i]]])
                                     for i in self._post_dofs]

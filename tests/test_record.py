@@ -132,7 +132,7 @@ def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_
     monkeypatch.setattr(messages, "_dumps", counting)
     loop = ControlLoop(config, create_backend(config))
     path = tmp_path / "both.mcap"
-    observers(loop, config, open_session(config.zenoh), SimpleNamespace(record=str(path)))
+    observers(loop, config, open_session(config.zenoh), SimpleNamespace(record=str(path), lockstep=True))
     client = plain_session(port)
     published = []
     client.declare_subscriber("myod/arm/state", lambda s: published.append(s.payload.to_string()))

@@ -193,6 +193,112 @@ def foxglove_cost(seconds: float) -> tuple[float, float, float]:
     return float(np.percentile(costs, 50)), float(np.percentile(costs, 99)), received / (seconds + 1.0)
 
 
+FOXGLOVE_CLIENTS = """
+import asyncio, json, sys, time
+from websockets.asyncio.client import connect
+
+async def client(url, seconds, counts, ready, i):
+    async with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+        channels = []
+        while len(channels) < 5:
+            channels += json.loads(await asyncio.wait_for(ws.recv(), 30)).get("channels", [])
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": c["id"]}
+                                                                       for k, c in enumerate(channels)]}))
+        ready.append(i)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                counts[i] += isinstance(await asyncio.wait_for(ws.recv(), 0.5), bytes)
+            except asyncio.TimeoutError:
+                pass
+
+async def main(url, n, seconds):
+    counts, ready = [0] * n, []
+    tasks = [asyncio.create_task(client(url, seconds, counts, ready, i)) for i in range(n)]
+    while len(ready) < n:
+        await asyncio.sleep(0.05)
+    print("subscribed", flush=True)
+    await asyncio.gather(*tasks)
+    print(sum(counts))
+
+asyncio.run(main(sys.argv[1], int(sys.argv[2]), float(sys.argv[3])))
+"""
+
+
+def _watchers(port: int, foxglove_port: int, foxglove_clients: int, tuis: int, watch_s: float):
+    """The processes that watch a loop for ``watch_s``: a Zenoh state subscriber (latency), a process of
+    ``foxglove_clients`` WebSocket clients, ``tuis`` headless TUIs. ([subscriber, foxglove], [tuis])."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    procs = [subprocess.Popen([sys.executable, "-c", SUBSCRIBER, f"tcp/127.0.0.1:{port}", str(watch_s)],
+                              stdout=subprocess.PIPE, text=True)]
+    if foxglove_clients:
+        procs.append(subprocess.Popen([sys.executable, "-c", FOXGLOVE_CLIENTS, f"ws://127.0.0.1:{foxglove_port}",
+                                       str(foxglove_clients), str(watch_s)], stdout=subprocess.PIPE, text=True))
+    repo = str(Path(__file__).resolve().parent.parent)
+    return procs, [subprocess.Popen([sys.executable, "-c", HEADLESS_TUI, f"tcp/127.0.0.1:{port}", str(watch_s)],
+                                    cwd=repo) for _ in range(tuis)]
+
+
+def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_clients: int = 1,
+                  thread: bool = True) -> dict:
+    """The daemon's loop (``sim``, real time, in this process) with every observer ``myod run`` has:
+    Zenoh (a subscriber in another process measures the state's latency), Foxglove (``foxglove_clients``
+    WebSocket clients in another process, each subscribed to every topic), an MCAP recording, and
+    ``tuis`` headless TUI processes. After 3 s of warm-up: the loop's timing (``CycleTiming``: start
+    lateness, compute, the observers' share of the loop's thread) over ``seconds``, overruns, telemetry
+    dropped, the state's latency. ``thread=False``: the observers on the loop's thread (the control)."""
+    import json
+    import tempfile
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from myod.cli.run import observers
+    from myod.config import parse_config
+    from myod.control.loop import CycleTiming
+    from myod.interfaces.foxglove_live import start_server
+    from myod.interfaces.zenoh_api import open_session
+
+    with socket_port() as port:
+        pass
+    data = load_config().model_dump()
+    data["backend"]["name"], data["rate_hz"] = "sim", rate_hz
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    data["foxglove"].update(enabled=True, port=0)
+    data["process"]["telemetry_thread"] = thread
+    config = parse_config(data)
+    session, foxglove = open_session(config.zenoh), start_server(config.foxglove, config.robot)
+    loop = ControlLoop(config, create_backend(config))
+    with tempfile.TemporaryDirectory() as tmp:
+        observers(loop, config, session, SimpleNamespace(record=str(Path(tmp) / "load.mcap"), lockstep=False),
+                  foxglove)
+        procs, tui_procs = _watchers(port, foxglove[1].port, foxglove_clients, tuis, seconds + 6.0)
+        try:
+            loop.run(duration_s=1.0)  # the clients connect (readiness read below, while it runs)
+            for proc in procs:
+                proc.stdout.readline()
+            loop.run(duration_s=3.0)  # past the soft start, TUIs drawing
+            loop.stats.timing = CycleTiming()
+            overruns, dropped = loop.stats.overruns, loop.stats.telemetry_dropped
+            loop.run(duration_s=seconds)
+            timing = loop.stats.timing.summary_ms()
+            result = {"timing_ms": timing, "overruns": loop.stats.overruns - overruns,
+                      "dropped": loop.stats.telemetry_dropped - dropped}
+        finally:
+            loop.shutdown()
+            loop.stop_observers()
+            loop.backend.close()
+        latencies = np.array(json.loads(procs[0].communicate(timeout=120)[0].strip().splitlines()[-1])) * 1e3
+        result["latency_ms"] = [round(float(np.percentile(latencies, q)), 3) for q in (50, 99)]
+        if foxglove_clients:
+            result["foxglove_messages"] = int(procs[1].communicate(timeout=120)[0].split()[-1])
+        for proc in tui_procs:
+            proc.wait(timeout=120)
+    return result
+
+
 def recording_and_render(seconds: float) -> tuple[float, float, float]:
     """(lockstep real-time factor of ``myod run --backend sim --record``; seconds ``myod render`` takes
     for a 10 s recording at 640x480, 30 fps; the file's MB per simulated minute)."""

@@ -114,11 +114,11 @@ def _open_zenoh(config, args):
 
 class _Reporter:
     """An observer of ``myod run``'s loop (the ``myod.control.observer`` protocol; this module keeps its imports
-    light): the systemd watchdog pings (from the loop itself, so a
-    stalled loop stops them), the status line or live table, and the status on SIGUSR1."""
+    light): the status line or live table, the systemd status, and the status on SIGUSR1. In real time it
+    runs on the telemetry thread, with the other observers that only tell."""
 
-    def __init__(self, loop, config, tracker, notifier, args, live) -> None:  # noqa: ANN001
-        self.loop, self.config, self.tracker, self.notifier, self.live = loop, config, tracker, notifier, live
+    def __init__(self, config, tracker, notifier, args, live) -> None:  # noqa: ANN001
+        self.config, self.tracker, self.notifier, self.live = config, tracker, notifier, live
         self.lockstep = args.lockstep
         self.every_s = 0.25 if live is not None else 1.0
         self.next_report = time.monotonic() + self.every_s
@@ -126,7 +126,6 @@ class _Reporter:
     def on_cycle(self, cycle) -> None:  # noqa: ANN001 - a Cycle
         from myod.interfaces.status import status_line, status_table
 
-        self.notifier.tick()
         if signals.status_requested:
             signals.status_requested = False
             log.info("%s", status_line(self.tracker.snapshot()))
@@ -146,32 +145,58 @@ class _Reporter:
         pass
 
 
+class _WatchdogPing:
+    """The systemd watchdog's ping, from the loop's own thread: a stalled loop stops it (telemetry may
+    run on)."""
+
+    def __init__(self, notifier) -> None:  # noqa: ANN001
+        self.notifier = notifier
+
+    def on_cycle(self, cycle) -> None:  # noqa: ANN001
+        self.notifier.tick()
+
+    def on_event(self, event) -> None:  # noqa: ANN001
+        pass
+
+    def stop(self) -> None:
+        pass
+
+
 def observers(loop, config, session, args, foxglove=None):
-    """The run's observers, registered with the loop: Zenoh (owning ``session`` from here on), Foxglove
-    (owning ``foxglove``, the context and server of ``_open_foxglove``), the status and the recording,
-    sharing one message builder so that each message is built once per cycle. Returns the status
-    tracker."""
+    """The run's observers: Zenoh (owning ``session`` from here on), Foxglove (owning ``foxglove``, the
+    context and server of ``_open_foxglove``), the status and the recording, sharing one message builder
+    so that each message is built once per cycle. In real time they run on the telemetry thread
+    (``myod.interfaces.telemetry``), in lockstep on the loop's. Returns (the status tracker, the function
+    that adds one more observer the same way)."""
     from myod.interfaces.messages import MessageBuilder
     from myod.interfaces.status import StatusTracker
 
     builder = MessageBuilder(loop)
+    if getattr(args, "lockstep", False) or not config.process.telemetry_thread:
+        add = loop.add_observer
+    else:
+        from myod.interfaces.telemetry import Telemetry
+
+        telemetry = Telemetry(loop, builder)
+        loop.add_observer(telemetry)
+        add = telemetry.add
     if session is not None:
         from myod.interfaces.zenoh_api import ZenohInterface
 
-        loop.add_observer(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
+        add(ZenohInterface(config, loop, session, builder))  # closes the session if it fails
     if foxglove is not None:
         from myod.interfaces.foxglove_live import FoxgloveLive
 
-        loop.add_observer(FoxgloveLive(config, builder, *foxglove))
-    tracker = StatusTracker(loop, loop.backend)
-    loop.add_observer(tracker)
+        add(FoxgloveLive(config, builder, *foxglove))
+    tracker = StatusTracker(loop, loop.backend, builder)
+    add(tracker)
     if args.record:
         from myod.backend import SIM_EPOCH_S
         from myod.interfaces.record import LoopRecorder
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
-        loop.add_observer(LoopRecorder(args.record, config, loop, builder, epoch))
-    return tracker
+        add(LoopRecorder(args.record, config, loop, builder, epoch))
+    return tracker, add
 
 
 def _drive(loop, config, session, args, foxglove=None):
@@ -185,8 +210,9 @@ def _drive(loop, config, session, args, foxglove=None):
 
     tracker = None
     try:
-        tracker = observers(loop, config, session, args, foxglove)
+        tracker, add_observer = observers(loop, config, session, args, foxglove)
         notifier = Notifier()
+        loop.add_observer(_WatchdogPing(notifier))
         take_realtime(config.process.realtime_priority)
         console = Console(stderr=True)
         interactive = console.is_terminal and not args.lockstep
@@ -194,7 +220,7 @@ def _drive(loop, config, session, args, foxglove=None):
                  " (lockstep)" if args.lockstep else "")
 
         def run_and_stop(live) -> None:  # noqa: ANN001
-            loop.add_observer(_Reporter(loop, config, tracker, notifier, args, live))
+            add_observer(_Reporter(config, tracker, notifier, args, live))
             notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
             loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop)
             notifier.stopping()

@@ -144,10 +144,12 @@ class DEP:
         self._xdots.extend(np.array(v, dtype=float) for v in state["xdots"])
         self._xs.extend(np.array(v, dtype=float) for v in state["xs"])
 
-    def normalised(self, C: np.ndarray | None = None) -> np.ndarray:
-        """Row-normalised matrix kappa * C_i / (|C_i| + lam), the one actually used."""
+    def normalised(self, C: np.ndarray | None = None, kappa: float | None = None) -> np.ndarray:
+        """Row-normalised matrix kappa * C_i / (|C_i| + lam), the one actually used (``C``, ``kappa``: a
+        copy taken earlier, for telemetry built on another thread)."""
         C = self.C if C is None else C
-        return C * (self._kappa / (np.sqrt((C * C).sum(axis=1)) + self.lam))[:, None]
+        kappa = self._kappa if kappa is None else kappa
+        return C * (kappa / (np.sqrt((C * C).sum(axis=1)) + self.lam))[:, None]
 
     def _learn(self, C: np.ndarray, model_xdot: np.ndarray, xdot_delayed: np.ndarray) -> None:
         """C += (model_xdot xdot_delayed^T / (|xdot_delayed|^2 + r) - C) / tau, in place."""

@@ -21,7 +21,7 @@ from myod.config import Config
 from myod.control import params
 from myod.control.dep import DEP
 from myod.control.jog import JOG_SPEED_PER_S, jog_request
-from myod.control.observer import Cycle, Observer, WatchdogFlags
+from myod.control.observer import Cycle, Observer, WatchdogFlags, stop_all
 from myod.control.requests import RequestQueue
 from myod.events import Event, EventLog
 from myod.safety.supervisor import ACTIONS, CommandRejected, State, Supervisor
@@ -48,6 +48,35 @@ def make_controller(config: Config) -> DEP:
                soft_start=round(d.soft_start_s * config.rate_hz))
 
 
+class CycleTiming:
+    """The loop's own timing over the last ``WINDOW`` cycles, in seconds: how late each cycle started
+    (real time; 0 in lockstep), its compute (read to write and advance) and what its observers took on
+    the loop's thread."""
+
+    WINDOW = 1 << 15  # 164 s at 200 Hz
+    KINDS = ("late", "compute", "observers")
+
+    def __init__(self) -> None:
+        self._values = np.zeros((len(self.KINDS), self.WINDOW))
+        self.cycles = 0
+
+    def add(self, late: float, compute: float, observers: float) -> None:
+        i = self.cycles % self.WINDOW
+        values = self._values
+        values[0, i], values[1, i], values[2, i] = late, compute, observers
+        self.cycles += 1
+
+    def summary_ms(self) -> dict[str, list[float]]:
+        """{"late": [p50, p99, max], "compute": ..., "observers": ...} in ms; empty before a cycle."""
+        if not self.cycles:
+            return {}
+        values = self._values[:, : min(self.cycles, self.WINDOW)] * 1e3
+        p50, p99 = np.percentile(values, [50, 99], axis=1)
+        peak = values.max(axis=1)
+        return {kind: [round(float(p50[k]), 3), round(float(p99[k]), 3), round(float(peak[k]), 3)]
+                for k, kind in enumerate(self.KINDS)}
+
+
 @dataclass
 class LoopStats:
     """Running figures for the live status and the end-of-run summary (cheap to update)."""
@@ -59,6 +88,8 @@ class LoopStats:
     slack_cycles: int = 0
     wall_s: float = 0.0
     robot_time_s: float = 0.0
+    telemetry_dropped: int = 0  # cycles the telemetry thread could not take (myod.interfaces.telemetry)
+    timing: CycleTiming = field(default_factory=CycleTiming, repr=False)
     _x_sum: np.ndarray | None = field(default=None, repr=False)
     _x_sumsq: np.ndarray | None = field(default=None, repr=False)
 
@@ -128,15 +159,7 @@ class ControlLoop:
         observers, self.observers = self.observers, []
         for observer in observers:
             self.events.listeners.remove(observer.on_event)
-        failure: BaseException | None = None
-        for observer in observers:
-            try:
-                observer.stop()
-            except Exception as exc:  # noqa: BLE001 - the others must still stop
-                log.exception("stopping %s failed", type(observer).__name__)
-                failure = failure or exc
-        if failure is not None:
-            raise failure
+        stop_all(observers)
 
     # -- operator commands -------------------------------------------------------------------------
     def submit(self, action: str) -> Future:
@@ -354,18 +377,22 @@ class ControlLoop:
         start = self.clock()
         deadline = start
         k = 0
+        clock, timing = self.clock, self.stats.timing
         while (max_steps is None or k < max_steps) and not should_stop() and self.link_lost is None:
+            began = clock()
             if not lockstep:
-                self._check_frozen(self.clock())
+                self._check_frozen(began)
             cycle = self.step()
+            stepped = clock()
             for observer in self.observers:
                 observer.on_cycle(cycle)
             if on_cycle is not None:
                 on_cycle(cycle)
+            now = clock()
+            timing.add(0.0 if lockstep else max(0.0, began - deadline), stepped - began, now - stepped)
             k += 1
             if not lockstep:
                 deadline += self.period_s
-                now = self.clock()
                 if now > deadline:
                     self.stats.overruns += 1
                     self.trips.overrun(self.stats.robot_time_s, now)

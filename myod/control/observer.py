@@ -9,6 +9,7 @@ run on the loop's thread and must not block.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,3 +57,17 @@ class Observer:
 
     def stop(self) -> None:
         """Once, when the loop's owner closes the observers: flush, close files and sessions."""
+
+
+def stop_all(observers: list[Observer]) -> None:
+    """Each observer's ``stop``, even when another's fails (a recording is closed even if the Zenoh
+    session will not close); the first failure is raised afterwards."""
+    failure: BaseException | None = None
+    for observer in observers:
+        try:
+            observer.stop()
+        except Exception as exc:  # noqa: BLE001 - the others must still stop
+            logging.getLogger(__name__).exception("stopping %s failed", type(observer).__name__)
+            failure = failure or exc
+    if failure is not None:
+        raise failure

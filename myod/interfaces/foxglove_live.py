@@ -75,7 +75,7 @@ class FoxgloveLive(Observer):
         ns = self._ns(t)
         if cycle.index % self._plot_every == 0:
             if self._watched("state"):
-                self._channels["state"].log(self.builder.state(cycle).encode(), log_time=ns)
+                self._channels["state"].log(self.builder.state(cycle), log_time=ns)
             if self._watched("muscles"):
                 self._channels["muscles"].log(self.builder.muscles_json(cycle), log_time=ns)
         fox = self.builder.foxglove

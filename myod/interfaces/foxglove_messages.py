@@ -26,6 +26,7 @@ from foxglove import messages as fm
 from myod.backend import Scene, Shape
 from myod.control.observer import Cycle
 from myod.events import Event
+from myod.interfaces import wire
 
 MUSCLES_SCHEMA = Schema(name="myod.muscles/1", encoding="jsonschema", data=json.dumps({
     "type": "object", "required": ["time", "state"],
@@ -108,7 +109,7 @@ class FoxgloveMessages:
         message: dict = {"time": round(cycle.measurement.time, 6), "state": cycle.state}
         for k, name in enumerate(self.muscles):
             message[name] = {"x": x[k], "y": y[k], "l": l[k], "s": s[k], "setpoint": setpoint[k]}
-        return json.dumps(message).encode()
+        return wire.dumps(message)
 
     def scene_due(self, cycle: Cycle) -> bool:
         return cycle.index % self._scene_every == 0

@@ -6,7 +6,6 @@ Each message has a ``schema`` field (``myod.state/1``, ...); docs/zenoh-api.md d
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from typing import Callable
@@ -17,6 +16,7 @@ from myod.backend import Scene
 from myod.events import Event
 from myod.control.loop import ControlLoop
 from myod.control.observer import Cycle
+from myod.interfaces import wire
 from myod.interfaces.foxglove_messages import FoxgloveMessages
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
@@ -50,12 +50,71 @@ SCHEMAS: dict[str, dict] = {
 }
 
 
-_dumps = json.dumps  # every message is serialised through here (a test counts the calls)
+_dumps = wire.dumps  # every message is serialised through here (a test counts the calls)
+
+
+class Capture:
+    """What a cycle's messages read beyond its ``Cycle`` record: the controller's matrix, the backend's
+    ground truth and scene, the snapshot. This one reads them live, which is right for an observer that
+    runs on the loop's own thread, before the next cycle changes them."""
+
+    def __init__(self, loop: ControlLoop, cycle: Cycle) -> None:
+        self.loop, self.cycle = loop, cycle
+        self.wall_time = time.time()  # when the cycle ended: the state's ``stamp``
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """(the normalised C that acts, the paper's L-bar matrix C)."""
+        dep = self.loop.controller
+        return dep.normalised(), dep.C
+
+    def ground_truth(self) -> dict | None:
+        return self.loop.backend.ground_truth()
+
+    def scene(self) -> Scene | None:
+        return self.loop.backend.scene()
+
+    def snapshot(self) -> dict:
+        return self.loop.snapshot(self.cycle)
+
+    def release(self) -> None:
+        """Read for the last time."""
+
+
+class HandedCapture(Capture):
+    """The same, copied on the loop's thread so that messages can be built on another
+    (``myod.interfaces.telemetry``): C and kappa (about 2 us), the backend's ``observe`` (a simulator:
+    a copy of its state, about 12 us), and the snapshot when one is due (once a second)."""
+
+    def __init__(self, loop: ControlLoop, cycle: Cycle, snapshot_due: bool) -> None:
+        super().__init__(loop, cycle)
+        dep = loop.controller
+        self._C, self._kappa = dep.C.copy(), dep.kappa
+        self._observed = loop.backend.observe()
+        self._snapshot = loop.snapshot(cycle) if snapshot_due else None
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.loop.controller.normalised(self._C, self._kappa), self._C
+
+    def ground_truth(self) -> dict | None:
+        return self._observed.ground_truth()
+
+    def scene(self) -> Scene | None:
+        return self._observed.scene()
+
+    def snapshot(self) -> dict:
+        if self._snapshot is None:
+            raise RuntimeError(f"no snapshot was taken at cycle {self.cycle.index} (none was due)")
+        return self._snapshot
+
+    def release(self) -> None:
+        self._observed.release()
 
 
 class MessageBuilder:
     """Builds the messages of one loop, each at most once per cycle: Zenoh and the recorder share one
-    builder, so both carry the very same bytes (one ``seq``, the cycle's number from 1)."""
+    builder, so both carry the very same bytes (one ``seq``, the cycle's number from 1). What a message
+    needs beyond the cycle record comes from the cycle's ``Capture``: handed over with it by the
+    telemetry thread (``hand``), else read live."""
 
     def __init__(self, loop: ControlLoop) -> None:
         self.loop = loop
@@ -68,6 +127,17 @@ class MessageBuilder:
         config = loop.config
         self.foxglove = FoxgloveMessages(self.muscles, config.sensors.alpha, config.rate_hz, config.foxglove.scene_hz)
         self.has_scene = loop.backend.scene() is not None
+        self._capture: Capture | None = None
+
+    def hand(self, capture: Capture) -> None:
+        """What the messages of ``capture.cycle`` read, taken when that cycle ended."""
+        self._capture = capture
+
+    def capture(self, cycle: Cycle) -> Capture:
+        capture = self._capture
+        if capture is None or capture.cycle.index != cycle.index:
+            capture = self._capture = Capture(self.loop, cycle)
+        return capture
 
     def _once(self, kind: str, key: object, build: Callable[[], object]):
         """The message ``kind`` for ``key`` (a cycle's number, an event), built on the first call only."""
@@ -76,7 +146,7 @@ class MessageBuilder:
             last = self._last[kind] = (key, build())
         return last[1]
 
-    def state(self, cycle: Cycle) -> str:
+    def state(self, cycle: Cycle) -> bytes:
         return self._once("state", cycle.index, lambda: self._state(cycle))
 
     def vectors(self, cycle: Cycle) -> tuple[list, list, list, list, list]:
@@ -92,12 +162,12 @@ class MessageBuilder:
             return x, [None if v != v else v for v in y], l, s, setpoint
         return self._once("vectors", cycle.index, build)
 
-    def _state(self, cycle: Cycle) -> str:
+    def _state(self, cycle: Cycle) -> bytes:
         m, flags = cycle.measurement, cycle.flags
         x, y, l, s, setpoint = self.vectors(cycle)
         return _dumps({
             "schema": STATE, "robot": self.robot, "seq": cycle.index + 1, "time": round(m.time, 6),
-            "stamp": round(time.time(), 6), "state": cycle.state, "reason": cycle.reason,
+            "stamp": round(self.capture(cycle).wall_time, 6), "state": cycle.state, "reason": cycle.reason,
             "muscles": self.muscles, "connected": self.connected.tolist(),
             "x": x, "y": y, "l": l, "s": s, "setpoint": setpoint,
             "kappa": cycle.params["kappa"], "tau": cycle.params["tau"], "rate_hz": self.rate_hz,
@@ -113,17 +183,17 @@ class MessageBuilder:
 
     def scene(self, cycle: Cycle) -> Scene | None:
         """The robot's 3D pose after ``cycle`` (None where the backend does not know it)."""
-        return self._once("scene", cycle.index, self.loop.backend.scene) if self.has_scene else None
+        return self._once("scene", cycle.index, self.capture(cycle).scene) if self.has_scene else None
 
-    def controller(self, cycle: Cycle) -> str:
+    def controller(self, cycle: Cycle) -> bytes:
         """C after ``cycle`` (the controller's matrix is its own, too large to copy into every record)."""
-        return self._once("controller", cycle.index, lambda: self._controller(cycle.measurement.time))
+        return self._once("controller", cycle.index, lambda: self._controller(cycle))
 
-    def _controller(self, time_s: float) -> str:
-        dep = self.loop.controller
-        used = dep.normalised()  # the matrix that acts; its eigenvalues are on the scale of kappa
+    def _controller(self, cycle: Cycle) -> bytes:
+        time_s = cycle.measurement.time
+        used, C = self.capture(cycle).matrices()  # the matrix that acts: eigenvalues on the scale of kappa
         eig = np.linalg.eigvals(used) if np.all(np.isfinite(used)) else np.array([])
-        lbar = np.linalg.eigvals(dep.C) if np.all(np.isfinite(dep.C)) else np.array([])  # the paper's L-bar
+        lbar = np.linalg.eigvals(C) if np.all(np.isfinite(C)) else np.array([])  # the paper's L-bar
         return _dumps({
             "schema": CONTROLLER, "robot": self.robot, "time": round(time_s, 6),
             "muscles": [n for n, c in zip(self.muscles, self.connected) if c],
@@ -132,7 +202,7 @@ class MessageBuilder:
             "lbar_eigenvalues": [[round(float(e.real), 6), round(float(e.imag), 6)] for e in lbar],
         })
 
-    def event(self, event: Event) -> str:
+    def event(self, event: Event) -> bytes:
         return self._once("event", event, lambda: _dumps({
             "schema": EVENT, "robot": self.robot, "time": round(event.time, 6), "kind": event.kind,
             "message": event.message, "muscle": event.muscle, "board": event.board,
@@ -141,14 +211,18 @@ class MessageBuilder:
     def snapshot_due(self, cycle: Cycle) -> bool:
         return cycle.index % self._snapshot_every == 0 and cycle.controlling
 
-    def snapshot(self, cycle: Cycle) -> str:
+    def snapshot(self, cycle: Cycle) -> bytes:
         """Full precision (no rounding): a resumed run continues from exactly these numbers."""
         return self._once("snapshot", cycle.index,
-                          lambda: _dumps({"schema": SNAPSHOT, "robot": self.robot, **self.loop.snapshot(cycle)}))
+                          lambda: _dumps({"schema": SNAPSHOT, "robot": self.robot, **self.capture(cycle).snapshot()}))
 
-    def ground_truth(self, cycle: Cycle) -> str | None:
-        """The simulator's ground truth after ``cycle``; None on a real robot."""
-        def build() -> str | None:
-            truth = self.loop.backend.ground_truth()
+    def truth(self, cycle: Cycle) -> dict | None:
+        """The simulator's ground truth after ``cycle`` as a dict; None on a real robot."""
+        return self._once("truth", cycle.index, self.capture(cycle).ground_truth)
+
+    def ground_truth(self, cycle: Cycle) -> bytes | None:
+        """The same as the ``myod.ground_truth/1`` message."""
+        def build() -> bytes | None:
+            truth = self.truth(cycle)
             return None if truth is None else _dumps({"schema": GROUND_TRUTH, "robot": self.robot, **truth})
         return self._once("ground_truth", cycle.index, build)

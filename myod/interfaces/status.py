@@ -15,6 +15,7 @@ from rich.table import Table
 from myod.backend import Backend
 from myod.control.loop import ControlLoop
 from myod.control.observer import Cycle, Observer
+from myod.interfaces.messages import MessageBuilder
 
 
 @dataclass(frozen=True)
@@ -39,9 +40,12 @@ class StatusFigures:
 class StatusTracker(Observer):
     """Observes the loop; keeps a rate estimate, recent |y| and spring range, and (sim) tip motion."""
 
-    def __init__(self, loop: ControlLoop, backend: Backend, ground_truth_every: int = 10) -> None:
+    def __init__(self, loop: ControlLoop, backend: Backend, builder: MessageBuilder | None = None,
+                 ground_truth_every: int = 10) -> None:
+        """``builder``: the run's (its ground truth is read once per cycle for everyone)."""
         self.loop = loop
         self.backend = backend
+        self.builder = builder or MessageBuilder(loop)
         self._every = ground_truth_every
         self._window_start = time.monotonic()
         self._window_steps = 0
@@ -57,7 +61,7 @@ class StatusTracker(Observer):
             self._y_abs = 0.98 * self._y_abs + 0.02 * float(np.abs(cycle.y).mean())
         self._s = cycle.measurement.s
         if cycle.index % self._every == 0:
-            truth = self.backend.ground_truth()
+            truth = self.builder.truth(cycle)
             if truth is not None:
                 self._tips.append(truth["tip_position_m"])
                 self.dislocations = truth["dislocations"]
@@ -132,6 +136,9 @@ def summary(loop: ControlLoop, tracker: StatusTracker) -> dict[str, object]:
         "real_time_factor": round((stats.steps * loop.period_s) / stats.wall_s, 1) if stats.wall_s else None,
         "overruns": stats.overruns,
         "invalid_cycles": stats.invalid_cycles,
+        # The loop's own timing, ms [p50, p99, max]: start lateness (real time), compute, observers' share.
+        "cycle_timing_ms": stats.timing.summary_ms(),
+        "telemetry_dropped": stats.telemetry_dropped,
         "motion_amplitude_x": round(stats.motion_amplitude, 4),
         "tip_motion_std_m": None if tracker.tip_std_m is None else round(tracker.tip_std_m, 4),
         "slack_fraction": round(stats.slack_fraction, 4),
