@@ -9,6 +9,7 @@ translate.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -268,25 +269,27 @@ class VirtualArm:
 
     def ground_truth(self, data: mujoco.MjData | None = None, dislocation: tuple[bool, int] | None = None) -> GroundTruth:
         """Read off ``data`` (a copy taken after a cycle, with the dislocation flag and count of that time;
-        None: the arm now)."""
-        d, j = (self.data, self._joint) if data is None else (data, self._joint)
+        None: the arm now). Scalar arithmetic on Python floats: numpy's per-call cost was most of it."""
+        d = self.data if data is None else data
         dislocated, dislocations = (self.dislocated, self.dislocations) if dislocation is None else dislocation
-        qadr = j["shoulder"].qposadr[0]
-        quat = d.qpos[qadr : qadr + 4].copy()
-        arm_axis = np.zeros(3)
-        mujoco.mju_rotVecQuat(arm_axis, np.array([0.0, 0.0, -1.0]), quat)
-        elevation = np.degrees(np.arccos(np.clip(-arm_axis[2], -1.0, 1.0)))
-        azimuth = np.degrees(np.arctan2(arm_axis[1], arm_axis[0]))
-        disp = np.array([d.qpos[j[n].qposadr[0]] for n in ("shoulder_dx", "shoulder_dy", "shoulder_dz")])
+        qpos = d.qpos
+        qadr = self._joint["shoulder"].qposadr[0]
+        quat = qpos[qadr : qadr + 4].copy()
+        w, x, y, z = quat.tolist()
+        # The upper arm's axis: (0, 0, -1) rotated by the shoulder's quaternion.
+        axis_x, axis_y, axis_z = -2.0 * (x * z + w * y), -2.0 * (y * z - w * x), 2.0 * (x * x + y * y) - 1.0
+        elevation = math.degrees(math.acos(min(1.0, max(-1.0, -axis_z))))
+        azimuth = math.degrees(math.atan2(axis_y, axis_x))
+        speed = d.qvel[self._arm_dofs]
         return GroundTruth(
             time=float(d.time),
-            shoulder_elevation_deg=float(elevation),
-            shoulder_azimuth_deg=float(azimuth),
+            shoulder_elevation_deg=elevation,
+            shoulder_azimuth_deg=azimuth,
             shoulder_quat=quat,
-            elbow_deg=float(np.degrees(d.qpos[j["elbow"].qposadr[0]])),
-            shoulder_displacement_m=disp,
+            elbow_deg=math.degrees(float(qpos[self._joint["elbow"].qposadr[0]])),
+            shoulder_displacement_m=qpos[self._head_adr],
             tip_position_m=d.sensordata[self._tip_sensor : self._tip_sensor + 3].copy(),
-            joint_speed_rad_s=float(np.linalg.norm(d.qvel[self._arm_dofs])),
+            joint_speed_rad_s=math.sqrt(float(speed @ speed)),
             dislocated=dislocated,
             dislocations=dislocations,
         )

@@ -50,16 +50,28 @@ class ArmScene:
         self._cords = [(t, model.tendon(t).name) for t in range(model.ntendon) if t not in set(self.tendon_ids)]
 
     def scene(self, data: mujoco.MjData) -> Scene:
-        bodies = {name: (data.xpos[b].copy(), data.xquat[b].copy()) for b, name in self._bodies}
-        return Scene(time=float(data.time), bodies=bodies, tendons=tuple(_path(data, t) for t in self.tendon_ids),
-                     shapes=self.shapes, cords={name: _path(data, t) for t, name in self._cords})
+        """Copies (bulk: a handful of numpy calls, not a few per body and tendon)."""
+        xpos, xquat = data.xpos.copy(), data.xquat.copy()
+        bodies = {name: (xpos[b], xquat[b]) for b, name in self._bodies}
+        paths = _Paths(data)
+        return Scene(time=float(data.time), bodies=bodies, tendons=tuple(paths.of(t) for t in self.tendon_ids),
+                     shapes=self.shapes, cords={name: paths.of(t) for t, name in self._cords})
 
 
-def _path(data: mujoco.MjData, tendon: int) -> np.ndarray:
-    """A tendon's path now: its points in the world frame (one row each), m."""
-    points, objects = data.wrap_xpos.reshape(-1, 3), data.wrap_obj.reshape(-1)  # one row per path point
-    path = slice(int(data.ten_wrapadr[tendon]), int(data.ten_wrapadr[tendon] + data.ten_wrapnum[tendon]))
-    return points[path][objects[path] != -2].copy()  # -2: a pulley, no point
+class _Paths:
+    """Every tendon's path now: its points in the world frame (one row each), m; pulleys (wrap object
+    -2) have no point."""
+
+    def __init__(self, data: mujoco.MjData) -> None:
+        self.points = data.wrap_xpos.reshape(-1, 3).copy()
+        self.is_point = (data.wrap_obj.reshape(-1) != -2).tolist()
+        self.start, self.count = data.ten_wrapadr.tolist(), data.ten_wrapnum.tolist()
+
+    def of(self, tendon: int) -> np.ndarray:
+        start = self.start[tendon]
+        end = start + self.count[tendon]
+        rows = [i for i in range(start, end) if self.is_point[i]]
+        return self.points[start:end] if len(rows) == end - start else self.points[rows]
 
 
 def tendon_ids(model: mujoco.MjModel, order: np.ndarray) -> np.ndarray:

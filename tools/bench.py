@@ -3,7 +3,9 @@
 
     python tools/bench.py [--quick]
 
-Targets: DEP step <= 20 us at n = 11; lockstep (``sim``) >= 50x real time; CAN reaction time (newest
+Targets: DEP step <= 20 us at n = 11; lockstep (``sim``) >= 50x real time; at 200 Hz with every
+observer on (Zenoh, Foxglove, MCAP, TUIs), the loop's thread spends <= 50 us p50 / 200 us p99 per cycle
+on them and starts cycles <= 0.5 ms late at p99; CAN reaction time (newest
 status frame received -> last set-point frame sent, over the virtual bus) p99 <= 1 ms; ``myod render``
 of a 10 s recording within 60 s; 200 Hz with 11
 muscles at <= 45 % load on classic CAN; under a flood of 1000 accepted operator requests per second for
@@ -293,7 +295,8 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
         latencies = np.array(json.loads(procs[0].communicate(timeout=120)[0].strip().splitlines()[-1])) * 1e3
         result["latency_ms"] = [round(float(np.percentile(latencies, q)), 3) for q in (50, 99)]
         if foxglove_clients:
-            result["foxglove_messages"] = int(procs[1].communicate(timeout=120)[0].split()[-1])
+            words = procs[1].communicate(timeout=120)[0].split()  # none: the clients' process failed (its stderr)
+            result["foxglove_messages"] = int(words[-1]) if words and words[-1].isdigit() else None
         for proc in tui_procs:
             proc.wait(timeout=120)
     return result
@@ -556,6 +559,32 @@ def _report_transports(config, quick: bool) -> None:
               f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
 
 
+def _report_observers(quick: bool) -> None:
+    """What watching costs the loop: every observer on, on the telemetry thread and (the control) on the
+    loop's own; then the crowd (10 TUIs, 100 Foxglove clients)."""
+    seconds = 4.0 if quick else 20.0
+    print(f"Observers: sim in real time, Zenoh (a subscriber process), Foxglove (one client process subscribed to "
+          f"every topic), MCAP recording; {seconds:g} s per run; ms p50 / p99 / max   target at 200 Hz, telemetry "
+          "thread: observers <= 0.05 / 0.2, late p99 <= 0.5, latency p99 <= 1")
+    for rate in (100, 200, 500):
+        for thread in (False, True):
+            r = observer_load(rate, seconds, thread=thread)
+            t = r["timing_ms"]
+            print(f"  {rate:3d} Hz, {'telemetry thread' if thread else 'loop thread     '}: observers "
+                  f"{_ms(t['observers'])}  late {_ms(t['late'])}  compute {_ms(t['compute'])}  overruns {r['overruns']}"
+                  f"  dropped {r['dropped']}  state latency p50 / p99 {r['latency_ms'][0]:.2f} / {r['latency_ms'][1]:.2f}")
+    crowd_s = 10.0 if quick else 60.0
+    r = observer_load(200, crowd_s, tuis=10, foxglove_clients=100)
+    t = r["timing_ms"]
+    print(f"  200 Hz with 10 TUIs and 100 Foxglove clients, {crowd_s:g} s: observers {_ms(t['observers'])}  late "
+          f"{_ms(t['late'])}  overruns {r['overruns']} (target 0)  dropped {r['dropped']}  "
+          f"Foxglove messages received {r.get('foxglove_messages')}")
+
+
+def _ms(values: list[float]) -> str:
+    return " / ".join(f"{v:.3f}" for v in values)
+
+
 def main() -> None:
     import logging
 
@@ -598,6 +627,7 @@ def main() -> None:
                  else "   (the boards report at their own 10 ms period)"))
     print("myod guard (motor-board profile): kill -9 of the daemon, three processes over TCP   target <= 100 ms")
     print(f"  longest command silence of any motor: {guard_take_over_ms():.0f} ms (the guard takes over after 50 ms)")
+    _report_observers(args.quick)
     tui_s = 5.0 if args.quick else 30.0
     print(f"TUIs watching: myod run (default, real time) with 0, 1 and 3 headless TUIs (120x40, traces) for {tui_s:g} s")
     print("  overruns: " + ", ".join(f"{n} TUIs {tui_overruns(n, tui_s)}" for n in (0, 1, 3)))
