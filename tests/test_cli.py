@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import signal
 import subprocess
 import sys
@@ -57,6 +58,9 @@ def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
     assert int(figures["steps"]) > 50
     assert figures["state"] == "SAFE_HOLD (shutdown)" or tripped_by_load(figures["state"]), figures["state"]
     assert figures["dislocations"] == "0"
+    timing = ast.literal_eval(figures["cycle_timing_ms"])  # the loop's own timing, ms [p50, p99, max]
+    assert set(timing) == {"late", "compute", "observers"} and all(0 <= t[0] <= t[1] <= t[2] for t in timing.values())
+    assert figures["telemetry_dropped"].isdigit()  # Zenoh ran on the telemetry thread; it says what it missed
 
 
 def test_backend_override_runs_the_direct_simulator_and_rejects_unknown_names():

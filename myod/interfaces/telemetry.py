@@ -32,7 +32,7 @@ from myod.interfaces.messages import HandedCapture, MessageBuilder
 
 log = logging.getLogger(__name__)
 
-SWITCH_INTERVAL_S = 0.0002
+SWITCH_INTERVAL_S = 0.00005  # measured at 200 Hz: 5e-5 beat 2e-4 on late p99 (1.24 vs 2.29 ms) and overruns
 DROP_REPORT_EVERY_S = 10.0
 STOP_TIMEOUT_S = 30.0  # what waits is seconds of cycles at most; an observer stuck for ever must not keep the daemon
 _STOP = object()
