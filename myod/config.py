@@ -198,7 +198,7 @@ def endpoint_problem(endpoint: str) -> str | None:
 
 class ProcessConfig(_Section):
     realtime_priority: int | None = Field(default=None, ge=1, le=99,
-                                          description="SCHED_FIFO priority for the control loop; none: normal")
+                                          description="SCHED_FIFO priority for the daemon, every thread (they share the GIL with the loop); none: normal")
     telemetry_thread: bool = Field(default=True, description="real time: Zenoh, Foxglove, the recording and the "
                                    "status run on a thread of their own; false: on the loop's thread (a control "
                                    "for tools/bench.py)")

@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -158,16 +159,29 @@ def test_check_config(tmp_path, default_data):
     assert proc.returncode == 2 and "rate_hz: Input should be greater than or equal to 10" in proc.stderr
 
 
-def test_realtime_priority_taken_or_reported(caplog):
+def test_realtime_priority_taken_or_reported_for_every_thread(caplog):
+    """The loop shares the GIL with the telemetry thread and Zenoh's: all of them get the priority (a
+    thread started before, here), or the log says why none did."""
     caplog.set_level(logging.INFO)
-    before = os.sched_getscheduler(0)
+    started, done = threading.Event(), threading.Event()
+    other = threading.Thread(target=lambda: (started.set(), done.wait(60)), daemon=True)
+    other.start()
+    assert started.wait(10)
+    before = {tid: os.sched_getscheduler(tid) for tid in (0, other.native_id)}
     try:
         taken = take_realtime(10)
         if taken:
-            assert os.sched_getscheduler(0) == os.SCHED_FIFO
-            assert "SCHED_FIFO priority 10" in caplog.text
+            assert os.sched_getscheduler(0) == os.sched_getscheduler(other.native_id) == os.SCHED_FIFO
+            assert "SCHED_FIFO priority 10 (all" in caplog.text
         else:
             assert "running with normal scheduling" in caplog.text
+            assert os.sched_getscheduler(other.native_id) == before[other.native_id]
     finally:
-        os.sched_setscheduler(0, before, os.sched_param(0))
+        for tid in os.listdir("/proc/self/task"):  # back to normal for every thread of this test process
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+            except (ProcessLookupError, PermissionError):
+                pass
+        done.set()
+        other.join(10)
     assert take_realtime(None) is False

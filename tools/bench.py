@@ -245,14 +245,17 @@ def _watchers(port: int, foxglove_port: int, foxglove_clients: int, tuis: int, w
 
 
 def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_clients: int = 1,
-                  thread: bool = True) -> dict:
+                  thread: bool = True, realtime_priority: int | None = None) -> dict:
     """The daemon's loop (``sim``, real time, in this process) with every observer ``myod run`` has:
     Zenoh (a subscriber in another process measures the state's latency), Foxglove (``foxglove_clients``
     WebSocket clients in another process, each subscribed to every topic), an MCAP recording, and
     ``tuis`` headless TUI processes. After 3 s of warm-up: the loop's timing (``CycleTiming``: start
     lateness, compute, the observers' share of the loop's thread) over ``seconds``, overruns, telemetry
-    dropped, the state's latency. ``thread=False``: the observers on the loop's thread (the control)."""
+    dropped, the state's latency. ``thread=False``: the observers on the loop's thread (the control);
+    ``realtime_priority``: the loop's thread at SCHED_FIFO, as ``process.realtime_priority`` does (needs
+    the permission; normal scheduling again afterwards)."""
     import json
+    import os
     import tempfile
     from pathlib import Path
     from types import SimpleNamespace
@@ -262,6 +265,7 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
     from myod.control.loop import CycleTiming
     from myod.interfaces.foxglove_live import start_server
     from myod.interfaces.zenoh_api import open_session
+    from myod.service.realtime import take_realtime
 
     with socket_port() as port:
         pass
@@ -282,13 +286,19 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
             for proc in procs:
                 proc.stdout.readline()
             loop.run(duration_s=3.0)  # past the soft start, TUIs drawing
+            realtime = take_realtime(realtime_priority)
             loop.stats.timing = CycleTiming()
             overruns, dropped = loop.stats.overruns, loop.stats.telemetry_dropped
             loop.run(duration_s=seconds)
             timing = loop.stats.timing.summary_ms()
             result = {"timing_ms": timing, "overruns": loop.stats.overruns - overruns,
-                      "dropped": loop.stats.telemetry_dropped - dropped}
+                      "dropped": loop.stats.telemetry_dropped - dropped, "realtime": realtime}
         finally:
+            for tid in os.listdir("/proc/self/task"):  # normal scheduling again, every thread
+                try:
+                    os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+                except (ProcessLookupError, PermissionError):
+                    pass
             loop.shutdown()
             loop.stop_observers()
             loop.backend.close()
@@ -574,11 +584,13 @@ def _report_observers(quick: bool) -> None:
                   f"{_ms(t['observers'])}  late {_ms(t['late'])}  compute {_ms(t['compute'])}  overruns {r['overruns']}"
                   f"  dropped {r['dropped']}  state latency p50 / p99 {r['latency_ms'][0]:.2f} / {r['latency_ms'][1]:.2f}")
     crowd_s = 10.0 if quick else 60.0
-    r = observer_load(200, crowd_s, tuis=10, foxglove_clients=100)
-    t = r["timing_ms"]
-    print(f"  200 Hz with 10 TUIs and 100 Foxglove clients, {crowd_s:g} s: observers {_ms(t['observers'])}  late "
-          f"{_ms(t['late'])}  overruns {r['overruns']} (target 0)  dropped {r['dropped']}  "
-          f"Foxglove messages received {r.get('foxglove_messages')}")
+    for priority in (None, 80):
+        r = observer_load(200, crowd_s, tuis=10, foxglove_clients=100, realtime_priority=priority)
+        t = r["timing_ms"]
+        print(f"  200 Hz with 10 TUIs and 100 Foxglove clients, {crowd_s:g} s, "
+              f"{'SCHED_FIFO 80' if r['realtime'] else 'normal scheduling'}: observers {_ms(t['observers'])}  late "
+              f"{_ms(t['late'])}  overruns {r['overruns']} (target 0)  dropped {r['dropped']}  "
+              f"Foxglove messages received {r.get('foxglove_messages')}")
 
 
 def _ms(values: list[float]) -> str:
