@@ -244,6 +244,29 @@ def _watchers(port: int, foxglove_port: int, foxglove_clients: int, tuis: int, w
                                     cwd=repo) for _ in range(tuis)]
 
 
+def _watched_config(rate_hz: float, port: int, thread: bool):
+    """The default config on ``sim`` at ``rate_hz``, Zenoh on ``port``, Foxglove on a free port."""
+    from myod.config import parse_config
+
+    data = load_config().model_dump()
+    data["backend"]["name"], data["rate_hz"] = "sim", rate_hz
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    data["foxglove"].update(enabled=True, port=0)
+    data["process"]["telemetry_thread"] = thread
+    return parse_config(data)
+
+
+def _normal_scheduling() -> None:
+    """Every thread of this process back to SCHED_OTHER (after ``take_realtime``)."""
+    import os
+
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
 def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_clients: int = 1,
                   thread: bool = True, realtime_priority: int | None = None) -> dict:
     """The daemon's loop (``sim``, real time, in this process) with every observer ``myod run`` has:
@@ -255,13 +278,11 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
     ``realtime_priority``: the loop's thread at SCHED_FIFO, as ``process.realtime_priority`` does (needs
     the permission; normal scheduling again afterwards)."""
     import json
-    import os
     import tempfile
     from pathlib import Path
     from types import SimpleNamespace
 
     from myod.cli.run import observers
-    from myod.config import parse_config
     from myod.control.loop import CycleTiming
     from myod.interfaces.foxglove_live import start_server
     from myod.interfaces.zenoh_api import open_session
@@ -269,12 +290,7 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
 
     with socket_port() as port:
         pass
-    data = load_config().model_dump()
-    data["backend"]["name"], data["rate_hz"] = "sim", rate_hz
-    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
-    data["foxglove"].update(enabled=True, port=0)
-    data["process"]["telemetry_thread"] = thread
-    config = parse_config(data)
+    config = _watched_config(rate_hz, port, thread)
     session, foxglove = open_session(config.zenoh), start_server(config.foxglove, config.robot)
     loop = ControlLoop(config, create_backend(config))
     with tempfile.TemporaryDirectory() as tmp:
@@ -294,11 +310,7 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
             result = {"timing_ms": timing, "overruns": loop.stats.overruns - overruns,
                       "dropped": loop.stats.telemetry_dropped - dropped, "realtime": realtime}
         finally:
-            for tid in os.listdir("/proc/self/task"):  # normal scheduling again, every thread
-                try:
-                    os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
-                except (ProcessLookupError, PermissionError):
-                    pass
+            _normal_scheduling()
             loop.shutdown()
             loop.stop_observers()
             loop.backend.close()
