@@ -42,9 +42,10 @@ class Track:
     s: np.ndarray  # one row per state message, config order
 
 
-def _numbers(value: object, n: int | None = None) -> bool:
+def _numbers(value: object, n: int | None = None, nullable: bool = False) -> bool:
+    """A list of ``n`` numbers (``nullable``: or nulls, a sensor with no reading, read as NaN)."""
     return isinstance(value, list) and (n is None or len(value) == n) and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        (isinstance(v, (int, float)) and not isinstance(v, bool)) or (nullable and v is None) for v in value)
 
 
 def load_track(path: str | Path, partial: bool = False) -> Track:
@@ -69,7 +70,7 @@ def load_track(path: str | Path, partial: bool = False) -> Track:
             else:
                 skipped += 1
         elif topic.endswith("/state"):
-            if _numbers(message.get("s"), n):
+            if _numbers(message.get("s"), n, nullable=True):
                 spring_time.append(message["time"])
                 s.append(message["s"])
             else:

@@ -192,3 +192,26 @@ def test_the_loop_measures_its_lateness_compute_and_observers_on_its_clock(direc
     assert timing["observers"][0] == pytest.approx(2.0) and timing["observers"][2] == pytest.approx(30.0)
     assert timing["late"][0] == 0.0  # the missed deadlines are skipped, not caught up: the next starts on time
     assert loop.stats.overruns == 10
+
+
+def test_a_sensor_with_no_reading_is_null_on_the_wire_and_the_readers_take_it(direct_data):
+    """Strict JSON (orjson): NaN goes out as null, which JavaScript's JSON.parse and every other reader
+    accept; the TUI draws it as no reading."""
+    import dataclasses
+    import json
+
+    from myod.interfaces.tui.render import muscles_table, traces
+
+    config = make_config(direct_data)
+    loop = ControlLoop(config, create_backend(config))
+    loop.run(duration_s=0.2, lockstep=True)
+    cycle = loop.step()
+    s, x = cycle.measurement.s.copy(), cycle.measurement.x.copy()
+    s[2] = x[2] = np.nan
+    cycle = dataclasses.replace(cycle, measurement=dataclasses.replace(cycle.measurement, s=s, x=x))
+    payload = MessageBuilder(loop).state(cycle)
+    loop.backend.close()
+    assert b"NaN" not in payload
+    state = json.loads(payload)
+    assert state["s"][2] is None and state["x"][2] is None and state["s"][1] is not None
+    assert muscles_table(state, 2, 20) is not None and traces([state, dict(state, time=state["time"] + 0.1)], 2, 120)

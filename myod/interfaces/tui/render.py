@@ -67,7 +67,7 @@ def muscles_table(state: dict | None, selected: int | None = None, bar_width: in
         s = state["s"][i]
         label = Text(f"> {name}", style="bold reverse") if i == selected else Text(f"  {name}")
         table.add_row(label, bar(state["x"][i], -2.0, 2.0, bar_width), bar(state["y"][i], -1.0, 1.0, bar_width),
-                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), f" {s:+.2f}"), marks)
+                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), "   --" if s is None else f" {s:+.2f}"), marks)
     return table
 
 
