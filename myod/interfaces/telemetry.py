@@ -95,11 +95,13 @@ class Telemetry(Observer):
             if isinstance(item, Event):
                 self._dispatch("on_event", item)
                 continue
-            self.builder.hand(item)
             try:
+                self.builder.hand(item)
                 self._dispatch("on_cycle", item.cycle)
-            finally:
                 item.release()
+            except Exception:  # noqa: BLE001 - a bug here must not end telemetry for the rest of the run
+                log.exception("telemetry: cycle %d not handled", item.cycle.index)
+            finally:
                 self.done += 1
 
     def _dispatch(self, method: str, argument: object) -> None:
