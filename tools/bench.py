@@ -581,6 +581,21 @@ def _report_transports(config, quick: bool) -> None:
               f"latency p50 {l50:5.2f} ms  p99 {l99:5.2f} ms")
 
 
+def bare_loop(rate_hz: float, seconds: float) -> dict:
+    """The ``sim`` loop in real time with no observer at all (the baseline of ``observer_load``): its
+    timing over ``seconds`` after 4 s of warm-up, and the overruns."""
+    from myod.control.loop import CycleTiming
+
+    config = with_backend(load_config(), "sim", rate_hz=rate_hz)
+    loop = ControlLoop(config, create_backend(config))
+    loop.run(duration_s=4.0)
+    loop.stats.timing, overruns = CycleTiming(), loop.stats.overruns
+    loop.run(duration_s=seconds)
+    result = {"timing_ms": loop.stats.timing.summary_ms(), "overruns": loop.stats.overruns - overruns}
+    loop.backend.close()
+    return result
+
+
 def _report_observers(quick: bool) -> None:
     """What watching costs the loop: every observer on, on the telemetry thread and (the control) on the
     loop's own; then the crowd (10 TUIs, 100 Foxglove clients)."""
@@ -589,6 +604,10 @@ def _report_observers(quick: bool) -> None:
           f"every topic), MCAP recording; {seconds:g} s per run; ms p50 / p99 / max   target at 200 Hz, telemetry "
           "thread: observers <= 0.05 / 0.2, late p99 <= 0.5, latency p99 <= 1")
     for rate in (100, 200, 500):
+        r = bare_loop(rate, seconds)
+        t = r["timing_ms"]
+        print(f"  {rate:3d} Hz, no observers    : late {_ms(t['late'])}  compute {_ms(t['compute'])}  overruns "
+              f"{r['overruns']}")
         for thread in (False, True):
             r = observer_load(rate, seconds, thread=thread)
             t = r["timing_ms"]
