@@ -198,6 +198,7 @@ def foxglove_cost(seconds: float) -> tuple[float, float, float]:
 FOXGLOVE_CLIENTS = """
 import asyncio, json, sys, time
 from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 async def client(url, seconds, counts, ready, i):
     async with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
@@ -213,6 +214,8 @@ async def client(url, seconds, counts, ready, i):
                 counts[i] += isinstance(await asyncio.wait_for(ws.recv(), 0.5), bytes)
             except asyncio.TimeoutError:
                 pass
+            except ConnectionClosed:  # the daemon stopped first (or dropped a client that fell behind)
+                return
 
 async def main(url, n, seconds):
     counts, ready = [0] * n, []
