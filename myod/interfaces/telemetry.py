@@ -98,10 +98,10 @@ class Telemetry(Observer):
             try:
                 self.builder.hand(item)
                 self._dispatch("on_cycle", item.cycle)
-                item.release()
             except Exception:  # noqa: BLE001 - a bug here must not end telemetry for the rest of the run
                 log.exception("telemetry: cycle %d not handled", item.cycle.index)
             finally:
+                item.release()  # the simulator's buffer back to its pool
                 self.done += 1
 
     def _dispatch(self, method: str, argument: object) -> None:
