@@ -4,18 +4,19 @@ failing observer silences only itself. The loop's own timing is measured on its 
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import numpy as np
 import pytest
 
-from conftest import VirtualClock, make_config
+from conftest import VirtualClock, make_config, wait_for
 from myod.control.loop import ControlLoop
 from myod.control.observer import Observer
 from myod.events import Event
 from myod.interfaces.messages import MessageBuilder
 from myod.interfaces.record import LoopRecorder, read_messages
-from myod.interfaces.telemetry import Telemetry
+from myod.interfaces.telemetry import SWITCH_INTERVAL_S, Telemetry
 from myod.registry import create_backend
 from myod.backend import SIM_EPOCH_S
 from sim_backend.scenarios import apply_scenario
@@ -116,6 +117,8 @@ class _Stuck(Observer):
 
 
 def test_a_stuck_observer_costs_dropped_cycles_never_the_loop(direct_data):
+    """... and the short thread-switch interval holds only while the telemetry thread has work."""
+    python_s = sys.getswitchinterval()
     config = make_config(direct_data)
     clock = VirtualClock()
     loop = ControlLoop(config, create_backend(config), clock=clock, sleep=clock.sleep)
@@ -129,10 +132,14 @@ def test_a_stuck_observer_costs_dropped_cycles_never_the_loop(direct_data):
         loop.apply_params({"kappa": 0.45})  # an event while it hangs
         stats = loop.run(duration_s=2.0)  # real time on the loop's clock
         assert not stuck.release.is_set() and stuck.cycles == [0]  # the loop ran on while it hung
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)  # busy: the loop gets the GIL back soon
+        stuck.release.set()
+        assert wait_for(lambda: telemetry.waiting == 0 and sys.getswitchinterval() == python_s)  # idle: Python's
     finally:
         stuck.release.set()
         loop.stop_observers()
         loop.backend.close()
+    assert sys.getswitchinterval() == python_s
     assert stats.steps == 210 and stats.overruns == 0  # not one cycle late for it
     # The one it hung in counts among the 5 not yet done.
     assert telemetry.dropped == stats.telemetry_dropped == 210 - telemetry.capacity

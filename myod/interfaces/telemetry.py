@@ -13,8 +13,11 @@ are never dropped. Lockstep runs keep their observers on the loop's thread (``my
 win there, and every cycle must be recorded.
 
 The thread switches: CPython hands the GIL to a waiting thread only after ``sys.getswitchinterval()``
-(5 ms by default: a whole 200 Hz period). While telemetry runs the interval is ``SWITCH_INTERVAL_S``, so
-a loop waking from its sleep waits at most that long for the telemetry thread to let go.
+(5 ms by default: a whole 200 Hz period). While the telemetry thread has work the interval is
+``SWITCH_INTERVAL_S``, so a loop waking from its sleep waits at most that long for it to let go; when its
+queue is empty the interval is Python's again. The interval is process-wide: kept short all the time,
+it made the loop lose the GIL to Zenoh's callback threads under a flood of requests (1000 a second:
+72-90 % of cycles overran on the development VM, 28-56 % with the interval short only while busy).
 """
 
 from __future__ import annotations
@@ -53,7 +56,6 @@ class Telemetry(Observer):
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._last_drop_report = -float("inf")
         self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._work, name="myod-telemetry", daemon=True)
         self._thread.start()
 
@@ -88,8 +90,12 @@ class Telemetry(Observer):
 
     # -- the telemetry thread ------------------------------------------------------------------------
     def _work(self) -> None:
+        short = min(self._switch_interval, SWITCH_INTERVAL_S)
         while True:
+            if self._queue.empty():  # nothing to do: other threads switch as Python would have them
+                sys.setswitchinterval(self._switch_interval)
             item = self._queue.get()
+            sys.setswitchinterval(short)  # busy: the loop gets the GIL back from this thread quickly
             if item is _STOP:
                 return
             if isinstance(item, Event):
