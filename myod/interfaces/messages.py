@@ -82,17 +82,19 @@ class Capture:
 
 class HandedCapture(Capture):
     """The same, copied on the loop's thread so that messages can be built on another
-    (``myod.interfaces.telemetry``): C and kappa (about 2 us), the backend's ``observe`` (a simulator:
-    a copy of its state, about 12 us), and the snapshot when one is due (once a second)."""
+    (``myod.interfaces.telemetry``): the backend's ``observe`` (a simulator: a copy of its state, about
+    12 us), and when due C and kappa (2 us, ``zenoh.controller_hz``) and the snapshot (once a second)."""
 
-    def __init__(self, loop: ControlLoop, cycle: Cycle, snapshot_due: bool) -> None:
+    def __init__(self, loop: ControlLoop, cycle: Cycle, controller_due: bool, snapshot_due: bool) -> None:
         super().__init__(loop, cycle)
         dep = loop.controller
-        self._C, self._kappa = dep.C.copy(), dep.kappa
+        self._C, self._kappa = (dep.C.copy(), dep.kappa) if controller_due else (None, None)
         self._observed = loop.backend.observe()
         self._snapshot = loop.snapshot(cycle) if snapshot_due else None
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._C is None:
+            raise RuntimeError(f"no controller matrix was taken at cycle {self.cycle.index} (none was due)")
         return self.loop.controller.normalised(self._C, self._kappa), self._C
 
     def ground_truth(self) -> dict | None:
@@ -123,6 +125,7 @@ class MessageBuilder:
         self.connected = loop.connected
         self.rate_hz = loop.config.rate_hz
         self._snapshot_every = max(1, round(loop.config.rate_hz * SNAPSHOT_PERIOD_S))
+        self._controller_every = max(1, round(loop.config.rate_hz / loop.config.zenoh.controller_hz))
         self._last: dict[str, tuple[object, object]] = {}
         config = loop.config
         self.foxglove = FoxgloveMessages(self.muscles, config.sensors.alpha, config.rate_hz, config.foxglove.scene_hz)
@@ -207,6 +210,10 @@ class MessageBuilder:
             "schema": EVENT, "robot": self.robot, "time": round(event.time, 6), "kind": event.kind,
             "message": event.message, "muscle": event.muscle, "board": event.board,
             "level": logging.getLevelName(event.level).lower()}))
+
+    def controller_due(self, cycle: Cycle) -> bool:
+        """The controller message's cycles (``zenoh.controller_hz``), on Zenoh and in recordings alike."""
+        return cycle.index % self._controller_every == 0
 
     def snapshot_due(self, cycle: Cycle) -> bool:
         return cycle.index % self._snapshot_every == 0 and cycle.controlling

@@ -232,7 +232,6 @@ class LoopRecorder(Observer):
         # The effective config (file plus command-line overrides), as YAML.
         effective = yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
         self.recorder = Recorder(path, config.robot, effective, epoch_s)
-        self.every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
 
     def on_event(self, event) -> None:
         self.recorder.write("events", self._m.EVENT, self.builder.event(event), event.time)
@@ -254,7 +253,7 @@ class LoopRecorder(Observer):
         truth = self.builder.ground_truth(cycle)
         if truth is not None:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
-        if cycle.index % self.every == 0:
+        if self.builder.controller_due(cycle):
             self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(cycle), t)
         if self.builder.snapshot_due(cycle):
             self.recorder.write("snapshot", self._m.SNAPSHOT, self.builder.snapshot(cycle), t)

@@ -72,7 +72,8 @@ class Telemetry(Observer):
         if self.waiting >= self.capacity:
             self._drop(cycle)
             return
-        capture = HandedCapture(self.loop, cycle, self.builder.snapshot_due(cycle))
+        builder = self.builder
+        capture = HandedCapture(self.loop, cycle, builder.controller_due(cycle), builder.snapshot_due(cycle))
         self.handed += 1
         self._queue.put(capture)
 

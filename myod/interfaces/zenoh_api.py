@@ -177,7 +177,6 @@ class ZenohInterface(Observer):
             self.session.close()
             raise
         self._decimation = config.zenoh.state_decimation
-        self._controller_every = max(1, round(config.rate_hz / config.zenoh.controller_hz))
         self._view_every = max(1, round(config.rate_hz / config.zenoh.view_hz))
         self.messages = messages or MessageBuilder(loop)
         self._has_truth = loop.backend.ground_truth() is not None
@@ -193,7 +192,7 @@ class ZenohInterface(Observer):
                 self._truth.put(truth)
         if cycle.index % self._view_every == 0:
             self._view.put(self.messages.state(cycle))  # the same message, at a rate for eyes
-        if cycle.index % self._controller_every == 0:
+        if self.messages.controller_due(cycle):
             self._controller.put(self.messages.controller(cycle))
         if self.messages.snapshot_due(cycle):
             self._snapshot.put(self.messages.snapshot(cycle))
