@@ -1,6 +1,8 @@
 """The muscle-board CAN protocol, as defined by ``configs/myoarm.dbc`` (the single source of truth).
 
-Encoding and decoding go through cantools only; nothing else packs bytes. Frames are named
+The DBC is read by cantools only: every signal's place, length, sign, scaling and range comes from it.
+The frames of every cycle are packed and unpacked by ``drivers.codec.FrameLayout``, compiled from
+cantools' signals; the checked encodes of bring-up stay with cantools' strict mode. Frames are named
 ``<Kind>_<B|M><node>`` in the DBC (``Status_M3``, ``Setpoints_B0``); this module turns them into
 ``(kind, node, signals)`` and back, and rejects what the DBC does not allow with a reason the driver
 counts: an unknown ID, a wrong length, a value outside the signal's range.
@@ -16,6 +18,7 @@ from pathlib import Path
 import can
 import cantools
 
+from drivers.codec import FrameLayout
 from myod.shipped import SHIPPED
 
 DBC_PATH = SHIPPED / "myoarm.dbc"
@@ -81,16 +84,19 @@ class Protocol:
     def __init__(self, dbc_path: Path | str = DBC_PATH, *, text: str | None = None) -> None:
         """The DBC at ``dbc_path``, or given as ``text`` (a DBC made for a config's IDs)."""
         self.db = cantools.database.load_string(text) if text is not None else cantools.database.load_file(str(dbc_path))
-        self._by_id: dict[int, tuple[str, int | None, cantools.database.Message, list]] = {}
+        self._by_id: dict[int, tuple[str, int | None, cantools.database.Message, list, FrameLayout | None]] = {}
         self._by_kind: dict[tuple[str, int | None], cantools.database.Message] = {}
+        self._layouts: dict[tuple[str, int | None], FrameLayout | None] = {}
         for message in self.db.messages:
             match = _NAME.match(message.name)
             if match is None:
                 raise ValueError(f"{dbc_path}: message name {message.name!r} is not <Kind>_<B|M><n>")
             node = None if match["node"] is None else int(match["node"])
             limits = [(s.name, s.minimum, s.maximum, abs(s.scale) / 2) for s in message.signals]
-            self._by_id[message.frame_id] = (match["kind"], node, message, limits)
+            layout = FrameLayout.of(message)
+            self._by_id[message.frame_id] = (match["kind"], node, message, limits, layout)
             self._by_kind[(match["kind"], node)] = message
+            self._layouts[(match["kind"], node)] = layout
         self.n_boards = 1 + max((node for (kind, node) in self._by_kind if kind == "Setpoints"), default=-1)
         self.n_muscles = 1 + max((node for (kind, node) in self._by_kind if kind == "Status"), default=-1)
 
@@ -103,14 +109,15 @@ class Protocol:
     def encode(self, kind: str, node: int | None = None, *, checked: bool = True, **signals: float) -> can.Message:
         """A frame ready to send. Values outside the DBC's ranges raise (cantools' strict mode).
 
-        ``checked=False`` skips that check (2.5x faster): only for the per-cycle frames whose values the
-        caller has already clamped into range (set points, status).
+        ``checked=False`` skips that check and packs with the compiled layout: only for the per-cycle
+        frames whose values the caller has already clamped into range (set points, status, duty).
         """
         message = self.message(kind, node)
+        layout = None if checked else self._layouts[(kind, node)]
         msg = can.Message(arbitration_id=message.frame_id, is_extended_id=False, dlc=message.length)
         # Immutable bytes, not the bytearray Message makes: every copy of the frame (python-can's virtual
         # bus deep-copies it per receiver) is then free. Halves the in-process cost of a frame.
-        msg.data = message.encode(signals, strict=checked)
+        msg.data = layout.encode(signals) if layout is not None else message.encode(signals, strict=checked)
         return msg
 
     def signal_range(self, kind: str, node: int | None, signal: str) -> tuple[float, float]:
@@ -127,11 +134,12 @@ class Protocol:
         entry = self._by_id.get(msg.arbitration_id)
         if entry is None:
             raise FrameError("unknown_id", f"0x{msg.arbitration_id:03x}")
-        kind, node, message, limits = entry
+        kind, node, message, limits, layout = entry
         if msg.dlc != message.length or len(msg.data) != message.length:
             raise FrameError("wrong_length", f"{message.name} has {len(msg.data)} bytes, expected {message.length}",
                              kind, node)
-        signals = message.decode(bytes(msg.data), decode_choices=False)
+        data = bytes(msg.data)
+        signals = layout.decode(data) if layout is not None else message.decode(data, decode_choices=False)
         for name, low, high, tolerance in limits:
             value = signals[name]
             # Written so that NaN (a float signal) fails too: every comparison with NaN is False.
