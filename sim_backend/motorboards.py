@@ -61,6 +61,11 @@ class InjectedFault:
                 "spring_mm": [round(1000 * float(v), 2) for v in self.spring_m] if seen else None}
 
 
+def _sign(x: float) -> float:
+    """numpy's sign for a float: -1, 0 or +1."""
+    return (x > 0) - (x < 0)
+
+
 class DCMotorOptions(ConfigModel):
     """A small brushed DC motor with a planetary gearbox (Myorobotics-like numbers)."""
 
@@ -107,6 +112,9 @@ class MotorBoardEmulator:
         self.max_command_gap_s = np.zeros(n)  # longest silence between two command frames, per motor
         self._springs: deque[tuple[float, float]] = deque()  # (time, least spring of a connected tendon)
         self._connected = arm.connected[self.order]
+        # Per motor in config order: its arm index, spring stiffness, encoder zero and direction.
+        self._motors = list(zip(self.order.tolist(), self._stiffness.tolist(), self.home_m.tolist(),
+                                np.broadcast_to(mechanics.direction, n).tolist()))
 
     # -- frames in ---------------------------------------------------------------------------------
     def process(self) -> None:
@@ -146,28 +154,41 @@ class MotorBoardEmulator:
                 self.publish_status()
 
     def _tick(self) -> None:
-        m, direction = self.motor, self.mechanics.direction
-        tension = self._stiffness * self.arm.spring_elongation()[self.order]
-        volts = m.supply_v * self.duty / DUTY_MAX
-        self.current = np.clip((volts - m.torque_constant_nm_a * self.omega) / m.resistance_ohm,
-                               -m.current_limit_a, m.current_limit_a)
-        # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
-        torque = m.torque_constant_nm_a * self.current + direction * tension * self._m_per_rad - m.viscous_nm_s * self.omega
-        moving = np.abs(self.omega) > 1e-3
-        sticking = ~moving & (np.abs(torque) <= m.friction_nm)
-        torque = torque - m.friction_nm * np.sign(np.where(moving, self.omega, torque))
-        omega = self.omega + torque / m.inertia_kg_m2 * TICK_S
-        # Friction can stop the motor, never reverse it within a tick.
-        omega = np.where(moving & (np.sign(omega) != np.sign(self.omega)), 0.0, omega)
-        omega[sticking] = 0.0
-        for k in self.stalled | self._active("stalled"):
-            omega[k] = 0.0
-        theta = self.theta + omega * TICK_S
-        wanted = self.home_m + direction * theta * self._m_per_rad
-        placed = self.arm.drive_motors(self._to_arm(wanted))[self.order]
-        at_stop = np.abs(placed - wanted) > 1e-12  # the motor range's end stop
-        self.theta = np.where(at_stop, (placed - self.home_m) / (direction * self._m_per_rad), theta)
-        self.omega = np.where(at_stop, 0.0, omega)
+        """One millisecond of every motor, then of the arm. Written per motor in Python floats: on 11
+        motors numpy's cost per call, not the arithmetic, was the time (3x slower); the same IEEE
+        operations in the same order, so the numbers are those of the array form."""
+        m, m_per_rad = self.motor, self._m_per_rad
+        kt, resistance, limit, friction = m.torque_constant_nm_a, m.resistance_ohm, m.current_limit_a, m.friction_nm
+        elongation = self.arm.spring_elongation().tolist()
+        stuck = self.stalled | self._active("stalled") if (self.stalled or self.injected) else ()
+        omegas, thetas, currents, wanted = self.omega.tolist(), self.theta.tolist(), [], []
+        for k, ((arm_k, stiffness, home, direction), duty) in enumerate(zip(self._motors, self.duty.tolist())):
+            omega = omegas[k]
+            tension = stiffness * elongation[arm_k]
+            current = min(max((m.supply_v * duty / DUTY_MAX - kt * omega) / resistance, -limit), limit)
+            # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
+            torque = kt * current + direction * tension * m_per_rad - m.viscous_nm_s * omega
+            moving = abs(omega) > 1e-3
+            if moving:
+                new = omega + (torque - friction * _sign(omega)) / m.inertia_kg_m2 * TICK_S
+                if _sign(new) != _sign(omega):  # friction can stop the motor, never reverse it within a tick
+                    new = 0.0
+            elif abs(torque) <= friction:
+                new = 0.0  # static friction holds it
+            else:
+                new = omega + (torque - friction * _sign(torque)) / m.inertia_kg_m2 * TICK_S
+            if k in stuck:
+                new = 0.0
+            omegas[k] = new
+            thetas[k] += new * TICK_S
+            currents.append(current)
+            wanted.append(home + direction * thetas[k] * m_per_rad)
+        placed = self.arm.drive_motors(self._to_arm(np.array(wanted)))[self.order].tolist()
+        for k, (got, want) in enumerate(zip(placed, wanted)):
+            if abs(got - want) > 1e-12:  # the motor range's end stop
+                _, _, home, direction = self._motors[k]
+                thetas[k], omegas[k] = (got - home) / (direction * m_per_rad), 0.0
+        self.theta, self.omega, self.current = np.array(thetas), np.array(omegas), np.array(currents)
         self.arm.advance(TICK_S)
 
     def _to_arm(self, config_order: np.ndarray) -> np.ndarray:
