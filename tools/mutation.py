@@ -9,6 +9,9 @@
                                                      # run; verdicts it does not reach are kept)
     .venv/bin/python tools/mutation.py --resume      # an unfinished run (stopped, or code changed since):
                                                      # only the mutants with no verdict yet
+    .venv/bin/python tools/mutation.py --sample 150  # a uniform random sample of the scope, each mutant
+                                                     # judged by its own module's tests (OWN_TESTS): the
+                                                     # score with its 95 % interval, in about an hour
 
 mutmut (configured in pyproject.toml, ``[tool.mutmut]``) copies the code to ``mutants/``, makes one small
 change at a time (a flipped comparison, a changed constant, a removed call) and runs the tests that
@@ -74,6 +77,32 @@ SCOPE: dict[str, list[str]] = {
                            "BoardEmulator._on_command", "BoardEmulator._latch", "BoardEmulator._targets",
                            "BoardEmulator.advance"],
 }
+
+
+# Each module's own tests: in a --sample run a mutant is judged by these only. The whole selection runs
+# every lockstep test of the arm for a mutant in any function a cycle calls (3-5 minutes each, more than
+# a day of CPU for the scope on two cores); a module's own tests decide it in seconds to about two
+# minutes. A mutant they miss and a lockstep run elsewhere would catch counts as a survivor: the sampled
+# score is a lower bound of the whole selection's.
+OWN_TESTS: dict[str, list[str]] = {
+    "myod.safety.watchdog": ["test_watchdog", "test_safety"],
+    "myod.safety.supervisor": ["test_supervisor", "test_safety"],
+    "myod.safety.trips": ["test_safety", "test_loop"],
+    "myod.control.loop": ["test_loop", "test_safety", "test_requests"],
+    "myod.control.requests": ["test_requests", "test_loop"],
+    "myod.control.snapshot": ["test_snapshot"],
+    "myod.control.dep": ["test_dep"],
+    "myod.control.params": ["test_params", "test_config", "test_loop"],
+    "myod.control.jog": ["test_loop", "test_motorboard"],
+    "drivers.can_backend": ["test_can"],
+    "drivers.protocol": ["test_can", "test_codec"],
+    "drivers.transport": ["test_can", "test_motorboard"],
+    "drivers.motorboard": ["test_motorboard", "test_motor_faults"],
+    "drivers.motor_safety": ["test_motor_faults", "test_motorboard"],
+    "drivers.guard": ["test_guard"],
+    "sim_backend.boards": ["test_can"],
+}
+SAMPLE_FILE = REPO / "mutants" / "myod-sample.json"  # the names of the last --sample run
 
 
 def patterns() -> list[str]:
@@ -296,8 +325,59 @@ def explain(function: str, changed: list[str]) -> tuple[str, str, str, str] | No
     return None
 
 
-def report(elapsed_s: float | None = None) -> int:
+def own_tests_only() -> None:
+    """Leave each mutated function only its module's own tests (OWN_TESTS) in mutmut's record of which
+    tests cover it. mutmut keeps the tests' durations, so it does not collect them again."""
+    path = REPO / "mutants" / "mutmut-stats.json"
+    stats = json.loads(path.read_text())
+    covering = stats["tests_by_mangled_function_name"]
+    for function, tests in covering.items():
+        own = OWN_TESTS.get(function.partition(".x")[0])
+        if own is not None:
+            covering[function] = [t for t in tests if Path(t.partition("::")[0]).stem in own]
+    path.write_text(json.dumps(stats))
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % (Wilson score) interval of a proportion k/n: sound near 100 %, where the normal one is not."""
+    if n == 0:
+        return 0.0, 1.0
+    p, spread = k / n, z * z / n
+    centre = (p + spread / 2) / (1 + spread)
+    half = z * ((p * (1 - p) + spread / 4) / n) ** 0.5 / (1 + spread)
+    return centre - half, centre + half
+
+
+def sample(n: int, seed: int, max_children: int) -> list[str]:
+    """A fresh run of ``n`` mutants drawn uniformly from the scope (after mutmut generated them all and
+    learnt which tests cover what), each judged by its own module's tests."""
+    import random
+    import shutil
+
+    shutil.rmtree(REPO / "mutants", ignore_errors=True)  # a clean record: no verdict of another run
+    _link_configs()
+    # Generates every mutant and collects the tests' coverage; a pattern that matches none tests none.
+    subprocess.run(MUTMUT + ["run", "--max-children", str(max_children), "no.such.module.x_none__mutmut_*"],
+                   cwd=REPO, check=True)
+    names = sorted(name for name in results() if in_scope(name))
+    chosen = sorted(random.Random(seed).sample(names, min(n, len(names))))
+    SAMPLE_FILE.write_text(json.dumps({"seed": seed, "of": len(names), "names": chosen}))
+    own_tests_only()
+    subprocess.run(MUTMUT + ["run", "--max-children", str(max_children), *chosen], cwd=REPO, check=True)
+    return chosen
+
+
+def _link_configs() -> None:
+    link = REPO / "mutants" / "myod" / "configs"  # mutmut copies files, not the package's link to configs/
+    if not link.is_symlink():
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(Path("..") / "configs")
+
+
+def report(elapsed_s: float | None = None, sampled: list[str] | None = None) -> int:
     statuses = {name: status for name, status in results().items() if in_scope(name)}
+    if sampled is not None:
+        statuses = {name: statuses.get(name, NOT_TESTED) for name in sampled}
     counts = Counter(statuses.values())
     total = len(statuses)
     if not total:
@@ -328,6 +408,10 @@ def report(elapsed_s: float | None = None) -> int:
           + (f" (run took {elapsed_s / 60:.1f} min)" if elapsed_s is not None else ""))
     print(f"score, equivalent mutants left out: {caught}/{total - equivalent} = "
           f"{100.0 * caught / (total - equivalent):.1f} %")
+    if sampled is not None:
+        low, high = wilson(caught, total - equivalent)
+        print(f"SAMPLE of the scope (each mutant judged by its own module's tests): the scope's score, "
+              f"equivalent ones left out, is {100 * low:.1f}-{100 * high:.1f} % (95 % interval)")
     if untested:
         print(f"UNFINISHED: {untested} mutants in scope have no verdict yet (the run was stopped, or their code "
               "changed since): the figures above are of the tested ones only; run --resume")
@@ -344,28 +428,38 @@ def main() -> int:
                         "(after adding tests to files already in the selection)")
     parser.add_argument("--resume", action="store_true", help="test only the mutants in scope with no verdict "
                         "yet (a run that was stopped; functions changed since the last run)")
+    parser.add_argument("--sample", type=int, metavar="N", help="a fresh run of N mutants drawn at random from "
+                        "the scope, each judged by its own module's tests (OWN_TESTS); --report then reports it")
+    parser.add_argument("--seed", type=int, default=2026, help="the sample's seed (default 2026)")
     parser.add_argument("--max-children", type=int, default=2, help="mutants tested in parallel (default 2)")
     args = parser.parse_args()
+    sampled = json.loads(SAMPLE_FILE.read_text())["names"] if SAMPLE_FILE.exists() else None
     if args.report:
-        return report()
+        return report(sampled=sampled)
     start = time.monotonic()
+    if args.sample:
+        chosen = sample(args.sample, args.seed, args.max_children)
+        return report(time.monotonic() - start, sampled=chosen)
+    if not (args.survivors or args.resume):
+        SAMPLE_FILE.unlink(missing_ok=True)  # the whole scope from here on
+        sampled = None
     names = patterns()
     before = {}
     if args.survivors or args.resume:
         wanted = {NOT_TESTED} if args.resume else None
         names = [name for name, status in results().items()
-                 if in_scope(name) and (status in wanted if wanted else status != "killed")]
+                 if in_scope(name) and (status in wanted if wanted else status != "killed")
+                 and (sampled is None or name in sampled)]
+        if sampled is not None:
+            own_tests_only()
         if not names:
-            return report()
+            return report(sampled=sampled)
         before = _metas()
-    link = REPO / "mutants" / "myod" / "configs"  # mutmut copies files, not the package's link to configs/
-    if not link.is_symlink():
-        link.parent.mkdir(parents=True, exist_ok=True)
-        link.symlink_to(Path("..") / "configs")
+    _link_configs()
     subprocess.run(MUTMUT + ["run", "--max-children", str(args.max_children), *names], cwd=REPO, check=True)
     if before:
         keep_earlier_verdicts(before)
-    return report(time.monotonic() - start)
+    return report(time.monotonic() - start, sampled=sampled)
 
 
 if __name__ == "__main__":
