@@ -155,10 +155,12 @@ def _add_robot_tools(sub, default_config) -> None:
     calibrate.add_argument("--stand-until", type=float, metavar="SECONDS", help="the virtual arm in this process: "
                            "it is on its stand until this robot time (its stand_s); default: ask, and wait for Enter")
     calibrate.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
-    scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es); sends nothing")
+    scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es), how often "
+                          "each ID reports and each bus's load; sends nothing")
     scan.add_argument("--config", default=str(default_config), help="a can-backend config (default: %(default)s)")
     scan.add_argument("--listen", type=float, default=2.0, metavar="SECONDS", help="how long to listen "
                       "(heartbeats come once a second; default: %(default)s)")
+    scan.add_argument("--json", action="store_true", help="the report as one JSON object (for scripts)")
     dbc = sub.add_parser("dbc", help="write the DBC of a config's boards (motor-board profile: for its IDs)")
     dbc.add_argument("--config", required=True)
     dbc.add_argument("--out", metavar="FILE", help="write here (default: standard output)")

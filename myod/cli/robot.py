@@ -4,11 +4,12 @@ calibrate, scan, dbc."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
 
-from myod.cli.common import EXIT_LINK_LOST, EXIT_NO_ROBOT, EXIT_OK, log, operator_tool, print_summary, signals
+from myod.cli.common import EXIT_CONFIG, EXIT_LINK_LOST, EXIT_NO_ROBOT, EXIT_OK, log, operator_tool, print_summary, signals
 
 
 def guard(args: argparse.Namespace) -> int:
@@ -263,10 +264,14 @@ def scan(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     with signals.interruptible():
         report = scan(config, args.listen)
-    print("\n".join(report.lines()))
+    print(json.dumps(report.as_dict()) if args.json else "\n".join(report.lines()))
     if report.missing:
         print(f"missing: {', '.join(report.missing)}", file=sys.stderr)
         return EXIT_NO_ROBOT
+    if report.over_budget:
+        print(f"over the bus load budget: {', '.join(report.over_budget)}: split the motors over more buses "
+              "(backend.options.extra_buses)", file=sys.stderr)
+        return EXIT_CONFIG
     return EXIT_OK
 
 
