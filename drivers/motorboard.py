@@ -37,6 +37,7 @@ log = logging.getLogger(__name__)
 
 DUTY_MAX = 4000.0  # the API's full scale
 HEARTBEAT_ID = 0x7F0  # the host heartbeat's default ID (myod's, not the boards' API)
+BUS_LOAD_BUDGET = 0.5  # of the bitrate: room for error frames, retransmissions and a board faster than planned
 HEARTBEAT_PERIOD_S = 0.02  # the host heartbeat's period (myod guard's silence, 50 ms, spans two and more)
 
 
@@ -81,6 +82,12 @@ class MotorBoardOptions(ConfigModel):
     over_current_s: float = Field(default=0.2, gt=0, le=10, description="see over_current_ma")
     max_tendon_speed_m_s: float = Field(default=0.5, gt=0, le=10, description="faster than twice this, as the "
                                         "encoder's step or omega, is implausible: the motor is latched")
+    status_hz: float | None = Field(default=None, gt=0, le=10_000, description="how often each board sends its "
+                                    "two status frames (myod scan measures it; the API does not say); none: "
+                                    "assumed the control rate. Plans the buses' load")
+    max_bus_load: float = Field(default=BUS_LOAD_BUDGET, gt=0, le=0.9, description="the largest share of a bus's "
+                                "bitrate the planned traffic may take (worst-case bit stuffing); a layout over it "
+                                "is refused, naming a split that fits")
     heartbeat_id: int = Field(default=HEARTBEAT_ID, ge=0, le=0x7FF, description="11-bit ID of the host's heartbeat "
                               "(sequence and session) on every bus, by which myod guard knows the daemon; the "
                               "boards ignore it")
@@ -181,6 +188,33 @@ def motor_board_dbc(names: list[str], ids: list[MotorIds], heartbeat_id: int = H
               f'CM_ BO_ {heartbeat_id} "myod\'s host heartbeat (not the boards\' API): myod guard\'s proof that '
               'the daemon lives";']
     return "\n".join(lines + header + comments + [""] + floats) + "\n"
+
+
+def plan_buses(config: Config, options: MotorBoardOptions, bus_of: list[int], bitrate: float,
+               status_hz: float | None = None, channels: list[str] | None = None) -> None:
+    """Refuse a layout whose planned traffic takes more than ``options.max_bus_load`` of a bus, naming
+    a split that fits (ConfigError). ``status_hz``: the boards' rate when the config does not set it."""
+    status_hz = options.status_hz or status_hz or config.rate_hz
+    budget = options.max_bus_load
+    names = channels or [f"bus {i}" for i in range(max(bus_of) + 1)]
+    loads = {bus: motor_board_bus_load(bus_of.count(bus), config.rate_hz, status_hz, bitrate)["load"]
+             for bus in sorted(set(bus_of))}
+    over = {bus: load for bus, load in loads.items() if load > budget}
+    if not over:
+        return
+    fits = max((n for n in range(1, len(bus_of) + 1)
+                if motor_board_bus_load(n, config.rate_hz, status_hz, bitrate)["load"] <= budget), default=0)
+    where = ", ".join(f"{names[bus]} with {bus_of.count(bus)} motors {100 * load:.0f} %" for bus, load in over.items())
+    if fits == 0:
+        advice = "not even one motor per bus fits: lower the boards' status rate, or raise max_bus_load"
+    else:
+        buses = -(-len(bus_of) // fits)
+        advice = (f"at most {fits} motor(s) per bus fit: {buses} buses for {len(bus_of)} motors "
+                  "(backend.options.extra_buses)" + ("; more than the 8 buses myod drives: lower the status "
+                                                      "rate, or raise max_bus_load" if buses > 8 else ""))
+    raise ConfigError(f"backend.options.motor_board.max_bus_load: at {config.rate_hz:g} Hz with the boards "
+                      f"reporting at {status_hz:g} Hz, {where} of {bitrate / 1e6:g} Mbit/s, over the "
+                      f"{100 * budget:.0f} % budget; {advice}")
 
 
 def motor_board_bus_load(n_motors: int, rate_hz: float, status_hz: float | None = None,

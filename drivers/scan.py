@@ -21,15 +21,13 @@ import can
 import numpy as np
 
 from drivers import protocol as proto
-from drivers.motorboard import (HEARTBEAT_PERIOD_S, MotorBoardOptions, Mechanics, bus_assignment, motor_ids,
+from drivers.motorboard import (BUS_LOAD_BUDGET, HEARTBEAT_PERIOD_S, MotorBoardOptions, Mechanics, bus_assignment, motor_ids,
                                 profile_protocol)
 from drivers.transport import CanTransport, open_bus
 from myod.config import Config, ConfigError
 
 
-# A bus planned to carry more than this share of its bitrate is refused: the rest is room for error
-# frames and retransmissions, and for a board that reports faster than measured.
-LOAD_BUDGET = 0.5
+LOAD_BUDGET = BUS_LOAD_BUDGET  # the motor-board profile's default max_bus_load, for both profiles here
 HOST_KINDS = {"MotorCommand", "HostHeartbeat", "Setpoints", "Sync", "Command", "EStop"}  # what a host sends
 
 

@@ -372,6 +372,36 @@ def test_traffic_log_of_this_profile_decodes_with_its_dbc(tmp_path):
     assert "Unknown" not in decoded.stdout
 
 
+def robot_data() -> dict:
+    return yaml.safe_load((REPO / "configs" / "motorboard-robot.yaml").read_text())
+
+
+def test_a_bus_layout_over_the_load_budget_is_refused_naming_a_split_that_fits():
+    """The boards' status rate is the API's open question: planned from motor_board.status_hz (myod scan
+    measures it), or the control rate. 11 motors at 100 Hz status: 45.2 % of one bus."""
+    data = robot_data()
+    parse_config(data)  # the shipped robot config fits
+    data["backend"]["options"]["motor_board"]["status_hz"] = 200  # 11 x 500 frames/s + heartbeat: 75 %
+    with pytest.raises(ConfigError) as info:
+        parse_config(data)
+    message = str(info.value)
+    assert message.startswith("backend.options.motor_board.max_bus_load:") and "can0 with 11 motors 75 %" in message
+    assert "at most 7 motor(s) per bus fit: 2 buses for 11 motors (backend.options.extra_buses)" in message
+    data["backend"]["options"]["extra_buses"] = [{"channel": "can1", "muscles": [
+        "shoulder_back_med", "shoulder_med", "shoulder_front_med", "biceps", "triceps"]}]
+    parse_config(data)  # 6 + 5: the split it named fits
+    data["backend"]["options"]["motor_board"]["status_hz"] = 1000  # one motor alone is 29 %
+    with pytest.raises(ConfigError, match="at most 1 motor\\(s\\) per bus fit: 11 buses for 11 motors .*more than "
+                                          "the 8 buses myod drives"):
+        parse_config(data)
+    data["backend"]["options"]["motor_board"]["max_bus_load"] = 0.6
+    with pytest.raises(ConfigError, match="at most 2 motor\\(s\\) per bus fit: 6 buses"):
+        parse_config(data)
+    data["backend"]["options"]["motor_board"]["max_bus_load"] = 1.5
+    with pytest.raises(ConfigError, match="motor_board.max_bus_load"):
+        parse_config(data)
+
+
 def test_two_buses_at_200_hz_each_under_half_load():
     """11 motors fill one bus at 100 Hz (45.2 %); split over two they run at 200 Hz."""
     from drivers.protocol import frame_bits
