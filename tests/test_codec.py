@@ -31,6 +31,16 @@ def random_raw(signal, rng: random.Random) -> int | float:
     return rng.choice([low, high, 0, rng.randint(low, high), rng.randint(low, high)])
 
 
+def each_message(dbc: str, seed: int):
+    """(message, its compiled layout, a seeded random source, the try's number), FRAMES_PER_MESSAGE times
+    for every message of the DBC."""
+    rng = random.Random(seed)
+    for message in messages(dbc):
+        layout = FrameLayout.of(message)
+        for i in range(FRAMES_PER_MESSAGE):
+            yield message, layout, rng, i
+
+
 def same(a: dict, b: dict) -> bool:
     """Equal values of equal types, a NaN equal to a NaN."""
     return a.keys() == b.keys() and all(
@@ -45,35 +55,28 @@ def test_every_shipped_message_compiles(dbc):
 
 @pytest.mark.parametrize("dbc", DBCS)
 def test_the_compiled_codec_packs_exactly_as_cantools(dbc):
-    rng = random.Random(7)
-    for message in messages(dbc):
-        layout = FrameLayout.of(message)
-        for _ in range(FRAMES_PER_MESSAGE):
-            values = {}
-            for s in message.signals:
-                scaled = s.conversion.raw_to_scaled(random_raw(s, rng), False)
-                if not s.is_float and s.scale != 1:  # between two steps: both must round alike
-                    scaled += rng.choice([0.0, 0.5, -0.5, rng.uniform(-0.49, 0.49)]) * s.scale
-                values[s.name] = scaled
-            try:
-                expected = message.encode(values, strict=False)
-            except OverflowError:  # rounded past the last step: the compiled codec refuses it too
-                with pytest.raises(OverflowError):
-                    layout.encode(values)
-                continue
-            assert layout.encode(values) == expected, (message.name, values)
+    for message, layout, rng, _ in each_message(dbc, 7):
+        values = {}
+        for s in message.signals:
+            scaled = s.conversion.raw_to_scaled(random_raw(s, rng), False)
+            if not s.is_float and s.scale != 1:  # between two steps: both must round alike
+                scaled += rng.choice([0.0, 0.5, -0.5, rng.uniform(-0.49, 0.49)]) * s.scale
+            values[s.name] = scaled
+        try:
+            expected = message.encode(values, strict=False)
+        except OverflowError:  # rounded past the last step: the compiled codec refuses it too
+            with pytest.raises(OverflowError):
+                layout.encode(values)
+            continue
+        assert layout.encode(values) == expected, (message.name, values)
 
 
 @pytest.mark.parametrize("dbc", DBCS)
 def test_the_compiled_codec_reads_exactly_as_cantools(dbc):
-    rng = random.Random(11)
-    for message in messages(dbc):
-        layout = FrameLayout.of(message)
-        for i in range(FRAMES_PER_MESSAGE):
-            data = bytes(rng.choice([0, 0xFF, rng.randrange(256)]) if i % 3 == 0 else rng.randrange(256)
-                         for _ in range(message.length))
-            decoded = layout.decode(data)
-            assert same(decoded, message.decode(data, decode_choices=False)), (message.name, data.hex())
+    for message, layout, rng, i in each_message(dbc, 11):
+        data = bytes(rng.choice([0, 0xFF, rng.randrange(256)]) if i % 3 == 0 else rng.randrange(256)
+                     for _ in range(message.length))
+        assert same(layout.decode(data), message.decode(data, decode_choices=False)), (message.name, data.hex())
 
 
 def test_values_the_bits_cannot_hold_are_refused_as_cantools_refuses_them():
