@@ -255,6 +255,36 @@ def test_can_backend_needs_calibration_and_reachable_boards(default_data, tmp_pa
         make_config(default_data)
 
 
+def test_an_error_frame_that_is_not_bus_off_is_counted_and_the_bus_stays_on(rig):
+    loop, backend, emulator = rig
+    emulator.bus.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8)))  # CAN_ERR_CRTL
+    emulator.bus.send(can.Message(arbitration_id=0x004, is_error_frame=True, data=bytes(8)))
+    health = run(loop, 0.1)
+    assert not health["bus_off"] and health["counters"]["error_frames"] == 2
+
+
+def test_a_non_finite_set_point_puts_its_board_in_hold_and_each_is_counted(rig):
+    """Never a NaN on the bus: the board with one holds at pretension (mode HOLD); the others go on."""
+    loop, backend, _ = rig
+    run(loop, 0.2)
+    sent = []
+    real_send = backend.bus.send
+    backend.bus.send = lambda msg, timeout=None: (sent.append(msg), real_send(msg, timeout))[1]
+    names = loop.config.muscle_names
+    setpoint = np.zeros(11)
+    setpoint[names.index("shoulder_front")] = np.nan  # board 0
+    setpoint[names.index("triceps")] = np.nan  # board 2 (an infinity is clamped to the range: finite)
+    for _ in range(3):
+        backend.write(Command(setpoint.copy()))
+    modes = {}
+    for msg in sent:
+        frame = backend.protocol.decode(msg)
+        if frame.kind == "Setpoints":
+            modes.setdefault(frame.node, set()).add(int(frame.signals["Mode"]))
+    assert modes == {0: {proto.MODE_HOLD}, 1: {proto.MODE_POSITION}, 2: {proto.MODE_HOLD}}
+    assert backend.health()["counters"]["nonfinite_setpoints"] == 6
+
+
 def test_set_points_never_leave_the_calibrated_range(rig):
     loop, backend, emulator = rig
     run(loop, 0.5)

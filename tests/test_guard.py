@@ -226,3 +226,24 @@ def test_run_polls_until_told_to_stop_or_a_bus_is_lost(bench):
     bench.guard.buses[0].transport.lost = "receive: the adapter is gone"
     bench.guard.run(should_stop=lambda: False, tick=lambda: polls.append(bench.clock.now))
     assert len(polls) == 5  # a lost bus ends the run at once (exit 3: systemd restarts the guard)
+
+
+def test_the_guard_uses_the_configs_own_ids_and_heartbeat():
+    """A robot whose boards are set to other IDs (and a heartbeat ID of its own): the guard watches and
+    stops those, not the profile's defaults."""
+    data = yaml.safe_load(TCP.read_text())
+    board = data["backend"]["options"].setdefault("motor_board", {})
+    board.update(command_base=0x210, status_base=0x240, heartbeat_id=0x6F0)
+    b = Bench(parse_config(data, "guard-ids"))
+    try:
+        for _ in range(5):
+            b.cycle()
+        assert b.zeros() == set() and b.guard.episodes == 0  # its heartbeat, on its own ID, is a life sign
+        for _ in range(10):
+            b.cycle(beat=(False,), commands=())
+        ids = set()
+        while (msg := b.board[0].recv(timeout=0)) is not None:
+            ids.add(msg.arbitration_id)
+        assert ids == {0x210 + k for k in range(N)}
+    finally:
+        b.close()

@@ -69,11 +69,21 @@ def test_hostile_release_is_caught_by_the_watchdog(direct_data):
     release_everything(loop)
     blocked = set()
     loop.events.listeners.append(lambda e: blocked.add(e.muscle) if e.kind == "release_blocked" else None)
-    springs = []
-    loop.run(duration_s=5.0, lockstep=True, on_cycle=lambda c: springs.append(backend.arm.spring_elongation()))
+    springs, flags = [], []
+
+    def on_cycle(c) -> None:
+        springs.append(backend.arm.spring_elongation())
+        flags.append((c.flags.release_blocked, loop.watchdog.release_blocked.copy()))
+
+    loop.run(duration_s=5.0, lockstep=True, on_cycle=on_cycle)
     assert dislocations(backend) == 0
     assert {"shoulder_front", "shoulder_back", "shoulder_lat", "shoulder_med"} <= blocked
     assert np.min(springs) > 0.0  # no tendon ever went slack: paying out stopped in time
+    # What each cycle's record says (the state message, the TUI's "blocked") is what the watchdog did
+    # that cycle, kept as it was.
+    assert all(np.array_equal(recorded, now) for recorded, now in flags)
+    names = loop.config.muscle_names
+    assert {names[i] for recorded, _ in flags for i in np.flatnonzero(recorded)} == blocked
 
 
 def test_persistent_slack_trips_safe_hold(direct_data):
