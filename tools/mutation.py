@@ -103,6 +103,7 @@ OWN_TESTS: dict[str, list[str]] = {
     "sim_backend.boards": ["test_can"],
 }
 SAMPLE_FILE = REPO / "mutants" / "myod-sample.json"  # the names of the last --sample run
+WARM_UP = "myod.control.dep.x__positive__mutmut_1"
 
 
 def patterns() -> list[str]:
@@ -356,9 +357,9 @@ def sample(n: int, seed: int, max_children: int) -> list[str]:
 
     shutil.rmtree(REPO / "mutants", ignore_errors=True)  # a clean record: no verdict of another run
     _link_configs()
-    # Generates every mutant and collects the tests' coverage; a pattern that matches none tests none.
-    subprocess.run(MUTMUT + ["run", "--max-children", str(max_children), "no.such.module.x_none__mutmut_*"],
-                   cwd=REPO, check=True)
+    # Generates every mutant and collects the tests' coverage (mutmut wants a mutant to test: one of a
+    # function its own tests decide in a second).
+    subprocess.run(MUTMUT + ["run", "--max-children", str(max_children), WARM_UP], cwd=REPO, check=True)
     names = sorted(name for name in results() if in_scope(name))
     chosen = sorted(random.Random(seed).sample(names, min(n, len(names))))
     SAMPLE_FILE.write_text(json.dumps({"seed": seed, "of": len(names), "names": chosen}))
@@ -416,7 +417,7 @@ def report(elapsed_s: float | None = None, sampled: list[str] | None = None) -> 
         print(f"UNFINISHED: {untested} mutants in scope have no verdict yet (the run was stopped, or their code "
               "changed since): the figures above are of the tested ones only; run --resume")
         return 1
-    for fn, pattern, _, _ in (entry for entry in EXPLAINED if entry not in used):
+    for fn, pattern, _, _ in (entry for entry in EXPLAINED if entry not in used and sampled is None):
         print(f"note: no survivor of {fn} matches {pattern!r} any more (killed, or the code changed)")
     return 1 if kinds["UNEXPLAINED"] else 0
 
