@@ -13,7 +13,12 @@ does), the loop never closes on its readings again, and it stays so until an ope
   (``max_tendon_speed_m_s``), an omega beyond that speed, or a length far outside the calibrated range;
 - **stalled**: driven (``|duty| >= stall_duty`` or ``|current| >= stall_current_ma``) for ``stall_s``
   in all since the encoder last moved ``stall_motion_m``: a motor that cannot turn, a frozen encoder;
-- **over-current**: ``|current| >= over_current_ma`` for ``over_current_s``.
+- **over-current**: ``|current| >= over_current_ma`` for ``over_current_s``;
+- **runaway**: driven one way (``|duty| >= stall_duty``, the same sign since) while its encoder has
+  moved more than ``stall_motion_m`` the other way, not counting frames in which it slowed down (a
+  motor coasting on after its duty reversed): motor leads or encoder reversed against each other. The host's position loop would push ever harder the wrong way; at full duty the motor is
+  stopped within two or three cycles of the first push, not after ``stall_s`` at its end stop. A
+  positive duty must make the encoder count up, whatever ``direction`` says about the tendon.
 
 Pure numpy on the decoded values; the backend (``drivers.motorboard``) feeds it and obeys it.
 """
@@ -42,6 +47,10 @@ class MotorLatches:
         self._over_current_s = np.zeros(n)
         self._counts_then = np.full(n, np.nan)  # the encoder at its previous status frame
         self._cycle_then = np.zeros(n)
+        self._since_drive = np.zeros(n)  # encoder counts moved (signed) since the last check_drive
+        self._omega_then = np.zeros(n)  # omega at the previous status frame
+        self._push_sign = np.zeros(n)  # the sign of the last duty that drove (0: not driving)
+        self._net_m = np.zeros(n)  # encoder motion (signed, metres) since that push began
         self.latch_count = 0  # latches so far (health)
 
     def latch(self, k: int, reason: str) -> None:
@@ -80,6 +89,11 @@ class MotorLatches:
         for k in np.flatnonzero(~((where >= low) & (where <= high))):
             self.latch(int(k), f"reports a length l = {where[k]:+.2f}, far outside the calibrated range")
         self._moved_m += np.where(new & np.isfinite(step_m), step_m, 0.0)
+        # A motor coasting on after its duty changed sign slows down (its winding brakes it); one running
+        # away from its duty does not: only the motion of a motor not slowing by a tenth counts.
+        slowing = np.abs(omega) < 0.9 * np.abs(self._omega_then)
+        self._since_drive += np.where(new & np.isfinite(step_m) & ~slowing, counts - self._counts_then, 0.0)
+        self._omega_then = np.where(new, omega, self._omega_then)
         self._counts_then = np.where(new, counts, self._counts_then)
         self._cycle_then = np.where(new, cycle, self._cycle_then)
 
@@ -95,6 +109,16 @@ class MotorLatches:
         for k in np.flatnonzero(self._pushing_s >= o.stall_s - 1e-9):
             self.latch(int(k), f"does not move when driven for {o.stall_s:g} s (stalled, unplugged or its encoder "
                                "frozen)")
+        # The motion since the last cycle answers the duty sent then: against it, beyond what counts as
+        # moving, is a motor running away from its loop.
+        self._net_m = np.where(self._push_sign != 0, self._net_m + self._since_drive * self.m_per_count, 0.0)
+        self._since_drive[:] = 0.0
+        for k in np.flatnonzero(self._net_m * self._push_sign < -o.stall_motion_m):
+            self.latch(int(k), f"moves against its duty ({abs(self._net_m[k]) * 1e3:.1f} mm of encoder the other "
+                               "way): motor leads or encoder reversed, its position loop would run away")
+        push = np.where(np.abs(duty) >= o.stall_duty, np.sign(duty), 0.0)
+        self._net_m = np.where(push != self._push_sign, 0.0, self._net_m)  # a new push starts over
+        self._push_sign = push
         over = np.abs(current_ma) >= o.over_current_ma
         self._over_current_s = np.where(over, self._over_current_s + dt, 0.0)
         for k in np.flatnonzero(self._over_current_s >= o.over_current_s - 1e-9):
@@ -111,3 +135,6 @@ class MotorLatches:
         self._pushing_s[:] = 0.0
         self._moved_m[:] = 0.0
         self._over_current_s[:] = 0.0
+        self._since_drive[:] = 0.0
+        self._push_sign[:] = 0.0
+        self._net_m[:] = 0.0

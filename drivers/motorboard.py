@@ -327,8 +327,11 @@ class MotorBoardBackend(Backend):
         while (self._seen < 0).any():
             silent = [self.config.muscle_names[k] for k in np.flatnonzero((self._seen < 0).any(axis=0))]
             if waiting.expired:
+                refused = [self.latches.reasons[self.config.muscle_names.index(name)] for name in silent]
+                why = next((f"; their frames came but were refused: the motor of {name} {reason}"
+                            for name, reason in zip(silent, refused) if reason), "")
                 raise ConnectionError(f"no status from motor board(s) of {', '.join(silent)} within "
-                                      f"{self.bringup_timeout_s:g} s (IDs: myod dbc --config FILE)")
+                                      f"{self.bringup_timeout_s:g} s (IDs: myod dbc --config FILE){why}")
             waiting.report(f"the status of the motor(s) of {', '.join(silent)}")
             if time.monotonic() >= next_zero:  # duty 0 to every motor, 50 times a second while waiting
                 self._send_duty(np.zeros(len(self.duty)))

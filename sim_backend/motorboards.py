@@ -12,6 +12,7 @@ slowly. Integrated at the physics' 1 ms, the motor position driving the arm's te
 from __future__ import annotations
 
 import logging
+from typing import Literal
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -79,12 +80,23 @@ class DCMotorOptions(ConfigModel):
     viscous_nm_s: float = Field(default=1e-5, ge=0, le=1e-2, description="viscous friction at the motor shaft, N m s/rad")
     current_limit_a: float = Field(default=4.0, gt=0, le=50, description="the driver's current limit")
     status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
+    # How the boards' sensors may count, against what the host assumes (its motor_board.direction): what
+    # a first power-on can meet and the host side must survive (the API leaves signs and zeros open).
+    encoder_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
+                                                    "the board's encoder (and omega) counts against the host's "
+                                                    "direction (leads or encoder wired the other way)")
+    spring_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
+                                                   "the spring's incremental encoder counts down as it stretches")
+    spring_offset_ticks: dict[str, int] = Field(default_factory=dict, description="per muscle name: the spring "
+                                                "count at no stretch (its zero where the board powered up)")
+    status_dlc: int = Field(default=8, ge=0, le=8, description="the status frames' length (the API's host reads "
+                            "any; myod expects 8)")
 
 
 class MotorBoardEmulator:
     def __init__(self, arm: VirtualArm, bus: can.BusABC | list[can.BusABC], protocol: Protocol, order: np.ndarray,
                  home_m: np.ndarray, mechanics: Mechanics, motor: DCMotorOptions, winch_radius_m: float,
-                 gear_ratio: float, bus_of: list[int] | None = None) -> None:
+                 gear_ratio: float, bus_of: list[int] | None = None, names: list[str] | None = None) -> None:
         """``order[k]``: the arm's muscle index of config muscle k; ``home_m``: the encoder zeros (arm order);
         ``bus_of[k]``: which of the buses config muscle k's board is on."""
         self.buses = bus if isinstance(bus, list) else [bus]
@@ -112,6 +124,10 @@ class MotorBoardEmulator:
         self.max_command_gap_s = np.zeros(n)  # longest silence between two command frames, per motor
         self._springs: deque[tuple[float, float]] = deque()  # (time, least spring of a connected tendon)
         self._connected = arm.connected[self.order]
+        names = names or [str(k) for k in range(n)]
+        self._encoder_sign = np.array([float(motor.encoder_sign.get(name, 1)) for name in names])
+        self._spring_sign = np.array([float(motor.spring_sign.get(name, 1)) for name in names])
+        self._spring_offset = np.array([float(motor.spring_offset_ticks.get(name, 0)) for name in names])
         # Per motor in config order: its arm index, spring stiffness, encoder zero and direction.
         self._motors = list(zip(self.order.tolist(), self._stiffness.tolist(), self.home_m.tolist(),
                                 np.broadcast_to(mechanics.direction, n).tolist()))
@@ -208,9 +224,11 @@ class MotorBoardEmulator:
         self._springs.append((now, float(spring_m[self._connected].min())))
         while self._springs and self._springs[0][0] < now - 10.0:
             self._springs.popleft()
-        counts = np.rint(self.theta * self._m_per_rad / self.mechanics.m_per_count)  # motor turns, as encoders count
-        counts_per_ms = self.omega * self._m_per_rad / self.mechanics.m_per_count / 1000.0
-        ticks = np.clip(np.rint(spring_m / self.mechanics.spring_m_per_tick), -32768, 32767)
+        # Motor turns and spring stretch as these boards' encoders count them.
+        counts = np.rint(self.theta * self._m_per_rad / self.mechanics.m_per_count) * self._encoder_sign
+        counts_per_ms = self.omega * self._m_per_rad / self.mechanics.m_per_count / 1000.0 * self._encoder_sign
+        ticks = np.clip(np.rint(self._spring_sign * spring_m / self.mechanics.spring_m_per_tick + self._spring_offset),
+                        -32768, 32767)
         milliamps = np.clip(np.rint(self.current * 1000.0), -32768, 32767)
         silent = self._inject(counts, counts_per_ms, spring_m)
         for k in range(len(self.order)):
@@ -249,8 +267,9 @@ class MotorBoardEmulator:
                 counts[k], counts_per_ms[k] = fault._frozen
         return silent
 
-    @staticmethod
-    def _transmit(bus: can.BusABC, msg: can.Message) -> None:
+    def _transmit(self, bus: can.BusABC, msg: can.Message) -> None:
+        if self.motor.status_dlc != 8:  # a board sending shorter status frames
+            msg.data, msg.dlc = bytes(msg.data)[:self.motor.status_dlc], self.motor.status_dlc
         try:
             bus.send(msg)
         except can.CanError as exc:

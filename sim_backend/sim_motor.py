@@ -40,7 +40,8 @@ def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSe
 
     mb = options.motor_board
     return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.encoder_zero_m, Mechanics(mb, config.muscle_names),
-                              options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of)
+                              options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of,
+                              names=config.muscle_names)
 
 
 class SimMotorBackend(EmulatedBoardsMixin, MotorBoardBackend):
@@ -80,6 +81,11 @@ def _check(config: Config) -> None:
     check_sim_muscles(config)
     options = config.backend_options()
     check_motor_ids(config, options.motor_board)
+    unknown = [f"backend.options.motors.{table}.{name}: no such muscle" for table in
+               ("encoder_sign", "spring_sign", "spring_offset_ticks")
+               for name in getattr(options.motors, table) if name not in config.muscle_names]
+    if unknown:
+        raise ConfigError("\n".join(unknown))
     bus_assignment(config, options.extra_buses)
     if options.motors.status_period_s > config.period_s + 1e-12:
         # Measured: at 200 Hz with 100 Hz status the free arm's motion amplitude fell from 0.55 to 0.02.

@@ -20,7 +20,7 @@ import yaml
 from conftest import MYOD, REPO, VirtualClock, free_port, summary_of, wait_for_port
 from drivers.motor_safety import MotorLatches
 from drivers.motorboard import DUTY_MAX, MotorBoardOptions
-from myod.config import load_config
+from myod.config import ConfigError, load_config, parse_config
 from myod.control.loop import ControlLoop
 from myod.registry import create_backend
 from sim_backend.motorboards import InjectedFault
@@ -85,6 +85,55 @@ def test_the_control_run_latches_nothing():
     assert set(states[-100:]) == {"RUNNING"} and backend.health()["latched_motors"] == {}
     assert loop.stats.motion_amplitude > 0.2
     assert backend.health()["duty_saturation_fraction"] > 0  # the duty rules were exercised, not idle
+
+
+def wired(motors: dict, seconds: float, muscle: str = "biceps"):
+    """A lockstep run whose emulated boards count as ``motors`` says (encoder_sign, spring_sign, ...):
+    per cycle the muscle's |duty|, whether it is latched, and its true spring (metres)."""
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["motors"].update(motors)
+    config = parse_config(data, "wired")
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    k = config.muscle_names.index(muscle)
+    trace = []
+    try:
+        loop.run(duration_s=seconds, lockstep=True, on_cycle=lambda c: trace.append(
+            (c.measurement.time, abs(backend.emulator.duty[k]), bool(backend.latches.latched[k]),
+             float(backend.setup.arm.spring_elongation()[backend.setup.order][k]))))
+    finally:
+        backend.close()
+    return loop, backend, np.array(trace)
+
+
+def test_a_motor_whose_encoder_counts_against_its_duty_is_stopped_within_three_cycles():
+    """Motor leads (or the encoder) reversed: a positive duty makes the encoder count down, and the host
+    loop would push ever harder the wrong way. The runaway rule stops it two or three cycles after its
+    first push, long before the stall rule would (stall_s at the end of its travel); the control is
+    test_the_control_run_latches_nothing."""
+    loop, backend, trace = wired({"encoder_sign": {"biceps": -1}}, 3.0)
+    pushed = np.flatnonzero(trace[:, 1] >= MotorBoardOptions().stall_duty)
+    latched = np.flatnonzero(trace[:, 2])
+    assert len(pushed) and len(latched)
+    assert 0 < trace[latched[0], 0] - trace[pushed[0], 0] <= 3 * loop.config.period_s + 1e-9
+    assert "moves against its duty" in backend.health()["latched_motors"]["biceps"]
+    assert list(backend.health()["latched_motors"]) == ["biceps"]
+    # Stopped before it did harm: its true spring never beyond where the control run's springs go.
+    assert trace[:, 3].max() < 0.020 and backend.ground_truth()["dislocations"] == 0
+    assert trace[latched[0] + 1:, 1].max() == 0.0  # and duty 0 from then on
+
+
+def test_the_emulated_boards_sensor_options_name_the_muscle_and_a_refused_status_says_why():
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["motors"]["spring_sign"] = {"bicep": -1}
+    with pytest.raises(ConfigError, match="backend.options.motors.spring_sign.bicep: no such muscle"):
+        parse_config(data, "bad")
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["motors"]["status_dlc"] = 6  # boards sending short status frames
+    data["backend"]["options"]["bringup_timeout_s"] = 0.5
+    with pytest.raises(ConnectionError, match="refused: the motor of shoulder_front sent a status frame myod "
+                                              "rejects \\(wrong_length: MotorStatus_M0 has 6 bytes, expected 8\\)"):
+        create_backend(parse_config(data, "short"))
 
 
 def test_a_latch_survives_the_faults_end_until_clear_fault_and_comes_back_if_it_persists():
