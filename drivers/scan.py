@@ -8,7 +8,8 @@ listed by ID. Both profiles, every bus of the config.
 It also measures what the boards send, because the motor boards' public API does not say how often
 they report: per ID the frames per second, the DLCs seen and the spread of the intervals (from the
 bus's own timestamps, so a busy host does not distort them), and per bus the load the boards put on it
-plus what the daemon will send at the configured rate, against a budget of LOAD_BUDGET of the bitrate.
+plus what the daemon will send at the configured rate, against the budget (``motor_board.max_bus_load``,
+by default half the bitrate; the same half for myod's boards).
 """
 
 from __future__ import annotations
@@ -21,13 +22,12 @@ import can
 import numpy as np
 
 from drivers import protocol as proto
-from drivers.motorboard import (BUS_LOAD_BUDGET, HEARTBEAT_PERIOD_S, MotorBoardOptions, Mechanics, bus_assignment, motor_ids,
-                                profile_protocol)
+from drivers.motorboard import (BUS_LOAD_BUDGET, HEARTBEAT_PERIOD_S, MotorBoardOptions, Mechanics, bus_assignment,
+                                motor_ids, profile_protocol)
 from drivers.transport import CanTransport, open_bus
 from myod.config import Config, ConfigError
 
 
-LOAD_BUDGET = BUS_LOAD_BUDGET  # the motor-board profile's default max_bus_load, for both profiles here
 HOST_KINDS = {"MotorCommand", "HostHeartbeat", "Setpoints", "Sync", "Command", "EStop"}  # what a host sends
 
 
@@ -83,6 +83,7 @@ class BusLoad:
     bitrate: float
     boards_bits_per_s: float  # what the boards sent (and strangers), measured
     host_bits_per_s: float  # what the daemon will send at the configured rate, planned
+    budget: float = BUS_LOAD_BUDGET  # the largest share of the bitrate the traffic may take
 
     @property
     def load(self) -> float:
@@ -90,16 +91,17 @@ class BusLoad:
 
     @property
     def over_budget(self) -> bool:
-        return self.load > LOAD_BUDGET
+        return self.load > self.budget
 
     def summary(self) -> dict:
-        return {"channel": self.channel, "bitrate": self.bitrate, "boards_load": round(self.boards_bits_per_s / self.bitrate, 4),
+        return {"channel": self.channel, "bitrate": self.bitrate,
+                "boards_load": round(self.boards_bits_per_s / self.bitrate, 4),
                 "daemon_load": round(self.host_bits_per_s / self.bitrate, 4), "load": round(self.load, 4),
-                "budget": LOAD_BUDGET, "over_budget": self.over_budget}
+                "budget": self.budget, "over_budget": self.over_budget}
 
     def text(self, rate_hz: float) -> str:
-        verdict = (f"OVER the {100 * LOAD_BUDGET:.0f} % budget: put some motors on another bus "
-                   "(backend.options.extra_buses)") if self.over_budget else f"ok (budget {100 * LOAD_BUDGET:.0f} %)"
+        verdict = (f"OVER the {100 * self.budget:.0f} % budget: put some motors on another bus "
+                   "(backend.options.extra_buses)") if self.over_budget else f"ok (budget {100 * self.budget:.0f} %)"
         return (f"  bus {self.channel}: the boards {100 * self.boards_bits_per_s / self.bitrate:.1f} % of "
                 f"{self.bitrate / 1e6:g} Mbit/s, the daemon at {rate_hz:g} Hz adds "
                 f"{100 * self.host_bits_per_s / self.bitrate:.1f} %: {100 * self.load:.1f} %, {verdict}")
@@ -243,7 +245,10 @@ def _bus_loads(config: Config, options, protocol: proto.Protocol, report: ScanRe
     for (channel, _), traffic in report.traffic.items():
         if not traffic.host:
             boards_bits[channel] += traffic.bits_per_s(report.listen_s)
-    return [BusLoad(channel, float(options.bitrate), boards_bits[channel], host[channel]) for channel in report.channels]
+    budget = (options.motor_board or MotorBoardOptions()).max_bus_load if options.profile == "motor-board" \
+        else BUS_LOAD_BUDGET
+    return [BusLoad(channel, float(options.bitrate), boards_bits[channel], host[channel], budget)
+            for channel in report.channels]
 
 
 def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> None:

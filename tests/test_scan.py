@@ -14,7 +14,8 @@ import yaml
 from conftest import REPO
 from drivers.motorboard import MotorBoardOptions, profile_protocol
 from drivers.protocol import frame_bits
-from drivers.scan import LOAD_BUDGET, scan
+from drivers.motorboard import BUS_LOAD_BUDGET as LOAD_BUDGET
+from drivers.scan import scan
 from drivers.transport import CanTransport
 from myod.config import parse_config
 

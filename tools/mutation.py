@@ -93,7 +93,7 @@ OWN_TESTS: dict[str, list[str]] = {
     "myod.control.snapshot": ["test_snapshot"],
     "myod.control.dep": ["test_dep"],
     "myod.control.params": ["test_params", "test_config", "test_loop"],
-    "myod.control.jog": ["test_loop", "test_motorboard"],
+    "myod.control.jog": ["test_requests"],
     "drivers.can_backend": ["test_can"],
     "drivers.protocol": ["test_can", "test_codec"],
     "drivers.transport": ["test_can", "test_motorboard"],
@@ -329,9 +329,16 @@ def explain(function: str, changed: list[str]) -> tuple[str, str, str, str] | No
 def own_tests_only() -> None:
     """Leave each mutated function only its module's own tests (OWN_TESTS) in mutmut's record of which
     tests cover it. mutmut keeps the tests' durations, so it does not collect them again."""
-    path = REPO / "mutants" / "mutmut-stats.json"
+    path, whole_path = REPO / "mutants" / "mutmut-stats.json", REPO / "mutants" / "myod-stats-whole.json"
     stats = json.loads(path.read_text())
-    covering = stats["tests_by_mangled_function_name"]
+    # mutmut's own record is kept apart, so that each pruning starts from it (with what mutmut learnt
+    # since about new tests), not from the last pruning; tests that are gone are dropped.
+    whole = json.loads(whole_path.read_text()) if whole_path.exists() else {}
+    existing = set(stats["duration_by_test"])
+    for function, tests in stats["tests_by_mangled_function_name"].items():
+        whole[function] = sorted((set(whole.get(function, [])) | set(tests)) & existing)
+    whole_path.write_text(json.dumps(whole))
+    covering = stats["tests_by_mangled_function_name"] = {f: list(tests) for f, tests in whole.items()}
     for function, tests in covering.items():
         own = OWN_TESTS.get(function.partition(".x")[0])
         if own is not None:
