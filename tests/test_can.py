@@ -285,6 +285,19 @@ def test_a_non_finite_set_point_puts_its_board_in_hold_and_each_is_counted(rig):
     assert backend.health()["counters"]["nonfinite_setpoints"] == 6
 
 
+def test_set_points_reach_the_boards_to_a_hundredth_of_a_millimetre(rig):
+    """The DBC's set-point resolution is 0.01 mm: the driver must not round coarser."""
+    loop, backend, emulator = rig
+    run(loop, 0.2)
+    setpoint = np.linspace(-0.9, 0.9, 11)
+    backend.write(Command(setpoint))
+    emulator.advance(0.01)
+    expected = backend.calibration.setpoint_m(setpoint)
+    for k, muscle in enumerate(loop.config.muscles):
+        board, slot = divmod(muscle.id, proto.SLOTS_PER_BOARD)
+        assert emulator.boards[board].setpoint_m[slot] == pytest.approx(expected[k], abs=5.1e-6)
+
+
 def test_set_points_never_leave_the_calibrated_range(rig):
     loop, backend, emulator = rig
     run(loop, 0.5)

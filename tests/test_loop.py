@@ -118,6 +118,7 @@ def test_invalid_sensors_hold_the_last_command(direct_data):
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
     loop.run(duration_s=1.0, lockstep=True)
+    assert loop.step().controlling is True  # the record says the controller drives (snapshots follow it)
     read = backend.read
     C = loop.controller.C.copy()
 
@@ -131,6 +132,9 @@ def test_invalid_sensors_hold_the_last_command(direct_data):
     cycle = loop.step()
     assert cycle.y is None and np.array_equal(cycle.command.setpoint, last)
     assert loop.stats.invalid_cycles == 1 and np.array_equal(loop.controller.C, C)
+    loop.command("hold")
+    backend.read = read
+    assert loop.step().controlling is False and loop.supervisor.state.value == "PAUSED"
 
 
 def test_lockstep_refused_for_backends_that_cannot(direct_data):

@@ -60,3 +60,15 @@ def test_steps_and_the_recommended_range_come_from_the_table():
     assert params.outside_recommended("tau", 5000.0) is None  # no recommendation for tau
     described = params.describe({"kappa": 0.4, "tau": 40.0, "bias": 0.0, "r": 1e-3})
     assert described["kappa"]["step"] == 0.01 and described["kappa"]["recommended"] == [0.1, 1.0]
+
+
+@pytest.mark.parametrize("value, why", [("0.5", "must be a number, got str '0.5'"), (True, "must be a number, got bool"),
+                                        (None, "must be a number, got NoneType"), ([0.5], "must be a number, got list")])
+def test_a_value_that_is_not_a_number_is_refused_with_its_type(value, why):
+    """JSON from a remote client: a string that looks like a number, or true (which Python counts as 1),
+    is refused, not converted."""
+    from myod.control.params import ParamError, validate
+
+    with pytest.raises(ParamError, match=f"kappa: {why}"):
+        validate({"kappa": value})
+    assert validate({"kappa": 0.5}) == {"kappa": 0.5}

@@ -43,6 +43,9 @@ HOSTILE = [
     (("controller", "C", 0, 0), float("nan"), "snapshot.controller.C[0][0]: must be finite"),
     (("controller", "C", 1, 2), 1e300, "snapshot.controller.C[1][2]: 1e+300 is outside"),
     (("cycle",), 10**30, "snapshot.cycle: 1e+30 is outside"),
+    (("cycle",), 3.5, "snapshot.cycle: expected an integer, got float"),
+    (("cycle",), 10**12, None),  # the upper bound itself is valid
+    (("controller", "x_prev"), "x", "snapshot.controller.x_prev: expected a list of 11, got str"),
     (("time",), float("nan"), "snapshot.time: must be finite"),
     (("params", "kappa"), float("inf"), "snapshot.params: kappa: must be finite"),
     (("robot", "mj_state", 7), float("nan"), "snapshot.robot.mj_state[7]: must be finite"),
