@@ -357,6 +357,35 @@ def test_implausible_readings_latch_at_once():
     assert rules.latched.all() and all("sends no status for 7 cycles" in r for r in rules.reasons)
 
 
+def test_omega_beyond_twice_the_fastest_tendon_latches_and_just_below_does_not():
+    """Known answer: 1 count = 1 um, max_tendon_speed_m_s 0.5: omega 1010 counts/ms is 1.01 m/s of tendon,
+    beyond twice 0.5; -999.5 (0.9995 m/s) is within."""
+    rules = latches()
+    seen = np.ones((2, 2))
+    rules.check_readings(1, seen, np.zeros(2), np.array([1010.0, -999.5]), np.zeros(2), (-2, 2))
+    assert rules.latched.tolist() == [True, False] and "1.01 m/s of tendon" in rules.reasons[0]
+
+
+def test_a_motor_is_latched_for_running_against_its_duty_only_beyond_stall_motion():
+    """Known answers, 1 count = 1 um, stall_motion_m 0.2 mm: pushed up (duty +500) while its encoder runs
+    down 0.05 mm a cycle at a steady omega, a is latched once it has gone more than 0.2 mm the wrong way
+    (the fifth cycle of motion); b, doing the same while slowing down (coasting on), never is."""
+    rules = latches()
+    seen, counts = np.zeros((2, 2)), np.zeros(2)
+    latched_at = [None, None]
+    for cycle in range(1, 12):
+        seen[:] = cycle
+        counts -= 50.0  # both run down 50 um a cycle
+        omega = np.array([-5.0, -5.0 * 0.8 ** cycle])  # a steady; b slowing by a fifth a cycle
+        rules.check_readings(cycle, seen, counts.copy(), omega, np.zeros(2), (-2, 2))
+        rules.check_drive(np.array([500.0, 500.0]), np.zeros(2))
+        latched_at = [c if c is not None else (cycle if rules.latched[k] else None) for k, c in enumerate(latched_at)]
+    # The first cycle's motion answers no push yet (nothing was sent before it); 4 x 50 um = 0.2 mm is
+    # not beyond, the fifth is.
+    assert latched_at == [6, None], latched_at
+    assert "moves against its duty (0.2 mm" in rules.reasons[0]
+
+
 # -- the same over TCP: myod sim (the boards, faults injected) and myod run as two processes -------------
 def tcp_config(tmp_path, port: int) -> str:
     data = yaml.safe_load(TCP.read_text())

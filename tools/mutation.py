@@ -137,7 +137,9 @@ _REPORTED = "a figure of health() (reaction times, sample ages, saturation, coun
 _HISTORY = "a history buffer one entry longer: only its newest entries are read"
 _PLACEHOLDER = "xdot_0 is a placeholder no step reads (learning starts at t - theta >= 1)"
 EXPLAINED: list[tuple[str, str, str, str]] = [
-    # the watchdog, the supervisor, the loop
+    # the watchdog, the supervisor, the loop, the snapshot checks
+    ("_Checker.vector", r"len\(self\.problems\) > (19|21)|len\(self\.problems\) >= 20", DIAGNOSTIC,
+     "how many problems a refusal lists before it cuts the rest short"),
     ("Watchdog.filter", r"clip\((setpoint|desired), -1\.0, 2\.0", EQUIVALENT,
      "the final clamp to [floor, 1] caps it anyway; only that clamp's own bound matters (killed)"),
     ("Supervisor.__init__", r"self\.stopping = None", EQUIVALENT, _FALSY),
@@ -147,9 +149,11 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("ControlLoop.shutdown", r"lockstep=None|hold_ramp_s \+ 0\.2, on_cycle", TIMING,
      "the ramp home on the wall clock instead of in lockstep: the same commands, slower"),
     ("LoopTrips.overrun", r"now - 2\.0|>= now - 1\.0|> now - 1\.0", TIMING, "the overrun window's width, on the wall clock"),
+    ("LoopTrips.__init__", r"_grace_until = 1$", TIMING,
+     "a backend fault in the very first cycle (step 0) trips one cycle later"),
     ("LoopTrips.backend", r"steps > self\._grace_until", TIMING,
      "the grace after clear_fault one cycle longer"),
-    ("Watchdog.restore", r"dtype=None|\[name\], \)", EQUIVALENT, _DTYPE),
+    ("Watchdog.restore", r"dtype=None|\[name\], \)|np\.array\(saved, \)", EQUIVALENT, _DTYPE),
     # the DEP controller
     ("DEP._apply", r"out=None|out=self\._buf\) .*|np\.square\(C, \)", EQUIVALENT, _OUT),
     ("DEP._learn", r"out=None|scaled, \)", EQUIVALENT, _OUT),
@@ -194,6 +198,8 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("CanBackend._on_status", r"_newest_status = None", DIAGNOSTIC, _REPORTED),
     ("CanBackend.write", r"time\.time\(\) \+ self\._newest_status|_newest_status = 1\.0", DIAGNOSTIC, _REPORTED),
     ("Protocol.decode", r"decode_choices=None", EQUIVALENT, _FALSY),
+    ("Protocol.decode", r"message\.length and len\(msg\.data\)", EQUIVALENT,
+     "a received frame's DLC is its data's length (python-can and SocketCAN build it so): either test says it"),
     ("Protocol.decode", r"value > low - tolerance|value < high \+ tolerance", EQUIVALENT,
      "a raw value exactly at a range end plus its tolerance (half a scale step): off the grid of raw values"),
     # the motor-board profile and its guard (the existing boards)
@@ -202,11 +208,20 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("MotorBoardBackend.write", r"spring <= self\._floor_m", EQUIVALENT, _CONTINUOUS),
     ("MotorBoardBackend.write", r"\+ o\.kd_duty_per_m_s \* velocity", UNREACHABLE,
      "velocity feedback: kd_duty_per_m_s is 0 in every shipped config (the back-EMF damps enough)"),
-    ("MotorBoardBackend.read", r"where < 1\.0 \+ margin|where > -1\.0", EQUIVALENT, _CONTINUOUS),
+    ("MotorBoardBackend.read", r"where < 1\.0 \+ margin|where > -1\.0|where < high\)", EQUIVALENT, _CONTINUOUS),
     ("MotorBoardBackend.read", r"self\._cycle >= self\.stale_after_cycles", DIAGNOSTIC,
      "stale cycles counted from one cycle earlier at start-up"),
-    ("MotorBoardBackend.write", r"_cycles_written \+= 2|_saturated_cycles (=|-=|\+=) bool|"
+    ("MotorBoardBackend.write", r"_cycles_written (\+= 2|= 1$)|_saturated_cycles (=|-=|\+=) bool|"
      r"time\.time\(\) \+ self\._newest_status|_newest_status = 1\.0", DIAGNOSTIC, _REPORTED),
+    ("MotorBoardBackend._send_duty", r"np\.clip\(duty, (None, DUTY_MAX|-DUTY_MAX, None)\)", EQUIVALENT,
+     "write() has clipped every duty to +-duty_limit (at most DUTY_MAX), the other callers send 0: a second clip"),
+    ("MotorBoardBackend._send_duty", r"_heartbeat_seq - 1\)", EQUIVALENT,
+     "the heartbeat's sequence counting down: the guard wants it to change, either way"),
+    ("MotorBoardBackend._send_duty", r'"MotorCommand", k, checked=True', EQUIVALENT,
+     "the same bytes, checked against the DBC's ranges first (slower)"),
+    ("MotorBoardBackend._drain_one", r'counters\["foreign_heartbeats"\] -= 1', DIAGNOSTIC,
+     "the count of another daemon's heartbeats health() reports (the trip and its log line are held)"),
+    ("CanTransport.receive", r"short_error\(None\)", DIAGNOSTIC, "the wording of a lost link's reason"),
     ("MotorBoardBackend._drain_one", r'counters\["foreign_commands"\]', DIAGNOSTIC,
      "the count of motor commands from another node (a second daemon): reported in health(), not acted on"),
     ("MotorBoardBackend.clear_faults", r"_estopped = None", EQUIVALENT, _FALSY),
@@ -216,11 +231,14 @@ EXPLAINED: list[tuple[str, str, str, str]] = [
     ("MotorBoardBackend._note_foreign", r"- cycle >= self\.FOREIGN_HOLD_CYCLES", TIMING,
      "another sender's fault held one cycle less (of 100)"),
     ("MotorLatches.clear", r"self\.latched\[:\] = None", EQUIVALENT, "None stored in a bool array is False"),
+    ("MotorLatches.latch", r"latch_count = 1$", DIAGNOSTIC, "the count of latches health() reports"),
     ("MotorBoardBackend.faults", r"found = \[", DIAGNOSTIC,
      "bus-off and a stall at once: only the stall named (the trip happens either way)"),
     ("Guard.__init__", r'getattr\(options, "motor_board", \)', EQUIVALENT,
      "the can backend's options always have motor_board: no default needed"),
     ("Guard.__init__", r"_next_zero = 1\.0", EQUIVALENT, "the monotonic clock is far beyond 1 s"),
+    ("Guard.__init__", r"isinstance\(transports, list\)\) or True", UNREACHABLE,
+     "every caller (guard_for, the tests) gives a list of transports"),
     ("Guard.__init__", r"self\.zeroing = np\.zeros\(self\.n, (dtype=None)?\)", EQUIVALENT,
      "zeros as floats: only their truth is read, and the first poll replaces them"),
     ("Guard.__init__", r"_next_report = (None|1\.0)|_reported_episodes = (None|1)$", EQUIVALENT,
