@@ -18,7 +18,8 @@ does), the loop never closes on its readings again, and it stays so until an ope
   moved more than ``stall_motion_m`` the other way, not counting frames in which it slowed down (a
   motor coasting on after its duty reversed): motor leads or encoder reversed against each other. The host's position loop would push ever harder the wrong way; at full duty the motor is
   stopped within two or three cycles of the first push, not after ``stall_s`` at its end stop. A
-  positive duty must make the encoder count up, whatever ``direction`` says about the tendon.
+  positive duty must make the encoder count up, whatever ``direction`` says about the tendon. The
+  push's first RUNAWAY_GRACE_S are not judged (frames on their way from before it).
 
 Pure numpy on the decoded values; the backend (``drivers.motorboard``) feeds it and obeys it.
 """
@@ -31,6 +32,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 JUMP_WINDOW_S = 0.1
+RUNAWAY_GRACE_S = 0.02  # a push's first 20 ms: frames still on their way from before it are not judged
 
 
 class MotorLatches:
@@ -51,6 +53,7 @@ class MotorLatches:
         self._omega_then = np.zeros(n)  # omega at the previous status frame
         self._push_sign = np.zeros(n)  # the sign of the last duty that drove (0: not driving)
         self._net_m = np.zeros(n)  # encoder motion (signed, metres) since that push began
+        self._push_s = np.zeros(n)  # how long that push has lasted
         self.latch_count = 0  # latches so far (health)
 
     def latch(self, k: int, reason: str) -> None:
@@ -111,13 +114,18 @@ class MotorLatches:
                                "frozen)")
         # The motion since the last cycle answers the duty sent then: against it, beyond what counts as
         # moving, is a motor running away from its loop.
-        self._net_m = np.where(self._push_sign != 0, self._net_m + self._since_drive * self.m_per_count, 0.0)
+        # Frames that left the board before the push could act (RUNAWAY_GRACE_S: a bus or an adapter
+        # that delivers late, in bursts) are not held against it.
+        judged = (self._push_sign != 0) & (self._push_s > RUNAWAY_GRACE_S - 1e-9)
+        self._net_m = np.where(judged, self._net_m + self._since_drive * self.m_per_count, 0.0)
         self._since_drive[:] = 0.0
         for k in np.flatnonzero(self._net_m * self._push_sign < -o.stall_motion_m):
             self.latch(int(k), f"moves against its duty ({abs(self._net_m[k]) * 1e3:.1f} mm of encoder the other "
                                "way): motor leads or encoder reversed, its position loop would run away")
         push = np.where(np.abs(duty) >= o.stall_duty, np.sign(duty), 0.0)
-        self._net_m = np.where(push != self._push_sign, 0.0, self._net_m)  # a new push starts over
+        same = push == self._push_sign
+        self._net_m = np.where(same, self._net_m, 0.0)  # a new push starts over
+        self._push_s = np.where(same & (push != 0), self._push_s + dt, 0.0)
         self._push_sign = push
         over = np.abs(current_ma) >= o.over_current_ma
         self._over_current_s = np.where(over, self._over_current_s + dt, 0.0)
@@ -138,3 +146,4 @@ class MotorLatches:
         self._since_drive[:] = 0.0
         self._push_sign[:] = 0.0
         self._net_m[:] = 0.0
+        self._push_s[:] = 0.0

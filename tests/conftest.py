@@ -80,7 +80,8 @@ TIMING_TRIPS = ("loop overruns within 1 s", "the loop was frozen for")
 # With the boards in another process (``myod sim`` over TCP) that falls behind real time, its arm in slow
 # motion and its frames late, a motor board's host-side latches rightly stop what they see too: a current
 # at the emulated driver's limit (duty saturated on late samples), a motor that went silent.
-SLOW_MOTION_TRIPS = ("(over-current)", "sends no status")
+SLOW_MOTION_TRIPS = ("(over-current)", "sends no status", "moves against its duty")  # ... or late frames
+# show a motor still running the other way after its duty reversed
 
 
 def tripped_by_load(text: str, *, boards_in_another_process: bool = False) -> bool:

@@ -106,16 +106,16 @@ def wired(motors: dict, seconds: float, muscle: str = "biceps"):
     return loop, backend, np.array(trace)
 
 
-def test_a_motor_whose_encoder_counts_against_its_duty_is_stopped_within_three_cycles():
+def test_a_motor_whose_encoder_counts_against_its_duty_is_stopped_within_50_ms():
     """Motor leads (or the encoder) reversed: a positive duty makes the encoder count down, and the host
-    loop would push ever harder the wrong way. The runaway rule stops it two or three cycles after its
-    first push, long before the stall rule would (stall_s at the end of its travel); the control is
-    test_the_control_run_latches_nothing."""
+    loop would push ever harder the wrong way. The runaway rule stops it within 50 ms of its first push
+    (its first 20 ms not judged), long before the stall rule would (stall_s at the end of its travel);
+    the control is test_the_control_run_latches_nothing."""
     loop, backend, trace = wired({"encoder_sign": {"biceps": -1}}, 3.0)
     pushed = np.flatnonzero(trace[:, 1] >= MotorBoardOptions().stall_duty)
     latched = np.flatnonzero(trace[:, 2])
     assert len(pushed) and len(latched)
-    assert 0 < trace[latched[0], 0] - trace[pushed[0], 0] <= 3 * loop.config.period_s + 1e-9
+    assert 0 < trace[latched[0], 0] - trace[pushed[0], 0] <= 0.050 + 1e-9
     assert "moves against its duty" in backend.health()["latched_motors"]["biceps"]
     assert list(backend.health()["latched_motors"]) == ["biceps"]
     # Stopped before it did harm: its true spring never beyond where the control run's springs go.
@@ -380,9 +380,9 @@ def test_a_motor_is_latched_for_running_against_its_duty_only_beyond_stall_motio
         rules.check_readings(cycle, seen, counts.copy(), omega, np.zeros(2), (-2, 2))
         rules.check_drive(np.array([500.0, 500.0]), np.zeros(2))
         latched_at = [c if c is not None else (cycle if rules.latched[k] else None) for k, c in enumerate(latched_at)]
-    # The first cycle's motion answers no push yet (nothing was sent before it); 4 x 50 um = 0.2 mm is
-    # not beyond, the fifth is.
-    assert latched_at == [6, None], latched_at
+    # The first cycle's motion answers no push yet (nothing was sent before it), the push's first 20 ms
+    # (two cycles) are not judged; then 4 x 50 um = 0.2 mm is not beyond, the fifth is.
+    assert latched_at == [8, None], latched_at
     assert "moves against its duty (0.2 mm" in rules.reasons[0]
 
 
