@@ -24,7 +24,8 @@ import numpy as np
 from pydantic import Field
 
 from drivers import protocol as proto
-from drivers.motorboard import ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids, plan_buses
+from drivers.motorboard import (ExtraBus, MotorBoardBackend, MotorBoardOptions, bus_assignment, check_motor_ids,
+                                plan_buses)
 from drivers.protocol import Protocol
 from drivers.transport import CanTransport, Waiting, open_bus
 from myod.backend import Backend, Command, Measurement
@@ -396,8 +397,8 @@ def _check(config: Config) -> None:
         board = options.motor_board or MotorBoardOptions()
         check_motor_ids(config, board)
         bus_of = bus_assignment(config, [bus.muscles for bus in options.extra_buses])
-        plan_buses(config, board, bus_of, options.bitrate, channels=[options.channel] + [b.channel for b in
-                                                                                         options.extra_buses])
+        channels = [options.channel] + [b.channel for b in options.extra_buses]
+        plan_buses(config, board, bus_of, options.bitrate, channels)
         return
     if options.motor_board is not None or options.extra_buses:
         raise ConfigError("backend.options.motor_board, extra_buses: only with profile: motor-board")

@@ -16,10 +16,11 @@ does), the loop never closes on its readings again, and it stays so until an ope
 - **over-current**: ``|current| >= over_current_ma`` for ``over_current_s``;
 - **runaway**: driven one way (``|duty| >= stall_duty``, the same sign since) while its encoder has
   moved more than ``stall_motion_m`` the other way, not counting frames in which it slowed down (a
-  motor coasting on after its duty reversed): motor leads or encoder reversed against each other. The host's position loop would push ever harder the wrong way; at full duty the motor is
-  stopped within two or three cycles of the first push, not after ``stall_s`` at its end stop. A
-  positive duty must make the encoder count up, whatever ``direction`` says about the tendon. The
-  push's first RUNAWAY_GRACE_S are not judged (frames on their way from before it).
+  motor coasting on after its duty reversed) nor the push's first RUNAWAY_GRACE_S (frames on their way
+  from before it): motor leads or encoder reversed against each other. The host's position loop would
+  push ever harder the wrong way; the motor is stopped about 40 ms after its first push (at 100 Hz), not
+  after ``stall_s`` at its end stop. A positive duty must make the encoder count up, whatever
+  ``direction`` says about the tendon.
 
 Pure numpy on the decoded values; the backend (``drivers.motorboard``) feeds it and obeys it.
 """

@@ -191,10 +191,10 @@ def motor_board_dbc(names: list[str], ids: list[MotorIds], heartbeat_id: int = H
 
 
 def plan_buses(config: Config, options: MotorBoardOptions, bus_of: list[int], bitrate: float,
-               status_hz: float | None = None, channels: list[str] | None = None) -> None:
+               channels: list[str] | None = None) -> None:
     """Refuse a layout whose planned traffic takes more than ``options.max_bus_load`` of a bus, naming
-    a split that fits (ConfigError). ``status_hz``: the boards' rate when the config does not set it."""
-    status_hz = options.status_hz or status_hz or config.rate_hz
+    a split that fits (ConfigError). The boards report at ``options.status_hz``, else the control rate."""
+    status_hz = options.status_hz or config.rate_hz
     budget = options.max_bus_load
     names = channels or [f"bus {i}" for i in range(max(bus_of) + 1)]
     loads = {bus: motor_board_bus_load(bus_of.count(bus), config.rate_hz, status_hz, bitrate)["load"]

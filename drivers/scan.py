@@ -199,7 +199,7 @@ def scan(config: Config, listen_s: float = 2.0, transports: list[CanTransport] |
             for transport in transports:
                 for msg in transport.receive():
                     key = (transport.channel_name, msg.arbitration_id)
-                    traffic = report.traffic.get(key) or report.traffic.setdefault(key, Traffic())
+                    traffic = report.traffic.setdefault(key, Traffic())
                     traffic.add(msg)
                     try:
                         frame = protocol.decode(msg)

@@ -62,7 +62,7 @@ class InjectedFault:
                 "spring_mm": [round(1000 * float(v), 2) for v in self.spring_m] if seen else None}
 
 
-def _sign(x: float) -> float:
+def _sign(x: float) -> int:
     """numpy's sign for a float: -1, 0 or +1."""
     return (x > 0) - (x < 0)
 
