@@ -17,14 +17,16 @@ import mujoco
 import numpy as np
 
 from myod.numeric import clip
+from sim_backend.myomuscle import SpringOptions, SpringUnit
 from sim_backend.scenarios import ScenarioPhysics, ScenarioRuntime, add_to_spec
+from sim_backend.shoulder import SocketOptions, ball_out_m, make_socket
 
 log = logging.getLogger(__name__)
 
 MODEL_PATH = Path(__file__).with_name("models") / "myoarm.xml"
-# The humeral head counts as dislocated when it is this far from the socket. At rest, with the tendons at
-# pretension, it sits within about 1.5 mm; with every shoulder tendon slack the arm's weight pulls it
-# some 35 mm out.
+# The spring-held humeral head counts as dislocated when it is this far from the socket. At rest, with the
+# tendons at pretension, it sits within about 1.5 mm; with every shoulder tendon slack the arm's weight
+# pulls it some 35 mm out. (In a cup, ``shoulder: socket``, the threshold is the cup's own geometry.)
 DISLOCATION_M = 0.010
 
 
@@ -46,8 +48,8 @@ class MotorModel:
 class RawReading:
     """One sample of every muscle's sensors as the boards would measure them.
 
-    ``values`` is (2, n) metres: row 0 the motor position (tendon rest length), row 1 the spring
-    elongation; one array so that the conversions downstream cost one numpy call per step, not two.
+    ``values`` is (2, n) metres: row 0 the motor position (tendon rest length), row 1 the spring's
+    deflection as its sensor measures it (``VirtualArm.spring_deflection``); one array so that the conversions downstream cost one numpy call per step, not two.
     """
 
     time: float
@@ -58,7 +60,7 @@ class RawReading:
         return self.values[0]
 
     @property
-    def spring_elongation_m(self) -> np.ndarray:
+    def spring_deflection_m(self) -> np.ndarray:
         return self.values[1]
 
 
@@ -78,6 +80,19 @@ class GroundTruth:
     dislocations: int = 0
 
 
+def build_model(model_path: Path | str, tip_attachment: str | None, scenario: ScenarioPhysics | None,
+                socket: SocketOptions | None) -> mujoco.MjModel:
+    """The MJCF with the chosen shoulder, a load hung on the tip and a scenario's bodies, compiled."""
+    spec = mujoco.MjSpec.from_file(str(model_path))
+    if socket is not None:
+        make_socket(spec, socket)
+    if tip_attachment is not None:
+        spec.attach(mujoco.MjSpec.from_string(tip_attachment), prefix="tip/", site="tip")
+    if scenario is not None:
+        add_to_spec(spec, scenario)
+    return spec.compile()
+
+
 class VirtualArm:
     """The arm-shoulder system with 11 series-elastic muscles, stepped at the model's 1 kHz."""
 
@@ -90,15 +105,16 @@ class VirtualArm:
         model_path: Path | str = MODEL_PATH,
         tip_attachment: str | None = None,
         scenario: ScenarioPhysics | None = None,
+        springs: SpringOptions | None = None,
+        socket: SocketOptions | None = None,
     ) -> None:
         """``tip_attachment``: MJCF text whose worldbody bodies are hung on the arm's ``tip`` site, their
-        names prefixed ``tip/``. ``scenario``: a load, post, hand and schedule (``sim_backend.scenarios``)."""
-        spec = mujoco.MjSpec.from_file(str(model_path))
-        if tip_attachment is not None:
-            spec.attach(mujoco.MjSpec.from_string(tip_attachment), prefix="tip/", site="tip")
-        if scenario is not None:
-            add_to_spec(spec, scenario)
-        self.model = spec.compile()
+        names prefixed ``tip/``. ``scenario``: a load, post, hand and schedule (``sim_backend.scenarios``).
+        ``springs``: the muscles' series-elastic elements are MyoMuscle springs (``sim_backend.myomuscle``),
+        not the model's linear ones. ``socket``: the humeral head sits in a cup held by the tendons alone
+        (``sim_backend.shoulder``), not on springs."""
+        self.model = build_model(model_path, tip_attachment, scenario, socket)
+        self.dislocation_m = DISLOCATION_M if socket is None else ball_out_m(socket)
         self.data = mujoco.MjData(self.model)
         self.scenario = None if scenario is None else ScenarioRuntime(self.model, self.data, scenario)
         self.motor = motor or MotorModel()
@@ -109,7 +125,10 @@ class VirtualArm:
         if unknown:
             raise ValueError(f"unknown muscle(s) {unknown}; the model has {list(self.muscles)}")
         self.connected = np.array([name not in disconnected for name in self.muscles])
-        self.spring_stiffness = self.model.actuator_gainprm[:, 0].copy()
+        self.spring = None if springs is None else SpringUnit(springs)
+        if self.spring is not None:
+            # Pull-only up to what a blocked spring and its tendon can carry; the gains are set each step.
+            self.model.actuator_forcerange[:, 0] = -float(self.spring.tension_n(self.spring.max_elongation_m + 0.002))
         # A disconnected tendon exerts no force: zero its spring (gain and length bias).
         self.model.actuator_gainprm[~self.connected, 0] = 0.0
         self.model.actuator_biasprm[~self.connected, 1] = 0.0
@@ -199,7 +218,12 @@ class VirtualArm:
         ctrl += clip(self._target - ctrl, -max_move, max_move)
         if self.scenario is not None:
             self.scenario.before_advance(self.data.time)
-        mujoco.mj_step(self.model, self.data, nstep)
+        if self.spring is None:
+            mujoco.mj_step(self.model, self.data, nstep)
+        else:  # the springs' tangents renewed every control period's worth of steps at most
+            for start in range(0, nstep, self.RELINEARISE_STEPS):
+                self._linearise_springs()
+                mujoco.mj_step(self.model, self.data, min(self.RELINEARISE_STEPS, nstep - start))
         if self.on_stand:
             self.data.qpos[:] = self.stand_qpos
             self.data.qvel[:] = 0.0
@@ -208,10 +232,27 @@ class VirtualArm:
         mujoco.mj_forward(self.model, self.data)
         self._check_dislocation()
 
+    RELINEARISE_STEPS = 10
+
+    def _linearise_springs(self) -> None:
+        """The MyoMuscle's progressive spring as MuJoCo's linear actuator, tangent at each tendon's present
+        elongation e0: force = -(T(e0) + k(e0) (e - e0)) with e = tendon length - motor position, i.e.
+        gain k, length bias -k, constant k e0 - T(e0) (>= 0: the curve is convex, so the tangent reaches 0
+        at or just after e = 0, and the force range keeps it pull-only). Renewed every 10 steps at most: over
+        10 ms the tangent's error is below 0.1 N at the motors' top speed."""
+        n = self.model.nu
+        e0 = np.maximum(0.0, self.data.ten_length[:n] - self.data.act)
+        tension, stiffness = self.spring.tangent(e0)
+        stiffness[~self.connected] = 0.0
+        tension[~self.connected] = 0.0
+        self.model.actuator_gainprm[:, 0] = stiffness
+        self.model.actuator_biasprm[:, 1] = -stiffness
+        self.model.actuator_biasprm[:, 0] = stiffness * e0 - tension
+
     def _check_dislocation(self) -> None:
-        """Count each time the humeral head leaves its socket by more than DISLOCATION_M."""
+        """Count each time the humeral head leaves its socket by more than ``dislocation_m``."""
         head = self.data.qpos[self._head_adr]
-        out = float(head @ head) > DISLOCATION_M**2
+        out = float(head @ head) > self.dislocation_m**2
         if out and not self.dislocated:
             self.dislocations += 1
             log.warning("shoulder dislocated: humeral head %.1f mm from the socket (t = %.2f s)",
@@ -236,17 +277,30 @@ class VirtualArm:
     def tendon_lengths(self) -> np.ndarray:
         return self.data.ten_length[: self.model.nu].copy()
 
-    def spring_elongation(self) -> np.ndarray:
-        """True elongation of each spring (m); zero when slack or disconnected."""
+    def tendon_elongation(self) -> np.ndarray:
+        """How much longer each tendon's path is than its rest length (m); zero when slack or disconnected."""
         elong = np.maximum(0.0, self.data.ten_length[: self.model.nu] - self.data.act)
         elong[~self.connected] = 0.0
         return elong
+
+    def spring_deflection(self) -> np.ndarray:
+        """What each spring sensor measures, without noise or quantum (m): the tendon's elongation for the
+        model's linear springs; the spring's compression for MyoMuscles (about half the elongation: the
+        pulleys). Zero when slack or disconnected."""
+        elong = self.tendon_elongation()
+        return elong if self.spring is None else self.spring.compression_m(elong)
+
+    def tendon_tension(self) -> np.ndarray:
+        """Each tendon's tension (N) as the physics applies it."""
+        return -self.data.actuator_force.copy()
 
     def read(self) -> RawReading:
         """Quantised, slightly noisy sensor readings as the boards would report them."""
         values = self._raw
         values[0] = self.data.act
         np.subtract(self.data.ten_length[: self.model.nu], self.data.act, out=values[1])
+        if self.spring is not None:
+            values[1] = self.spring.compression_m(values[1])
         values[1] += self._noise()  # noise on a slack spring is cut off below with the slack itself
         clip(values, self._raw_low, self._raw_high, out=values)
         values *= self._inv_quantum
@@ -351,7 +405,8 @@ class VirtualArm:
 
     # -- calibration -------------------------------------------------------------------------------
     def settle_neutral(self, pretension_m: float | np.ndarray, settle_s: float = 3.0, rounds: int = 4) -> np.ndarray:
-        """Motor positions that leave every tendon at ``pretension_m`` elongation with the arm at rest.
+        """Motor positions that leave every spring at ``pretension_m`` (as its sensor reads it: the
+        tendon's elongation, or a MyoMuscle spring's compression) with the arm at rest.
 
         Found by letting the arm settle under gravity and correcting the motors, a few rounds. The arm is
         left at rest in that pose (time reset to 0): runs start from the neutral posture, not from a jolt.
@@ -359,6 +414,8 @@ class VirtualArm:
         """
         self.reset()
         scenario, self.scenario = self.scenario, None  # the schedule starts with the run, not while settling
+        if self.spring is not None:
+            pretension_m = self.spring.elongation_m(pretension_m)  # the tendon's, for that compression
         rest = self.tendon_lengths() - pretension_m
         saved = self.model.actuator_ctrlrange.copy()
         self.set_motor_range(np.zeros_like(rest), np.full_like(rest, 10.0))

@@ -8,17 +8,20 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from typing import Literal
 
 import mujoco
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from myod.backend import Backend, Command, Measurement, Observation, Scene
 from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
+from sim_backend.myomuscle import SPRING_M_PER_COUNT, SpringOptions, SpringUnit
 from sim_backend.scenarios import ScenarioPhysics
+from sim_backend.shoulder import SocketOptions
 from sim_backend.scene import ArmScene, tendon_ids
 
 
@@ -32,10 +35,25 @@ class SimOptions(ConfigModel):
     motor_half_range_m: float = Field(default=0.012, gt=0, le=0.1, description="default calibration: l = +-1 is +-this")
     two_joint_half_range_m: float = Field(default=0.03, gt=0, le=0.1, description="the same for muscles spanning "
                                           "shoulder and elbow, whose path lengths change more")
-    spring_max_m: float = Field(default=0.05, gt=0, le=0.2, description="default calibration: spring full scale")
+    spring_max_m: float | None = Field(default=None, gt=0, le=0.2, description="default calibration: spring "
+                                       "full scale; none: 0.05 for linear springs, a MyoMuscle spring's whole "
+                                       "travel (21.7 mm of compression for the D-311)")
+    springs: Literal["linear", "myomuscle"] = Field(default="linear", description="the muscles' series-elastic "
+                                                     "elements: linear (2000 N/m on the tendon; the sensor reads "
+                                                     "its elongation) or myomuscle (the MyoMuscle's spring behind "
+                                                     "its pulleys, backend.options.myomuscle_spring; the sensor "
+                                                     "reads its compression)")
+    myomuscle_spring: SpringOptions = Field(default_factory=SpringOptions, description="the spring and pulleys "
+                                            "(springs: myomuscle; docs/virtual-arm.md gives each value's source)")
+    shoulder: Literal["spring", "socket"] = Field(default="spring", description="how the humeral head is held: "
+                                                  "spring (three springs under the ball joint) or socket (a ball "
+                                                  "in a cup, held only by the tendons and contact: it dislocates "
+                                                  "when they go slack)")
+    socket: SocketOptions = Field(default_factory=SocketOptions, description="the cup (shoulder: socket)")
     speed_limit_m_s: float = Field(default=0.2, gt=0, le=5, description="the virtual motors' speed limit, m/s of tendon")
     encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3, description="motor encoder resolution, m of tendon")
-    spring_quantum_m: float = Field(default=1e-4, gt=0, le=1e-2, description="spring sensor resolution, m")
+    spring_quantum_m: float | None = Field(default=None, gt=0, le=1e-2, description="spring sensor resolution, "
+                                           "m; none: 0.1 mm for linear springs, the MyoMuscle strip's 15 um")
     spring_noise_m: float = Field(default=2e-5, ge=0, le=1e-2, description="spring sensor noise (standard deviation, seeded), m")
     mechanical_half_range_m: float = Field(default=0.04, gt=0, le=0.1, description="motors' travel either side of the "
                                            "neutral rest length (boards may use it all to hold tension)")
@@ -48,6 +66,20 @@ class SimOptions(ConfigModel):
     scenario: ScenarioPhysics | None = Field(default=None, json_schema_extra={"reference": "summary"},
                                              description="set by --scenario NAME (configs/scenarios/, docs/experiments.md), "
                                              "not written by hand")
+
+    @model_validator(mode="after")
+    def _spring_full_scale(self) -> "SimOptions":
+        linear = self.springs == "linear"
+        if self.spring_max_m is None:
+            self.spring_max_m = 0.05 if linear else SpringUnit(self.myomuscle_spring).max_compression_m
+        if self.spring_quantum_m is None:
+            self.spring_quantum_m = 1e-4 if linear else SPRING_M_PER_COUNT
+        return self
+
+    def arm_parts(self) -> dict:
+        """The ``VirtualArm`` keywords these options choose: its springs and its shoulder."""
+        return {"springs": self.myomuscle_spring if self.springs == "myomuscle" else None,
+                "socket": self.socket if self.shoulder == "socket" else None}
 
 
 def check(config: Config) -> None:
@@ -80,7 +112,7 @@ class VirtualArmSetup:
         )
         self.arm = VirtualArm(
             seed=config.seed, motor=motor, disconnected=[m.name for m in config.muscles if not m.connected],
-            scenario=options.scenario,
+            scenario=options.scenario, **options.arm_parts(),
         )
         # Config order may differ from model order: order[k] is the model index of config muscle k.
         self.order = self.arm.model_order(config.muscle_names)

@@ -237,7 +237,7 @@ class BoardEmulator:
             if board.state == proto.ARMED and now - self._last_host_frame > board.timeout_s:
                 self._latch(board, proto.FAULT_HOST_TIMEOUT, proto.LATCHED_HOST_TIMEOUT)
         raw = self._raw
-        self.arm.command(self._targets(raw.motor_position_m - self.home_m, raw.spring_elongation_m))
+        self.arm.command(self._targets(raw.motor_position_m - self.home_m, raw.spring_deflection_m))
         self.arm.advance(duration_s)
         self._raw = self.arm.read()
         now = self.arm.time
@@ -265,7 +265,7 @@ class BoardEmulator:
         # Physical values as Python floats, clamped to the DBC's ranges (numpy scalars are slow in
         # cantools' scaling), so the frames can be encoded unchecked.
         position = np.clip(np.round((raw.motor_position_m - self.home_m) * 1000.0, 3), -524.0, 524.0).tolist()
-        spring = np.minimum(np.round(raw.spring_elongation_m * 1000.0, 2), 327.0).tolist()
+        spring = np.minimum(np.round(raw.spring_deflection_m * 1000.0, 2), 327.0).tolist()
         speed = (raw.motor_position_m - self._prev_position) * (1000.0 / max(since_s, 1e-6))
         velocity = (4 * np.clip(np.rint(speed / 4), -128, 127).astype(int)).tolist()
         self._prev_position = raw.motor_position_m.copy()

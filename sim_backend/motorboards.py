@@ -112,7 +112,6 @@ class MotorBoardEmulator:
         self.theta = (arm.data.act[self.order] - self.home_m) / (self._m_per_rad * mechanics.direction)
         self.omega = np.zeros(n)
         self.current = np.zeros(n)
-        self._stiffness = arm.spring_stiffness[self.order]
         self._next_status = 0.0
         self.stalled: set[int] = set()  # config indices of motors that do not turn (tests)
         self.unplugged: set[int] = set()  # ... and of boards that send nothing
@@ -128,8 +127,8 @@ class MotorBoardEmulator:
         self._encoder_sign = np.array([float(motor.encoder_sign.get(name, 1)) for name in names])
         self._spring_sign = np.array([float(motor.spring_sign.get(name, 1)) for name in names])
         self._spring_offset = np.array([float(motor.spring_offset_ticks.get(name, 0)) for name in names])
-        # Per motor in config order: its arm index, spring stiffness, encoder zero and direction.
-        self._motors = list(zip(self.order.tolist(), self._stiffness.tolist(), self.home_m.tolist(),
+        # Per motor in config order: its arm index, encoder zero and direction.
+        self._motors = list(zip(self.order.tolist(), self.home_m.tolist(),
                                 np.broadcast_to(mechanics.direction, n).tolist()))
 
     # -- frames in ---------------------------------------------------------------------------------
@@ -175,12 +174,12 @@ class MotorBoardEmulator:
         operations in the same order, so the numbers are those of the array form."""
         m, m_per_rad = self.motor, self._m_per_rad
         kt, resistance, limit, friction = m.torque_constant_nm_a, m.resistance_ohm, m.current_limit_a, m.friction_nm
-        elongation = self.arm.spring_elongation().tolist()
+        tensions = self.arm.tendon_tension().tolist()
         stuck = self.stalled | self._active("stalled") if (self.stalled or self.injected) else ()
         omegas, thetas, currents, wanted = self.omega.tolist(), self.theta.tolist(), [], []
-        for k, ((arm_k, stiffness, home, direction), duty) in enumerate(zip(self._motors, self.duty.tolist())):
+        for k, ((arm_k, home, direction), duty) in enumerate(zip(self._motors, self.duty.tolist())):
             omega = omegas[k]
-            tension = stiffness * elongation[arm_k]
+            tension = tensions[arm_k]
             current = min(max((m.supply_v * duty / DUTY_MAX - kt * omega) / resistance, -limit), limit)
             # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
             torque = kt * current + direction * tension * m_per_rad - m.viscous_nm_s * omega
@@ -202,7 +201,7 @@ class MotorBoardEmulator:
         placed = self.arm.drive_motors(self._to_arm(np.array(wanted)))[self.order].tolist()
         for k, (got, want) in enumerate(zip(placed, wanted)):
             if abs(got - want) > 1e-12:  # the motor range's end stop
-                _, _, home, direction = self._motors[k]
+                _, home, direction = self._motors[k]
                 thetas[k], omegas[k] = (got - home) / (direction * m_per_rad), 0.0
         self.theta, self.omega, self.current = np.array(thetas), np.array(omegas), np.array(currents)
         self.arm.advance(TICK_S)
@@ -219,7 +218,7 @@ class MotorBoardEmulator:
     # -- frames out --------------------------------------------------------------------------------
     def publish_status(self) -> None:
         raw = self.arm.read()
-        spring_m = raw.spring_elongation_m[self.order]
+        spring_m = raw.spring_deflection_m[self.order]
         now = self.arm.time
         self._springs.append((now, float(spring_m[self._connected].min())))
         while self._springs and self._springs[0][0] < now - 10.0:

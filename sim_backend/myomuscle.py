@@ -95,6 +95,21 @@ class SpringUnit:
         beyond = np.maximum(0.0, e - self.max_elongation_m)
         return spring + self.options.blocked_stiffness_n_m * beyond
 
+    @cached_property
+    def _tangent_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tension and stiffness on a grid of elongations to 2 mm past the blocked spring."""
+        elongation = np.linspace(0.0, self.max_elongation_m, self.TABLE_POINTS)
+        return elongation, self.tension_n(elongation), self.stiffness_n_m(elongation)
+
+    def tangent(self, elongation_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tension and stiffness at each elongation (>= 0), interpolated in a table: what the arm asks for
+        at every step, at two ``np.interp`` calls instead of a dozen array operations. Beyond the blocked
+        spring the tendon's own stiffness."""
+        grid, tension, stiffness = self._tangent_table
+        beyond = np.maximum(0.0, elongation_m - self.max_elongation_m)
+        return (np.interp(elongation_m, grid, tension) + self.options.blocked_stiffness_n_m * beyond,
+                np.interp(elongation_m, grid, stiffness, right=self.options.blocked_stiffness_n_m))
+
     def stiffness_n_m(self, elongation_m: np.ndarray | float) -> np.ndarray:
         """d(tension)/d(elongation), for the tendon at that elongation (numerically, 1 um)."""
         e = np.asarray(elongation_m, dtype=float)

@@ -89,7 +89,8 @@ def load_track(path: str | Path, partial: bool = False) -> Track:
 def _arm(config: Config) -> VirtualArm:
     options = config.backend_options()
     scenario = getattr(options, "scenario", None)
-    return VirtualArm(disconnected=[m.name for m in config.muscles if not m.connected], scenario=scenario)
+    parts = options.arm_parts() if hasattr(options, "arm_parts") else {}
+    return VirtualArm(disconnected=[m.name for m in config.muscles if not m.connected], scenario=scenario, **parts)
 
 
 def _camera(model: mujoco.MjModel) -> mujoco.MjvCamera:

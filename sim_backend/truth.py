@@ -37,7 +37,7 @@ def true_calibration(config: Config, low_s: float, high_s: float, travel_m: floa
     def reach(i: int, direction: float, level_m: float) -> float:
         """How far muscle i (model index) moves in ``direction`` before its spring crosses ``level_m``."""
         arm.restore(at_rest)
-        before = float(arm.spring_elongation()[i])
+        before = float(arm.spring_deflection()[i])
         if (before - level_m) * direction < 0:  # already beyond the level
             return 0.0
         moved = 0.0
@@ -46,7 +46,7 @@ def true_calibration(config: Config, low_s: float, high_s: float, travel_m: floa
             target[i] += direction * (moved + STEP_M)
             arm.command(target)
             arm.advance(STEP_SETTLE_S)
-            now = float(arm.spring_elongation()[i])
+            now = float(arm.spring_deflection()[i])
             if (now - level_m) * (before - level_m) <= 0:
                 return moved + STEP_M * (before - level_m) / (before - now)
             moved, before = moved + STEP_M, now

@@ -179,7 +179,7 @@ def test_a_rebooted_board_is_reconfigured_and_waits_for_the_operator(rig):
 
 def hold_check(emulator, backend):
     """Held in a posture near pretension: no tendon below a third of pretension, the mean close to it."""
-    spring = emulator.arm.spring_elongation()
+    spring = emulator.arm.spring_deflection()
     pretension = backend.calibration.alpha * backend.calibration.spring_max_m
     assert np.all(spring >= pretension / 3 - 0.001), spring
     assert abs(spring.mean() - pretension.mean()) < 0.004, spring
@@ -387,7 +387,7 @@ def test_boards_holding_on_their_own_keep_every_tendon_above_slack_when_the_arm_
         for k in range(100):
             emulator.advance(0.01)
             if k >= 30:
-                lowest = np.minimum(lowest, emulator.arm.spring_elongation())
+                lowest = np.minimum(lowest, emulator.arm.spring_deflection())
     # Taut throughout, once the boards had a moment (0.3 s) to react; slack tendons with a hold that only
     # goes back to the hold posture.
     assert np.all(lowest > 0.1 * pretension), lowest

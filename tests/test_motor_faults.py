@@ -100,7 +100,7 @@ def wired(motors: dict, seconds: float, muscle: str = "biceps"):
     try:
         loop.run(duration_s=seconds, lockstep=True, on_cycle=lambda c: trace.append(
             (c.measurement.time, abs(backend.emulator.duty[k]), bool(backend.latches.latched[k]),
-             float(backend.setup.arm.spring_elongation()[backend.setup.order][k]))))
+             float(backend.setup.arm.spring_deflection()[backend.setup.order][k]))))
     finally:
         backend.close()
     return loop, backend, np.array(trace)

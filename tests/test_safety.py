@@ -72,7 +72,7 @@ def test_hostile_release_is_caught_by_the_watchdog(direct_data):
     springs, flags = [], []
 
     def on_cycle(c) -> None:
-        springs.append(backend.arm.spring_elongation())
+        springs.append(backend.arm.spring_deflection())
         flags.append((c.flags.release_blocked, loop.watchdog.release_blocked.copy()))
 
     loop.run(duration_s=5.0, lockstep=True, on_cycle=on_cycle)
@@ -282,7 +282,7 @@ def test_estop_reaches_the_boards(can_rig):
     loop.command("estop")
     loop.run(duration_s=1.5, lockstep=True)
     assert all(b.latched for b in emulator.boards) and loop.supervisor.state == State.ESTOP
-    assert np.all(emulator.arm.spring_elongation() > 0.004) and held_home(loop)
+    assert np.all(emulator.arm.spring_deflection() > 0.004) and held_home(loop)
     loop.command("clear_fault")
     loop.run(duration_s=0.3, lockstep=True)
     assert backend.faults() == [] and not any(b.latched for b in emulator.boards)

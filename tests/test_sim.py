@@ -45,16 +45,16 @@ def test_tendons_only_pull_and_a_slack_tendon_exerts_no_force(neutral):
     arm.advance(1.0)
     force = arm.data.actuator_force
     assert np.all(force <= 0.0)
-    assert force[0] == 0.0 and arm.spring_elongation()[0] == 0.0
-    assert arm.read().spring_elongation_m[0] == 0.0
+    assert force[0] == 0.0 and arm.spring_deflection()[0] == 0.0
+    assert arm.read().spring_deflection_m[0] == 0.0
 
 
 def test_disconnected_muscle_exerts_no_force_and_reads_no_tension(neutral):
     arm = arm_at(neutral, disconnected=["shoulder_lat"])
     arm.advance(0.5)
     i = arm.muscles.index("shoulder_lat")
-    assert arm.data.actuator_force[i] == 0.0 and arm.read().spring_elongation_m[i] == 0.0
-    assert arm.read().spring_elongation_m.sum() > 0.05  # the others still pull
+    assert arm.data.actuator_force[i] == 0.0 and arm.read().spring_deflection_m[i] == 0.0
+    assert arm.read().spring_deflection_m.sum() > 0.05  # the others still pull
     with pytest.raises(ValueError, match="unknown muscle"):
         VirtualArm(disconnected=["wing"])
 
@@ -87,7 +87,7 @@ def test_sensors_are_quantised(neutral):
     arm = arm_at(neutral)
     arm.advance(0.3)
     raw = arm.read()
-    for values, quantum in ((raw.motor_position_m, 1e-5), (raw.spring_elongation_m, 1e-4)):
+    for values, quantum in ((raw.motor_position_m, 1e-5), (raw.spring_deflection_m, 1e-4)):
         counts = values / quantum
         assert np.allclose(counts, np.round(counts), atol=1e-6)
 
@@ -108,14 +108,14 @@ def test_ground_truth_and_a_load_at_the_tip(neutral):
     assert 0 <= truth.shoulder_elevation_deg < 60 and 0 <= truth.elbow_deg <= 140
     assert "tip/weight" in [loaded.model.body(i).name for i in range(loaded.model.nbody)]
     # The weight pulls harder on the tendons that hold the arm up.
-    assert loaded.spring_elongation()[:8].sum() > plain.spring_elongation()[:8].sum() + 0.005
+    assert loaded.spring_deflection()[:8].sum() > plain.spring_deflection()[:8].sum() + 0.005
 
 
 def test_the_shoulder_dislocates_when_every_tendon_is_slack(neutral):
     arm = arm_at(neutral, half_range=0.06)
     arm.command(neutral + 0.06)
     arm.advance(1.5)
-    assert np.all(arm.spring_elongation()[:8] == 0.0)  # every shoulder tendon slack
+    assert np.all(arm.spring_deflection()[:8] == 0.0)  # every shoulder tendon slack
     truth = arm.ground_truth()
     assert truth.shoulder_displacement_m[2] < -0.02  # the head dropped out of the socket
     assert truth.dislocated and truth.dislocations == 1
