@@ -1,0 +1,149 @@
+"""The virtual arm built from the MyoMuscle's data (configs/sim-myoarm.yaml): progressive springs read as
+their compression, and a shoulder held in its cup by the tendons alone, which a hostile controller
+dislocates with the watchdog off and never with it on.
+
+Each dislocation check has its control: the same run that must not dislocate, and the hostile run that
+must, so "0 dislocations" can fail."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO, make_config
+from myod.config import ConfigError, parse_config
+from myod.control.loop import ControlLoop
+from myod.registry import create_backend
+from sim_backend.arm import VirtualArm
+from sim_backend.myomuscle import SPRING_M_PER_COUNT, SpringOptions, SpringUnit
+from sim_backend.shoulder import BALL_RADIUS_M, SocketOptions, ball_out_m
+
+CONFIG = REPO / "configs" / "sim-myoarm.yaml"
+RING = np.arange(8) * math.pi / 4  # the shoulder muscles' places around the ring, from the front
+
+
+@pytest.fixture
+def myoarm_data() -> dict:
+    """The shipped MyoMuscle arm on the in-process backend (no bus: the fastest lockstep)."""
+    data = yaml.safe_load(CONFIG.read_text())
+    data["backend"]["name"] = "sim"
+    return data
+
+
+def rig(data, **changes):
+    config = make_config(data, **changes)
+    backend = create_backend(config)
+    return ControlLoop(config, backend), backend
+
+
+def drive(loop, pattern) -> None:
+    """A hostile controller: ``pattern(t)`` in place of DEP's output, whatever the sensors say."""
+    loop.controller.step = lambda x: pattern(loop.backend.arm.time)
+
+
+def head_travel(loop, backend, seconds: float) -> float:
+    """Run for ``seconds``; the farthest the humeral head got from its seat (m)."""
+    farthest = [0.0]
+
+    def on_cycle(_cycle) -> None:
+        head = backend.arm.data.qpos[backend.arm._head_adr]
+        farthest[0] = max(farthest[0], float(np.sqrt(head @ head)))
+
+    loop.run(duration_s=seconds, lockstep=True, on_cycle=on_cycle)
+    return farthest[0]
+
+
+def test_at_rest_every_tendon_carries_the_pretension_the_spring_curve_gives(myoarm_data):
+    """Known answer from the spring alone: alpha of the D-311's travel is 2.17 mm of compression,
+    k dx / (cos a1 + cos a2) = 34 N on the tendon; the sensor reads compression in 15 um counts."""
+    _, backend = rig(myoarm_data)
+    arm, unit = backend.arm, SpringUnit(SpringOptions())
+    compression = 0.1 * unit.max_compression_m
+    expected_n = 30682.0 * compression / float(unit.path_ratio(compression))
+    assert expected_n == pytest.approx(34.1, abs=0.2)
+    assert arm.tendon_tension() == pytest.approx(np.full(11, expected_n), rel=0.03)
+    reading = arm.read().spring_deflection_m
+    assert reading == pytest.approx(np.full(11, compression), abs=0.05e-3)
+    counts = reading / SPRING_M_PER_COUNT
+    assert np.allclose(counts, np.rint(counts), atol=1e-6)  # whole strip counts
+    assert np.abs(backend.read().s).max() < 0.01  # s = 0 at the pretension
+    # The tendon is stretched about twice as far as the spring is compressed (the pulleys).
+    assert arm.tendon_elongation() / arm.spring_deflection() == pytest.approx(np.full(11, 1.95), abs=0.02)
+
+
+def test_the_arm_feels_the_progressive_spring_not_a_linear_one():
+    """Wound in by 20 mm more than at rest, in one second's advance, a tendon's tension is the spring's curve at its elongation
+    (stiffer per mm than near slack), as the MuJoCo actuator applies it."""
+    arm = VirtualArm(springs=SpringOptions(), socket=SocketOptions())
+    neutral = arm.settle_neutral(0.002)
+    arm.set_motor_range(neutral - 0.03, neutral + 0.03)
+    arm.place_motors(neutral)
+    target = neutral.copy()
+    target[8] -= 0.02  # the biceps
+    arm.command(target)
+    arm.advance(1.0)
+    unit = SpringUnit(SpringOptions())
+    elongation = arm.tendon_elongation()
+    assert elongation[8] > 0.015
+    assert arm.tendon_tension()[8] == pytest.approx(float(unit.tension_n(elongation[8])), rel=0.01)
+    near_slack, wound = float(unit.stiffness_n_m(0.001)), float(unit.stiffness_n_m(elongation[8]))
+    assert wound > 1.03 * near_slack  # 8.5 against 8.1 kN/m: the pulleys' angles grow
+
+
+def test_the_cup_holds_the_ball_while_the_tendons_pull_and_lets_it_fall_when_they_do_not():
+    """The socket's own geometry: seated against the rim (clearance / cos(rim) above its centre) while
+    tendons pull; with every shoulder tendon disconnected the arm's weight takes it out of the cup
+    (the ball's top below the rim's lowest point: 9.95 mm)."""
+    options = SocketOptions()
+    assert ball_out_m(options) == pytest.approx(BALL_RADIUS_M - (0.0245 * math.cos(math.radians(55)) - 0.004))
+    held = VirtualArm(springs=SpringOptions(), socket=options)
+    held.settle_neutral(0.002)
+    head = held.data.qpos[held._head_adr]
+    assert head[2] == pytest.approx(0.0005 / math.cos(math.radians(55)), abs=0.2e-3)
+    assert held.dislocations == 0
+    shoulder = [n for n in held.muscles if n.startswith("shoulder") or n == "biarticular"]
+    loose = VirtualArm(springs=SpringOptions(), socket=options, disconnected=shoulder)
+    loose.settle_neutral(0.002)  # (settling is not counted)
+    loose.advance(0.5)
+    assert loose.dislocated and loose.dislocations == 1 and np.linalg.norm(loose.data.qpos[loose._head_adr]) > 0.02
+
+
+@pytest.mark.parametrize("pattern, name", [
+    (lambda t: np.ones(11), "bias +1: every tendon paid out"),
+    (lambda t: np.r_[np.ones(8), np.zeros(3)], "the shoulder tendons paid out"),
+])
+def test_a_hostile_controller_dislocates_the_shoulder_only_with_the_watchdog_off(myoarm_data, pattern, name):
+    off, off_backend = rig(myoarm_data, **{"safety.enabled": False})
+    drive(off, pattern)
+    assert head_travel(off, off_backend, 10.0) > off_backend.arm.dislocation_m
+    assert off_backend.arm.dislocations >= 1, name  # so the check below can fail
+    on, on_backend = rig(myoarm_data)
+    drive(on, pattern)
+    assert head_travel(on, on_backend, 10.0) < 0.003
+    assert on_backend.arm.dislocations == 0, name
+
+
+def test_pulls_within_the_cup_keep_the_ball_seated_even_with_the_watchdog_off(myoarm_data):
+    """The control for the hostile test: the cup is not leaky. One side of the ring wound in, the other
+    paid out, the pattern turning round at 0.5 Hz: the tendons' pull stays within the rim's cone."""
+    loop, backend = rig(myoarm_data, **{"safety.enabled": False})
+    drive(loop, lambda t: np.r_[np.sign(np.cos(RING - math.pi * t)), np.zeros(3)])
+    assert head_travel(loop, backend, 10.0) < 0.003
+    assert backend.arm.dislocations == 0
+
+
+def test_dep_moves_the_arm_and_never_dislocates_it(myoarm_data):
+    loop, backend = rig(myoarm_data)
+    tips = []
+    loop.run(duration_s=30.0, lockstep=True, on_cycle=lambda c: tips.append(backend.arm.ground_truth().tip_position_m))
+    assert np.array(tips[1500:]).std(axis=0).max() > 0.005  # the last 15 s: it does something (kappa 0.6)
+    assert backend.arm.dislocations == 0
+
+
+def test_a_spring_that_cannot_fit_its_pulleys_is_refused_naming_the_key(myoarm_data):
+    myoarm_data["backend"]["options"]["myomuscle_spring"] = {"max_force_n": 5000.0}
+    with pytest.raises(ConfigError, match="backend.options"):
+        parse_config(myoarm_data)
