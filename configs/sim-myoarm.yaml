@@ -15,6 +15,7 @@ backend:
     shoulder: socket
     motor_half_range_m: 0.02    # l = +-1 is +-20 mm of tendon: about +-15 degrees of shoulder elevation
     two_joint_half_range_m: 0.04  # ... and +-40 mm for the biarticular muscle
+    mechanical_half_range_m: 0.08  # the motors' travel either side: room for the reflex beyond l = -1
     speed_limit_m_s: 0.2
     initial_tilt_deg: 2.0
 

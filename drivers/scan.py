@@ -257,7 +257,7 @@ def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> No
     n = len(config.muscles)
     counts = np.array([latest.get(("MotorStatus", k), {}).get("Position", 0) for k in range(n)], dtype=float)
     ticks = np.array([latest.get(("MotorAux", k), {}).get("Spring", 0) for k in range(n)], dtype=float)
-    metres, springs = mechanics.position_m(counts), mechanics.spring_m(ticks)
+    metres, springs, forces = mechanics.position_m(counts), mechanics.spring_m(ticks), mechanics.force_n(ticks)
     for k, (muscle, ids) in enumerate(zip(config.muscles, motor_ids(config, board_options))):
         status, aux = latest.get(("MotorStatus", k)), latest.get(("MotorAux", k))
         details = []
@@ -265,8 +265,9 @@ def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> No
             details.append(f"encoder {int(status['Position'])} counts ({1000 * metres[k]:+.1f} mm), "
                            f"omega {status['Omega']:.2f} counts/ms")
         if aux is not None:
+            force = f", {forces[k]:.1f} N" if k in forces else ""  # from motor_board.spring_force_poly
             details.append(f"current {int(aux['Current'])} mA, spring {int(aux['Spring'])} ticks "
-                           f"({1000 * springs[k]:.1f} mm)")
+                           f"({1000 * springs[k]:.1f} mm{force})")
         if status is None or aux is None:
             details.append("silent: " + " and ".join(f"0x{i:03x}" for i, seen in
                                                      ((ids.status, status), (ids.status + 1, aux)) if seen is None))
@@ -275,7 +276,8 @@ def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> No
             details.append(text)
         report.rows.append({"name": muscle.name, "ids": f"cmd 0x{ids.command:03x} st 0x{ids.status:03x}",
                             "answered": status is not None and aux is not None, "details": "; ".join(details),
-                            "rates": rates})
+                            "rates": rates, **({"spring_force_n": round(forces[k], 2)}
+                                               if aux is not None and k in forces else {})})
 
 
 def _board_rows(config: Config, protocol: proto.Protocol, latest: dict, report: ScanReport) -> None:
@@ -289,7 +291,8 @@ def _board_rows(config: Config, protocol: proto.Protocol, latest: dict, report: 
         rates, text = report.rates(("Heartbeat", board), ("Aux", board))
         report.rows.append({"name": f"board {board}", "ids": f"heartbeat 0x{frame_id:03x}",
                             "answered": heartbeat is not None, "details": details + (f"; {text}" if text else ""),
-                            "rates": rates})
+                            "rates": rates, **({"spring_force_n": round(forces[k], 2)}
+                                               if aux is not None and k in forces else {})})
     for muscle in config.muscles:
         status = latest.get(("Status", muscle.id))
         details = "silent" if status is None else (f"position {status['Position']:+.2f} mm, spring "
@@ -298,4 +301,5 @@ def _board_rows(config: Config, protocol: proto.Protocol, latest: dict, report: 
         rates, text = report.rates(("Status", muscle.id))
         report.rows.append({"name": muscle.name, "ids": f"status 0x{frame_id:03x}",
                             "answered": status is not None, "details": details + (f"; {text}" if text else ""),
-                            "rates": rates})
+                            "rates": rates, **({"spring_force_n": round(forces[k], 2)}
+                                               if aux is not None and k in forces else {})})

@@ -67,6 +67,30 @@ def _sign(x: float) -> int:
     return (x > 0) - (x < 0)
 
 
+def motor_tick(m: "DCMotorOptions", omega: float, duty: float, load_nm: float) -> tuple[float, float]:
+    """One millisecond of one motor: its new speed (rad/s at the motor shaft) and its current (A), for a
+    duty in the board's units and the tendon's torque on the shaft (``load_nm``, in the motor's turning
+    sense). The gearbox passes the load with ``gear_efficiency`` either way: a motor paid out by its
+    tendon feels load x efficiency, one winding against it load / efficiency; at rest it moves only when
+    one of the two, with the motor's own torque, beats Coulomb friction, so a duty window, not a point,
+    holds a tendon still. Friction stops a motor within a tick, never reverses it. Explicit Euler at
+    1 ms, in Python floats; with efficiency 1 the very operations of the emulator before it had one."""
+    kt, eta, friction = m.torque_constant_nm_a, m.gear_efficiency, m.friction_nm
+    current = min(max((m.supply_v * duty / DUTY_MAX - kt * omega) / m.resistance_ohm, -m.current_limit_a),
+                  m.current_limit_a)
+    if abs(omega) > 1e-3:
+        felt = load_nm * eta if (omega > 0) == (load_nm > 0) else load_nm / eta
+        torque = kt * current + felt - m.viscous_nm_s * omega
+        new = omega + (torque - friction * _sign(omega)) / m.inertia_kg_m2 * TICK_S
+        return (0.0 if _sign(new) != _sign(omega) else new), current
+    torque = kt * current + load_nm * eta - m.viscous_nm_s * omega  # moving the load's way
+    if abs(torque) <= friction or _sign(torque) != _sign(load_nm):
+        torque = kt * current + load_nm / eta - m.viscous_nm_s * omega  # against it
+        if abs(torque) <= friction or _sign(torque) == _sign(load_nm):
+            return 0.0, current
+    return omega + (torque - friction * _sign(torque)) / m.inertia_kg_m2 * TICK_S, current
+
+
 class DCMotorOptions(ConfigModel):
     """A small brushed DC motor with a planetary gearbox (Myorobotics-like numbers)."""
 
@@ -79,6 +103,9 @@ class DCMotorOptions(ConfigModel):
                                "tendon at pretension with duty 0)")
     viscous_nm_s: float = Field(default=1e-5, ge=0, le=1e-2, description="viscous friction at the motor shaft, N m s/rad")
     current_limit_a: float = Field(default=4.0, gt=0, le=50, description="the driver's current limit")
+    gear_efficiency: float = Field(default=1.0, gt=0, le=1, description="the gearbox's efficiency, both ways: "
+                                   "winding against a tension the motor supplies it / efficiency, paid out by it "
+                                   "the motor feels it x efficiency (the MyoMuscle's: 0.59)")
     status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
     # How the boards' sensors may count, against what the host assumes (its motor_board.direction): what
     # a first power-on can meet and the host side must survive (the API leaves signs and zeros open).
@@ -169,29 +196,15 @@ class MotorBoardEmulator:
                 self.publish_status()
 
     def _tick(self) -> None:
-        """One millisecond of every motor, then of the arm. Written per motor in Python floats: on 11
-        motors numpy's cost per call, not the arithmetic, was the time (3x slower); the same IEEE
-        operations in the same order, so the numbers are those of the array form."""
+        """One millisecond of every motor, then of the arm. Per motor in Python floats: on 11 motors
+        numpy's cost per call, not the arithmetic, was the time (3x slower)."""
         m, m_per_rad = self.motor, self._m_per_rad
-        kt, resistance, limit, friction = m.torque_constant_nm_a, m.resistance_ohm, m.current_limit_a, m.friction_nm
         tensions = self.arm.tendon_tension().tolist()
         stuck = self.stalled | self._active("stalled") if (self.stalled or self.injected) else ()
         omegas, thetas, currents, wanted = self.omega.tolist(), self.theta.tolist(), [], []
         for k, ((arm_k, home, direction), duty) in enumerate(zip(self._motors, self.duty.tolist())):
-            omega = omegas[k]
-            tension = tensions[arm_k]
-            current = min(max((m.supply_v * duty / DUTY_MAX - kt * omega) / resistance, -limit), limit)
             # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
-            torque = kt * current + direction * tension * m_per_rad - m.viscous_nm_s * omega
-            moving = abs(omega) > 1e-3
-            if moving:
-                new = omega + (torque - friction * _sign(omega)) / m.inertia_kg_m2 * TICK_S
-                if _sign(new) != _sign(omega):  # friction can stop the motor, never reverse it within a tick
-                    new = 0.0
-            elif abs(torque) <= friction:
-                new = 0.0  # static friction holds it
-            else:
-                new = omega + (torque - friction * _sign(torque)) / m.inertia_kg_m2 * TICK_S
+            new, current = motor_tick(m, omegas[k], duty, direction * tensions[arm_k] * m_per_rad)
             if k in stuck:
                 new = 0.0
             omegas[k] = new

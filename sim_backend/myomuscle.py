@@ -8,14 +8,13 @@ progressive one in the tendon's elongation. A magnetic strip on the spring's gui
 compression (15 um per count); the motor's encoder counts 2048 per motor turn; the board measures the
 winding current.
 
-Two pieces, each with one job: ``SpringUnit`` (tendon elongation <-> spring compression <-> tension) and
-``MotorUnits`` (the motors of n muscles, vectorised: duty and tendon tension in, motor angle and current
-out, the gearbox's efficiency both ways). ``sensor_counts`` gives what a board reports, in its own units.
+``SpringUnit`` turns tendon elongation into spring compression and tension; ``MOTOR`` and ``MECHANICS``
+are the motor, gearbox, spindle and sensors' figures for the emulated motor boards (their DC motor,
+``sim_backend.motorboards.motor_tick``, has the gearbox's efficiency both ways).
 """
 
 from __future__ import annotations
 
-import math
 from functools import cached_property
 
 import numpy as np
@@ -117,97 +116,16 @@ class SpringUnit:
             e + 5e-7 - np.maximum(0.0, e - 5e-7))
 
 
-class MotorOptions(ConfigModel):
-    """The muscle's motor, gearbox and spindle. Electrical and inertial figures are the Roboy muscle
-    simulation's for this motor family; ratio, encoder and supply from the Myorobotics documentation."""
-
-    supply_v: float = Field(default=24.0, gt=0, le=60, description="the board's supply; duty 4000 applies all of it")
-    resistance_ohm: float = Field(default=0.797, gt=0, le=100, description="terminal resistance")
-    torque_constant_nm_a: float = Field(default=0.0142, gt=0, le=1, description="torque constant, also the back-EMF "
-                                        "constant in V s/rad")
-    inertia_kg_m2: float = Field(default=4.49e-7, gt=0, le=1e-2, description="rotor (4.09 g cm2) and gearbox "
-                                 "(0.4 g cm2), at the motor shaft")
-    current_limit_a: float = Field(default=8.0, gt=0, le=50, description="the driver's current limit (assumed: "
-                                   "not public; the board's sensor reads to about 16.5 A)")
-    gear_ratio: float = Field(default=53.0, gt=0, le=1000, description="motor turns per spindle turn")
-    gear_efficiency: float = Field(default=0.59, gt=0, le=1, description="the gearbox's efficiency, driving; "
-                                   "back-driven the load loses the same share")
-    friction_nm: float = Field(default=0.0, ge=0, le=1, description="Coulomb friction at the motor shaft "
-                               "(assumed: none measured is public)")
-    spindle_radius_m: float = Field(default=0.0045, gt=0, le=0.05, description="radius the tendon winds on "
-                                    "(4.5 mm; Roboy models also use 5 and 5.5 mm)")
-    encoder_counts_per_rev: int = Field(default=2048, gt=0, le=1 << 20, description="motor encoder counts per "
-                                        "motor turn (512 lines, read 4x)")
-
-
-class MotorUnits:
-    """The motors of n muscles, integrated in fixed steps. Positive angle and speed pay the tendon out.
-
-    The gearbox passes power with ``gear_efficiency`` either way: winding against a tension T the motor
-    must supply T r / (N eta); paid out by it, it feels only T r eta / N. At rest it stays put while its
-    own torque lies between those two, so a tendon under tension is held partly by the gearbox itself.
-    The winding is integrated implicitly in its back-EMF: at these figures its mechanical time constant
-    is 1.8 ms, too close to a 1 ms step for an explicit one."""
-
-    def __init__(self, n: int, options: MotorOptions | None = None) -> None:
-        self.options = options or MotorOptions()
-        self.angle_rad = np.zeros(n)  # motor shaft, from its zero
-        self.speed_rad_s = np.zeros(n)
-        self.current_a = np.zeros(n)
-
-    @property
-    def m_per_rad(self) -> float:
-        """Tendon metres per motor radian."""
-        return self.options.spindle_radius_m / self.options.gear_ratio
-
-    @property
-    def position_m(self) -> np.ndarray:
-        """Tendon paid out from the motor's zero (m; + is longer)."""
-        return self.angle_rad * self.m_per_rad
-
-    def no_load_speed_rad_s(self) -> float:
-        """The spindle's speed at full duty with no tendon: supply over the back-EMF constant, geared."""
-        return self.options.supply_v / self.options.torque_constant_nm_a / self.options.gear_ratio
-
-    def step(self, duty: np.ndarray, tension_n: np.ndarray, dt_s: float,
-             stalled: np.ndarray | None = None) -> None:
-        """One step: ``duty`` in [-1, 1] (the board's -4000..4000 over 4000; + pays out), each tendon's
-        tension. ``stalled``: motors that cannot turn (a blocked gearbox)."""
-        o, kt = self.options, self.options.torque_constant_nm_a
-        volts = o.supply_v * np.clip(duty, -1.0, 1.0)
-        load = np.asarray(tension_n, dtype=float) * self.m_per_rad  # at the motor shaft, towards paying out
-        eta, f = o.gear_efficiency, o.friction_nm
-        # Which side drives decides the gearbox's loss: paid out by the load, or winding against it. At
-        # rest the motor moves only if its torque (at zero speed) and the load beat the gearbox and friction.
-        standstill_torque = np.clip(kt * volts / o.resistance_ohm, -kt * o.current_limit_a, kt * o.current_limit_a)
-        out = self.speed_rad_s > 1e-9
-        winding = self.speed_rad_s < -1e-9
-        rest = ~(out | winding)
-        out = out | (rest & (standstill_torque + load * eta > f))
-        winding = winding | (rest & ~out & (standstill_torque + load / eta < -f))
-        load_felt = np.where(out, load * eta, load / eta) + np.where(out, -f, f)
-        h = dt_s / o.inertia_kg_m2
-        speed = (self.speed_rad_s + h * (kt * volts / o.resistance_ohm + load_felt)) / (
-            1.0 + h * kt * kt / o.resistance_ohm)  # implicit in the back-EMF's damping
-        current = (volts - kt * speed) / o.resistance_ohm
-        limited = np.abs(current) > o.current_limit_a
-        if limited.any():  # the driver holds the current at its limit: no back-EMF damping then
-            held = np.clip(current, -o.current_limit_a, o.current_limit_a)
-            speed = np.where(limited, self.speed_rad_s + h * (kt * held + load_felt), speed)
-        # Friction and the gearbox can stop a motor within a step, never reverse it.
-        speed = np.where(out, np.maximum(speed, 0.0), np.where(winding, np.minimum(speed, 0.0), 0.0))
-        if stalled is not None:
-            speed = np.where(stalled, 0.0, speed)
-        self.current_a = np.clip((volts - kt * speed) / o.resistance_ohm, -o.current_limit_a, o.current_limit_a)
-        self.angle_rad = self.angle_rad + speed * dt_s
-        self.speed_rad_s = speed
-
-
-def sensor_counts(motors: MotorUnits, compression_m: np.ndarray) -> dict[str, np.ndarray]:
-    """What a motor board reports, in its own units: encoder counts and counts per ms (motor shaft),
-    spring counts (15 um), current in mA."""
-    per_rad = motors.options.encoder_counts_per_rev / (2 * math.pi)
-    return {"encoder": np.rint(motors.angle_rad * per_rad),
-            "counts_per_ms": motors.speed_rad_s * per_rad / 1000.0,
-            "spring": np.rint(np.asarray(compression_m) / SPRING_M_PER_COUNT),
-            "current_ma": np.rint(motors.current_a * 1000.0)}
+# The MyoMuscle's motor and gearbox, for the emulated motor boards' DC motors
+# (``sim_backend.motorboards.DCMotorOptions``, ``backend.options.motors``): electrical and inertial
+# figures are the Roboy muscle simulation's for this motor family; the supply and ratio are the
+# Myorobotics documentation's; current limit and friction are not public (assumed).
+MOTOR = {"supply_v": 24.0, "resistance_ohm": 0.797, "torque_constant_nm_a": 0.0142,
+         "inertia_kg_m2": 4.49e-7,  # rotor 4.09 g cm2 and gearbox 0.4 g cm2, at the motor shaft
+         "current_limit_a": 8.0, "gear_efficiency": 0.59, "friction_nm": 0.0, "viscous_nm_s": 0.0}
+# ... and what the host's motor-board profile must know of it (``backend.options.motor_board``):
+# 512 lines read 4x per motor turn, 53:1, a 4.5 mm spindle (Roboy's models also use 5 and 5.5 mm).
+MECHANICS = {"counts_per_rev": 2048, "gear_ratio": 53.0, "winch_radius_m": 0.0045,
+             "spring_m_per_tick": SPRING_M_PER_COUNT}
+# The Myorobotics host's own calibration fit of the D-311: tendon force (N) from strip counts.
+D311_FORCE_POLY = [0.0, 0.237536, -0.000032]

@@ -9,16 +9,19 @@ from __future__ import annotations
 
 import math
 
+import can
 import numpy as np
 import pytest
 import yaml
 
 from conftest import REPO, make_config
+from drivers.scan import scan
+from drivers.transport import CanTransport
 from myod.config import ConfigError, parse_config
 from myod.control.loop import ControlLoop
 from myod.registry import create_backend
 from sim_backend.arm import VirtualArm
-from sim_backend.myomuscle import SPRING_M_PER_COUNT, SpringOptions, SpringUnit
+from sim_backend.myomuscle import MECHANICS, MOTOR, SPRING_M_PER_COUNT, SpringOptions, SpringUnit
 from sim_backend.shoulder import BALL_RADIUS_M, SocketOptions, ball_out_m
 
 CONFIG = REPO / "configs" / "sim-myoarm.yaml"
@@ -147,3 +150,46 @@ def test_a_spring_that_cannot_fit_its_pulleys_is_refused_naming_the_key(myoarm_d
     myoarm_data["backend"]["options"]["myomuscle_spring"] = {"max_force_n": 5000.0}
     with pytest.raises(ConfigError, match="backend.options"):
         parse_config(myoarm_data)
+
+
+def test_the_emulated_motor_boards_report_in_the_muscle_units_own_counts():
+    """configs/motorboard-myoarm-sim.yaml: one spindle turn is 512 x 4 x 53 = 108544 encoder counts; the
+    spring at pretension is 2.17 mm / 15 um = 144 strip counts; and the Myorobotics host's own fit of the
+    D-311 (counts to newtons), shown by myod scan, agrees with the tension the arm's physics applies
+    (nothing in the model was fitted to it)."""
+    data = yaml.safe_load((REPO / "configs" / "motorboard-myoarm-sim.yaml").read_text())
+    options = data["backend"]["options"]
+    assert {k: options["motor_board"][k] for k in MECHANICS} == pytest.approx(MECHANICS)
+    assert {k: options["motors"][k] for k in MOTOR} == MOTOR
+    config = parse_config(data)
+    backend = create_backend(config)
+    try:
+        emulator = backend.emulator
+        raw = can.Bus(interface="virtual", channel=emulator.bus.channel_id)
+
+        def positions() -> dict[int, int]:
+            emulator.publish_status()
+            frames = [emulator.protocol.decode(msg) for msg in iter(lambda: raw.recv(timeout=0), None)]
+            return {f.node: int(f.signals["Position"]) for f in frames if f.kind == "MotorStatus"}
+
+        before = positions()
+        emulator.theta[0] += 2 * math.pi * 53  # one spindle turn out
+        after = positions()
+        raw.shutdown()
+        listener = CanTransport(can.Bus(interface="virtual", channel=emulator.bus.channel_id), channel_name="can0")
+        emulator.publish_status()
+        robot = dict(data, backend={"name": "can", "options": {  # the host's view: the same boards on a bus
+            "interface": "virtual", "channel": "can0", "profile": "motor-board", "motor_board": options["motor_board"]}},
+            muscles=[{**m, "calibration": {"length_min_m": -0.02, "length_max_m": 0.02, "spring_max_m": 0.0217}}
+                     for m in data["muscles"]])
+        report = scan(parse_config(robot), listen_s=0.05, transports=[listener])
+    finally:
+        backend.close()
+    assert after[0] - before[0] == 108544 and all(after[k] == before[k] for k in range(1, 11))
+    rows = {row["name"]: row for row in report.rows}
+    tension = emulator.arm.tendon_tension()[emulator.order]
+    for k, name in enumerate(config.muscle_names):
+        assert rows[name]["answered"]
+        ticks = int(rows[name]["details"].split("spring ")[1].split(" ticks")[0])
+        assert ticks == pytest.approx(144, abs=8), name  # (the start pose is tilted 2 degrees)
+        assert rows[name]["spring_force_n"] == pytest.approx(tension[k], rel=0.04), name

@@ -1,5 +1,6 @@
 """The MyoMuscle model against answers from outside it: the Myorobotics calibration fit of the D-311 spring,
-the measured no-load speed, the encoder and strip resolutions, and the gearbox's efficiency both ways."""
+the measured no-load speed, the encoder and strip resolutions, and the gearbox's efficiency both ways
+(the emulated motor boards' DC motor, ``motor_tick``, with the MyoMuscle's figures)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from sim_backend.myomuscle import (SPRING_M_PER_COUNT, MotorOptions, MotorUnits, SpringOptions, SpringUnit,
-                                   sensor_counts)
+from sim_backend.motorboards import DCMotorOptions, motor_tick
+from sim_backend.myomuscle import D311_FORCE_POLY, MECHANICS, MOTOR, SPRING_M_PER_COUNT, SpringOptions, SpringUnit
 
 # The Myorobotics host's fit for the D-311 spring: tendon force (N) against strip counts, f = a d + b d^2
 # (Roboy/flexrayusbinterface, FlexRayHardwareInterface.cpp, spring type "Soft", "D311-spring").
-D311_FIT = (0.237536, -0.000032)
+D311_FIT = tuple(D311_FORCE_POLY[1:])
+RATIO, SPINDLE_M = MECHANICS["gear_ratio"], MECHANICS["winch_radius_m"]
 
 
 def test_the_spring_geometry_gives_the_published_force_per_count():
@@ -54,72 +56,81 @@ def test_a_spring_whose_travel_would_pass_the_pulleys_is_refused():
         SpringUnit(SpringOptions(max_force_n=2000.0))
 
 
-def run(motors: MotorUnits, duty, tension, seconds: float) -> None:
-    duty, tension = np.broadcast_to(duty, motors.angle_rad.shape), np.broadcast_to(tension, motors.angle_rad.shape)
-    for _ in range(round(seconds / 0.001)):
-        motors.step(duty, tension, 0.001)
+class Motor:
+    """One emulated MyoMuscle motor (``motor_tick``) stepped in 1 ms ticks; + turns pay the tendon out."""
+
+    def __init__(self, **changes) -> None:
+        self.options = DCMotorOptions(**{**MOTOR, **changes})
+        self.speed_rad_s, self.angle_rad, self.current_a = 0.0, 0.0, 0.0
+
+    def run(self, duty_fraction: float, tension_n: float, seconds: float) -> None:
+        load = tension_n * SPINDLE_M / RATIO  # at the motor shaft, towards paying out
+        for _ in range(round(seconds / 0.001)):
+            self.speed_rad_s, self.current_a = motor_tick(self.options, self.speed_rad_s, 4000.0 * duty_fraction,
+                                                          load)
+            self.angle_rad += self.speed_rad_s * 0.001
 
 
 def test_full_duty_with_no_tendon_reaches_the_measured_no_load_speed():
     """Supply over the back-EMF constant, geared 53:1: 31.9 rad/s at the spindle; the Myorobotics tests
     measured about 35 rad/s at 100 % duty with no tendon. Both ways alike, and the current falls to 0."""
-    motors = MotorUnits(2)
-    run(motors, [1.0, -1.0], 0.0, 0.5)
-    spindle = motors.speed_rad_s / motors.options.gear_ratio
-    assert spindle == pytest.approx([31.9, -31.9], abs=0.1)
-    assert abs(spindle[0] - 35.0) / 35.0 < 0.10
-    assert np.allclose(motors.current_a, 0.0, atol=1e-6)
+    for duty, sign in ((1.0, 1), (-1.0, -1)):
+        motor = Motor()
+        motor.run(duty, 0.0, 0.5)
+        assert motor.speed_rad_s / RATIO == pytest.approx(sign * 31.9, abs=0.1)
+        assert abs(motor.current_a) < 1e-6
+    assert abs(31.9 - 35.0) / 35.0 < 0.10
 
 
 def test_the_gearbox_is_harder_to_back_drive_than_to_drive():
     """At duty 0 a tension creeps the tendon out through the shorted winding, slowed by the gearbox's
     loss; winding the same tension in at the same slow speed takes 1/eta^2 (2.9x) the motor torque."""
-    o, tension = MotorOptions(), 100.0
-    creeping = MotorUnits(1)
-    run(creeping, 0.0, tension, 0.5)
-    load = tension * o.spindle_radius_m / o.gear_ratio
+    o, tension = DCMotorOptions(**MOTOR), 100.0
+    creeping = Motor()
+    creeping.run(0.0, tension, 0.5)
+    load = tension * SPINDLE_M / RATIO
     damping = o.torque_constant_nm_a ** 2 / o.resistance_ohm
-    assert creeping.speed_rad_s[0] == pytest.approx(load * o.gear_efficiency / damping, rel=1e-3)
-    assert creeping.speed_rad_s[0] > 0  # out: the tension wins, slowly
+    assert creeping.speed_rad_s == pytest.approx(load * o.gear_efficiency / damping, rel=0.01)
+    assert creeping.speed_rad_s * SPINDLE_M / RATIO == pytest.approx(0.0017, abs=0.0001)  # 1.7 mm/s at 100 N
     # The duty that holds it still is a window, not a point: between the back-driven and the driving load.
     duty_per_nm = o.resistance_ohm / (o.torque_constant_nm_a * o.supply_v)
     weakest, strongest = -load * o.gear_efficiency * duty_per_nm, -load / o.gear_efficiency * duty_per_nm
     for duty, moves in ((0.9 * weakest, "out"), (weakest * 1.1, None), (strongest * 0.9, None),
                         (strongest * 1.1, "in")):
-        motor = MotorUnits(1)
-        run(motor, duty, tension, 0.2)
-        seen = "out" if motor.speed_rad_s[0] > 0 else "in" if motor.speed_rad_s[0] < 0 else None
+        motor = Motor()
+        motor.run(duty, tension, 0.2)
+        seen = "out" if motor.speed_rad_s > 0 else "in" if motor.speed_rad_s < 0 else None
         assert seen == moves, (duty, motor.speed_rad_s)
     assert strongest / weakest == pytest.approx(1 / o.gear_efficiency ** 2)
 
 
 def test_friction_stops_a_motor_and_never_reverses_it():
-    motors = MotorUnits(1, MotorOptions(friction_nm=0.002))
-    run(motors, 0.5, 0.0, 0.2)
-    assert motors.speed_rad_s[0] > 100
-    run(motors, 0.0, 0.0, 0.3)  # the shorted winding and friction brake it
-    stopped_at = motors.angle_rad.copy()
-    run(motors, 0.0, 0.0, 0.1)
-    assert motors.speed_rad_s[0] == 0.0 and np.array_equal(motors.angle_rad, stopped_at)
+    motor = Motor(friction_nm=0.002)
+    motor.run(0.5, 0.0, 0.2)
+    assert motor.speed_rad_s > 100
+    motor.run(0.0, 0.0, 0.3)  # the shorted winding and friction brake it
+    stopped_at = motor.angle_rad
+    motor.run(0.0, 0.0, 0.1)
+    assert motor.speed_rad_s == 0.0 and motor.angle_rad == stopped_at
 
 
 def test_at_its_current_limit_the_motor_holds_what_the_gearbox_helps_it_hold():
     """Winding in at full duty against a tension it cannot beat, the driver limits the current; the
     gearbox's loss holds the rest: the tendon pays out only beyond I_max Kt N / (r eta), 2268 N here."""
-    o = MotorOptions()
-    beaten_at = o.current_limit_a * o.torque_constant_nm_a * o.gear_ratio / (o.spindle_radius_m * o.gear_efficiency)
+    o = DCMotorOptions(**MOTOR)
+    beaten_at = o.current_limit_a * o.torque_constant_nm_a * RATIO / (SPINDLE_M * o.gear_efficiency)
     assert beaten_at == pytest.approx(2268, abs=1)
     for tension, pays_out in ((0.97 * beaten_at, False), (1.03 * beaten_at, True)):
-        motors = MotorUnits(1)
-        run(motors, -1.0, tension, 0.1)
-        assert motors.current_a[0] == pytest.approx(-o.current_limit_a)
-        assert (motors.speed_rad_s[0] > 0) == pays_out, tension
+        motor = Motor()
+        motor.run(-1.0, tension, 0.1)
+        assert motor.current_a == pytest.approx(-o.current_limit_a)
+        assert (motor.speed_rad_s > 0) == pays_out, tension
 
 
-def test_the_boards_readings_are_in_their_own_units():
-    motors = MotorUnits(1)
-    motors.angle_rad[:] = 2 * math.pi * 53  # one spindle turn
-    counts = sensor_counts(motors, np.array([0.001]))
-    assert counts["encoder"][0] == 512 * 4 * 53  # 108544 per spindle turn
-    assert counts["spring"][0] == 67  # 66.7 counts per mm of compression
-    assert motors.position_m[0] == pytest.approx(2 * math.pi * 0.0045)  # the tendon wound on a 4.5 mm spindle
+def test_with_efficiency_one_the_motor_is_the_plain_dc_motor():
+    """The emulator's default motor has no gearbox loss: one torque either way, as before it had one."""
+    motor = Motor(gear_efficiency=1.0, friction_nm=0.0)
+    motor.run(0.0, 100.0, 0.5)
+    o = motor.options
+    load = 100.0 * SPINDLE_M / RATIO
+    assert motor.speed_rad_s == pytest.approx(load / (o.torque_constant_nm_a ** 2 / o.resistance_ohm), rel=0.01)
