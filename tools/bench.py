@@ -649,6 +649,9 @@ def main() -> None:
     print(f"  sim (in process):       {lockstep_rtf(with_backend(config, 'sim'), seconds, repeats):6.1f}x real time"
           "   target >= 50x")
     print(f"  sim-can (through CAN):  {lockstep_rtf(config, seconds / 4, repeats):6.1f}x real time")
+    myoarm = load_config("configs/sim-myoarm.yaml")
+    print(f"  MyoMuscle arm, sim:     {lockstep_rtf(with_backend(myoarm, 'sim'), seconds, repeats):6.1f}x real time"
+          "   target >= 30x (configs/sim-myoarm.yaml: progressive springs, the shoulder in its cup)")
     print(f"  physics only:           {physics_rtf(config, seconds):6.1f}x real time   (MuJoCo 1 kHz, no Python)")
     rtf, render_s, mb_per_min = recording_and_render(seconds)
     print(f"  sim, recording to MCAP: {rtf:6.1f}x real time   ({mb_per_min:.1f} MB per simulated minute)")

@@ -393,11 +393,12 @@ def verdict_table(rows: list[tuple[str, str, str, str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def with_settings(settings: list[str], out: Path) -> Path | None:
-    """configs/sim.yaml with KEY=VALUE settings (YAML values), written to OUT/config.yaml; None: none."""
-    if not settings:
+def with_settings(settings: list[str], out: Path, base: Path | None = None) -> Path | None:
+    """``base`` (configs/sim.yaml by default) with KEY=VALUE settings (YAML values), written to
+    OUT/config.yaml; None: configs/sim.yaml as it is."""
+    if not settings and base is None:
         return None
-    data = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text())
+    data = yaml.safe_load((base or REPO / "configs" / "sim.yaml").read_text())
     for setting in settings:
         key, _, value = setting.partition("=")
         node = data
@@ -432,6 +433,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--scenarios", help="comma-separated (default: all in configs/scenarios); each "
                         "scenario's control is run with it")
+    parser.add_argument("--config", type=Path, metavar="PATH", help="the arm and controller every run starts "
+                        "from (default configs/sim.yaml; e.g. configs/sim-myoarm.yaml); --set changes it")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a controller setting for every run, e.g. dep.tau=100 (repeatable)")
     parser.add_argument("--out", default="experiments-out", help="recordings go here (not into git)")
@@ -448,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     names += [c for c in (load_scenario(n).control for n in names) if c and c not in names]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    config = with_settings(args.set, out)
+    config = with_settings(args.set, out, args.config)
     sweep = [] if args.no_string_sweep or "pendulum" not in names else string_sweep_files(out)
     jobs = [(n, s) for n in names + sweep for s in range(args.seeds)]
     started = time.monotonic()
@@ -457,7 +460,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for r in rows if r["scenario"] not in sweep]
     by = group(rows)
     found = verdicts(by, args.seeds)
-    settings = ", ".join(args.set) or "configs/sim.yaml as it is"
+    settings = ", ".join(args.set) or f"{args.config or 'configs/sim.yaml'} as it is"
+    if args.config and args.set:
+        settings = f"{args.config} with {settings}"
     took = ("measured again from their recordings" if args.reuse else
             f"{time.monotonic() - started:.0f} s on {os.cpu_count()} core(s)")
     command = " ".join(["python tools/experiments.py", *(argv if argv is not None else sys.argv[1:])])
