@@ -49,7 +49,8 @@ class RawReading:
     """One sample of every muscle's sensors as the boards would measure them.
 
     ``values`` is (2, n) metres: row 0 the motor position (tendon rest length), row 1 the spring's
-    deflection as its sensor measures it (``VirtualArm.spring_deflection``); one array so that the conversions downstream cost one numpy call per step, not two.
+    deflection as its sensor measures it (``VirtualArm.spring_deflection``); one array so that the
+    conversions downstream cost one numpy call per step, not two.
     """
 
     time: float

@@ -193,3 +193,29 @@ def test_the_emulated_motor_boards_report_in_the_muscle_units_own_counts():
         ticks = int(rows[name]["details"].split("spring ")[1].split(" ticks")[0])
         assert ticks == pytest.approx(144, abs=8), name  # (the start pose is tilted 2 degrees)
         assert rows[name]["spring_force_n"] == pytest.approx(tension[k], rel=0.04), name
+
+
+def test_lockstep_on_the_myomuscle_arm_reproduces_bit_for_bit_and_resumes_from_a_snapshot(myoarm_data):
+    """The springs' tangents live in the model, not in the snapshot: they are set again from the state
+    before every step, so a run restored mid-way continues exactly as the original."""
+    runs, snapshots = [], []
+    for _ in range(2):
+        loop, backend = rig(myoarm_data)
+        xs = []
+
+        def on_cycle(c, backend=backend, xs=xs) -> None:
+            xs.append(c.measurement.x.copy())
+            if len(xs) == 150:
+                snapshots.append(backend.snapshot())
+
+        loop.run(duration_s=3.0, lockstep=True, on_cycle=on_cycle)
+        runs.append(np.array(xs))
+    assert np.array_equal(runs[0], runs[1])
+    original, copy = rig(myoarm_data)[1], rig(myoarm_data)[1]
+    original.restore(snapshots[0])
+    original.advance(0.5)
+    copy.advance(0.7)  # somewhere else entirely, its tangents too
+    copy.restore(snapshots[0])
+    copy.advance(0.5)
+    assert np.array_equal(original.arm.data.qpos, copy.arm.data.qpos)
+    assert np.array_equal(original.read().x, copy.read().x)
