@@ -15,6 +15,7 @@ backend:
     motor_half_range_m: 0.02
     two_joint_half_range_m: 0.04
     mechanical_half_range_m: 0.08  # the motors' travel either side: room for the reflex beyond l = -1
+    muscle_unit_kg: 0.4         # assumed (not public): the biceps' and triceps' units ride on the upper arm
     initial_tilt_deg: 2.0
     motor_board:
       counts_per_rev: 2048      # 512 lines read 4x per motor turn

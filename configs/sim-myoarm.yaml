@@ -16,6 +16,7 @@ backend:
     motor_half_range_m: 0.02    # l = +-1 is +-20 mm of tendon: about +-15 degrees of shoulder elevation
     two_joint_half_range_m: 0.04  # ... and +-40 mm for the biarticular muscle
     mechanical_half_range_m: 0.08  # the motors' travel either side: room for the reflex beyond l = -1
+    muscle_unit_kg: 0.4         # assumed (not public): the biceps' and triceps' units ride on the upper arm
     speed_limit_m_s: 0.2
     initial_tilt_deg: 2.0
 

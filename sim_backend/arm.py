@@ -81,17 +81,38 @@ class GroundTruth:
     dislocations: int = 0
 
 
+# A MyoMuscle unit: 192 x 60 mm (Myorobotics documentation, muscle design page), its cable 32 mm from the
+# bone's centre; its mass is not public.
+UNIT_LENGTH_M, UNIT_WIDTH_M, UNIT_LEVER_M = 0.192, 0.060, 0.032
+
+
 def build_model(model_path: Path | str, tip_attachment: str | None, scenario: ScenarioPhysics | None,
-                socket: SocketOptions | None) -> mujoco.MjModel:
-    """The MJCF with the chosen shoulder, a load hung on the tip and a scenario's bodies, compiled."""
+                socket: SocketOptions | None, muscle_unit_kg: float = 0.0) -> mujoco.MjModel:
+    """The MJCF with the chosen shoulder, the elbow muscles' units on the upper arm, a load hung on the
+    tip and a scenario's bodies, compiled."""
     spec = mujoco.MjSpec.from_file(str(model_path))
     if socket is not None:
         make_socket(spec, socket)
+    if muscle_unit_kg > 0:
+        carry_elbow_units(spec.body("upper_arm"), muscle_unit_kg)
     if tip_attachment is not None:
         spec.attach(mujoco.MjSpec.from_string(tip_attachment), prefix="tip/", site="tip")
     if scenario is not None:
         add_to_spec(spec, scenario)
     return spec.compile()
+
+
+def carry_elbow_units(body: mujoco.MjsBody, unit_kg: float) -> None:
+    """The biceps' and triceps' units ride on the upper arm (the shoulder's and the biarticular muscle's
+    sit on the fixed torso): two boxes of ``unit_kg`` along the bone, one in front and one behind, at the
+    link's centre of mass, so the centre stays and only mass and inertia grow (parallel axes)."""
+    length, width, lever = UNIT_LENGTH_M, UNIT_WIDTH_M, UNIT_LEVER_M
+    own_across = unit_kg * (length**2 + width**2) / 12
+    own_along = unit_kg * (2 * width**2) / 12
+    ixx, iyy, izz = (float(v) for v in body.inertia)
+    body.inertia = [ixx + 2 * own_across, iyy + 2 * (own_across + unit_kg * lever**2),
+                    izz + 2 * (own_along + unit_kg * lever**2)]
+    body.mass = float(body.mass) + 2 * unit_kg
 
 
 class VirtualArm:
@@ -108,13 +129,15 @@ class VirtualArm:
         scenario: ScenarioPhysics | None = None,
         springs: SpringOptions | None = None,
         socket: SocketOptions | None = None,
+        muscle_unit_kg: float = 0.0,
     ) -> None:
         """``tip_attachment``: MJCF text whose worldbody bodies are hung on the arm's ``tip`` site, their
         names prefixed ``tip/``. ``scenario``: a load, post, hand and schedule (``sim_backend.scenarios``).
         ``springs``: the muscles' series-elastic elements are MyoMuscle springs (``sim_backend.myomuscle``),
         not the model's linear ones. ``socket``: the humeral head sits in a cup held by the tendons alone
-        (``sim_backend.shoulder``), not on springs."""
-        self.model = build_model(model_path, tip_attachment, scenario, socket)
+        (``sim_backend.shoulder``), not on springs. ``muscle_unit_kg``: the elbow muscles' units carried
+        by the upper arm."""
+        self.model = build_model(model_path, tip_attachment, scenario, socket, muscle_unit_kg)
         self.dislocation_m = DISLOCATION_M if socket is None else ball_out_m(socket)
         self.data = mujoco.MjData(self.model)
         self.scenario = None if scenario is None else ScenarioRuntime(self.model, self.data, scenario)

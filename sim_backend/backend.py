@@ -50,6 +50,9 @@ class SimOptions(ConfigModel):
                                                   "in a cup, held only by the tendons and contact: it dislocates "
                                                   "when they go slack)")
     socket: SocketOptions = Field(default_factory=SocketOptions, description="the cup (shoulder: socket)")
+    muscle_unit_kg: float = Field(default=0.0, ge=0, le=2, description="mass of one muscle unit; the biceps' and "
+                                  "triceps' ride on the upper arm (the others sit on the torso). Not public: "
+                                  "0 leaves the links as the MJCF has them")
     speed_limit_m_s: float = Field(default=0.2, gt=0, le=5, description="the virtual motors' speed limit, m/s of tendon")
     encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3, description="motor encoder resolution, m of tendon")
     spring_quantum_m: float | None = Field(default=None, gt=0, le=1e-2, description="spring sensor resolution, "
@@ -77,9 +80,9 @@ class SimOptions(ConfigModel):
         return self
 
     def arm_parts(self) -> dict:
-        """The ``VirtualArm`` keywords these options choose: its springs and its shoulder."""
+        """The ``VirtualArm`` keywords these options choose: its springs, its shoulder, the units it carries."""
         return {"springs": self.myomuscle_spring if self.springs == "myomuscle" else None,
-                "socket": self.socket if self.shoulder == "socket" else None}
+                "socket": self.socket if self.shoulder == "socket" else None, "muscle_unit_kg": self.muscle_unit_kg}
 
 
 def check(config: Config) -> None:

@@ -96,6 +96,17 @@ def test_the_arm_feels_the_progressive_spring_not_a_linear_one():
     assert wound > 1.03 * near_slack  # 8.5 against 8.1 kN/m: the pulleys' angles grow
 
 
+def test_the_elbow_muscles_units_ride_on_the_upper_arm():
+    """Two 192 x 60 mm boxes at the link's centre of mass, 32 mm in front of and behind the bone: mass
+    and inertia grow by the parallel-axis rule, the centre stays."""
+    bare, loaded = VirtualArm().model.body("upper_arm"), VirtualArm(muscle_unit_kg=0.4).model.body("upper_arm")
+    assert loaded.mass[0] == pytest.approx(bare.mass[0] + 0.8)
+    assert np.array_equal(loaded.ipos, bare.ipos)
+    own = 0.4 * (0.192**2 + 0.06**2) / 12
+    assert loaded.inertia[0] == pytest.approx(bare.inertia[0] + 2 * own)
+    assert loaded.inertia[1] == pytest.approx(bare.inertia[1] + 2 * (own + 0.4 * 0.032**2))
+
+
 def test_the_cup_holds_the_ball_while_the_tendons_pull_and_lets_it_fall_when_they_do_not():
     """The socket's own geometry: seated against the rim (clearance / cos(rim) above its centre) while
     tendons pull; with every shoulder tendon disconnected the arm's weight takes it out of the cup
