@@ -142,9 +142,8 @@ class VirtualArm:
         self.data = mujoco.MjData(self.model)
         self.scenario = None if scenario is None else ScenarioRuntime(self.model, self.data, scenario)
         self.motor = motor or MotorModel()
-        self.muscles: tuple[str, ...] = tuple(
-            mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(self.model.nu)
-        )
+        self.muscles: tuple[str, ...] = tuple(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
+                                              for i in range(self.model.nu))
         unknown = sorted(set(disconnected) - set(self.muscles))
         if unknown:
             raise ValueError(f"unknown muscle(s) {unknown}; the model has {list(self.muscles)}")
@@ -174,8 +173,7 @@ class VirtualArm:
         self._arm_dofs = slice(self._joint["shoulder"].dofadr[0], self._joint["elbow"].dofadr[0] + 1)
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._state = np.empty(mujoco.mj_stateSize(self.model, self._state_spec))
-        self.dislocations = 0
-        self.dislocated = False
+        self.dislocations, self.dislocated = 0, False
         self.stand_until_s = 0.0  # the arm rests on its calibration stand (held in stand_qpos) until then
         self.stand_qpos: np.ndarray | None = None
         self.reset(seed)
