@@ -291,8 +291,7 @@ def _board_rows(config: Config, protocol: proto.Protocol, latest: dict, report: 
         rates, text = report.rates(("Heartbeat", board), ("Aux", board))
         report.rows.append({"name": f"board {board}", "ids": f"heartbeat 0x{frame_id:03x}",
                             "answered": heartbeat is not None, "details": details + (f"; {text}" if text else ""),
-                            "rates": rates, **({"spring_force_n": round(forces[k], 2)}
-                                               if aux is not None and k in forces else {})})
+                            "rates": rates})
     for muscle in config.muscles:
         status = latest.get(("Status", muscle.id))
         details = "silent" if status is None else (f"position {status['Position']:+.2f} mm, spring "
@@ -301,5 +300,4 @@ def _board_rows(config: Config, protocol: proto.Protocol, latest: dict, report: 
         rates, text = report.rates(("Status", muscle.id))
         report.rows.append({"name": muscle.name, "ids": f"status 0x{frame_id:03x}",
                             "answered": status is not None, "details": details + (f"; {text}" if text else ""),
-                            "rates": rates, **({"spring_force_n": round(forces[k], 2)}
-                                               if aux is not None and k in forces else {})})
+                            "rates": rates})

@@ -173,3 +173,28 @@ def test_myod_scan_json_from_a_second_process_names_what_is_missing(tmp_path):
     assert report["profile"] == "motor-board" and len(report["missing"]) == N and report["ids"] == []
     assert report["buses"][0]["boards_load"] == 0.0 and report["buses"][0]["daemon_load"] > 0
     assert "missing:" in proc.stderr
+
+
+def test_scan_lists_the_boards_of_myods_own_protocol_and_their_muscles(default_data):
+    """Boards speaking myod's protocol (configs/myoarm.dbc; here the sim-can backend's emulated boards):
+    every board's heartbeat and every muscle's status answer, in the rows scan prints and its JSON."""
+    from myod.control.loop import ControlLoop
+    from myod.registry import create_backend
+
+    config = parse_config(default_data)
+    backend = create_backend(config)
+    try:
+        listener = CanTransport(can.Bus(interface="virtual", channel=backend.emulator.bus.channel_id),
+                                channel_name="can0")
+        ControlLoop(config, backend).run(duration_s=1.5, lockstep=True)  # heartbeats come once a second
+        robot = dict(default_data, backend={"name": "can", "options": {"interface": "virtual", "channel": "can0"}},
+                     muscles=[{**m, "calibration": {"length_min_m": -0.012, "length_max_m": 0.012,
+                                                    "spring_max_m": 0.05}} for m in default_data["muscles"]])
+        report = scan(parse_config(robot), listen_s=0.05, transports=[listener])
+    finally:
+        backend.close()
+    rows = {row["name"]: row for row in report.rows}
+    assert {f"board {b}" for b in range(3)} <= set(rows)
+    assert all(row["answered"] for row in report.rows), [r for r in report.rows if not r["answered"]]
+    assert "state " in rows["board 0"]["details"] and "position " in rows["biceps"]["details"]
+    assert report.missing == []
