@@ -106,6 +106,7 @@ class CanBackend(Backend):
         self.options = options or config.backend_options()
         self.protocol = Protocol()
         self.calibration = calibration or calibration_from_config(config)
+        check_setpoint_range(self.calibration, config.muscle_names)
         if bus is None:
             bus = open_bus(self.options.interface, self.options.channel, self.options.bitrate,
                            self.options.bus_kwargs, self.options.bringup_timeout_s)
@@ -403,11 +404,20 @@ def _check(config: Config) -> None:
     if options.motor_board is not None or options.extra_buses:
         raise ConfigError("backend.options.motor_board, extra_buses: only with profile: motor-board")
     check_driver(config)
+    check_setpoint_range(calibration_from_config(config), config.muscle_names)
+
+
+def check_setpoint_range(calibration: Calibration, names: list[str]) -> None:
+    """Every set point the calibration allows (its length range and the reflex's reach below it) must be
+    one the protocol can carry: refused here, not an encoding error in the middle of a run."""
     low, high = Protocol().signal_range("Setpoints", 0, "Setpoint0")
-    bad = [f"muscles[{k}].calibration: length range must lie within the protocol's set-point range "
-           f"[{low / 1000:g}, {high / 1000:g}] m from the encoder zero"
-           for k, m in enumerate(config.muscles)
-           if not (low <= m.calibration.length_min_m * 1000 and m.calibration.length_max_m * 1000 <= high)]
+    lowest_mm = 1000 * (calibration.centre_m - (1.0 + calibration.reach) * calibration.half_range_m)
+    highest_mm = 1000 * calibration.length_max_m
+    bad = [f"muscles[{k}].calibration: muscle {name!r} may be set from {lowest_mm[k] / 1000:g} m (its length range "
+           f"and the reflex's reach of safety.reflex_reach {calibration.reach:g} half ranges below it) to "
+           f"{highest_mm[k] / 1000:g} m; the protocol carries set points within [{low / 1000:g}, {high / 1000:g}] m "
+           "of the encoder zero"
+           for k, name in enumerate(names) if not (low <= lowest_mm[k] and highest_mm[k] <= high)]
     if bad:
         raise ConfigError("\n".join(bad))
 

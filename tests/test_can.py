@@ -251,8 +251,23 @@ def test_can_backend_needs_calibration_and_reachable_boards(default_data, tmp_pa
     with pytest.raises(ConnectionError, match=r"no heartbeat from board\(s\) \[0, 1, 2\]"):
         create_backend(config)
     default_data["muscles"][0]["calibration"]["length_max_m"] = 0.5
-    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: length range must lie within"):
+    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: muscle 'shoulder_front' may be set .* "
+                                          r"to 0\.5 m; the protocol carries set points within \[-0\.16384"):
         make_config(default_data)
+    # Inside the range itself, but the reflex's reach below l = -1 (a half range of 90 mm) is not.
+    default_data["muscles"][0]["calibration"].update(length_min_m=-0.09, length_max_m=0.09)
+    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: .* from -0\.18 m .*reflex_reach 1 "):
+        make_config(default_data)
+    default_data["safety"] = {"reflex_reach": 0.5}
+    make_config(default_data)
+
+
+def test_the_virtual_boards_refuse_a_calibration_the_protocol_cannot_carry_before_the_run(default_data):
+    """The virtual arm's own calibration is not in the config: the driver checks the one it is given,
+    instead of failing to encode a set point mid-run."""
+    default_data["backend"] = {"name": "sim-can", "options": {"motor_half_range_m": 0.09}}
+    with pytest.raises(ConfigError, match=r"muscles\[0\]\.calibration: .*reflex_reach 1 half ranges"):
+        create_backend(make_config(default_data))
 
 
 def test_an_error_frame_that_is_not_bus_off_is_counted_and_the_bus_stays_on(rig):
