@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from myod.numeric import clip
+from sim_backend.guide import GuideOptions, shoulder_quat
 from sim_backend.myomuscle import SpringOptions, SpringUnit
 from sim_backend.scenarios import ScenarioPhysics, ScenarioRuntime, add_to_spec
 from sim_backend.shoulder import SocketOptions, ball_out_m, make_socket
@@ -176,6 +177,7 @@ class VirtualArm:
         self.dislocations, self.dislocated = 0, False
         self.stand_until_s = 0.0  # the arm rests on its calibration stand (held in stand_qpos) until then
         self.stand_qpos: np.ndarray | None = None
+        self.guide: tuple[float, GuideOptions] | None = None  # a hand takes the arm through its range from then
         self.reset(seed)
 
     # -- state -------------------------------------------------------------------------------------
@@ -249,6 +251,8 @@ class VirtualArm:
         if self.on_stand:
             self.data.qpos[:] = self.stand_qpos
             self.data.qvel[:] = 0.0
+        elif self.guide is not None:
+            self._follow_guide()
         # mj_step leaves positions, tendon lengths and sensors as they were before its last integration;
         # the sensors must read the state now (and a restored snapshot must read the very same values).
         mujoco.mj_forward(self.model, self.data)
@@ -286,6 +290,27 @@ class VirtualArm:
         technician's hand) holds the real arm while its tendons are zeroed; it is released then."""
         self.stand_qpos = self.data.qpos.copy()
         self.stand_until_s = self.time + duration_s
+
+    def guide_from(self, start_s: float, guide: GuideOptions) -> None:
+        """From robot time ``start_s``, a hand takes the arm through ``guide``'s poses (the humeral head
+        stays free in its cup); it lets go when the guide ends."""
+        self.guide = (start_s, guide)
+
+    def _follow_guide(self) -> None:
+        start_s, guide = self.guide
+        t = self.data.time - start_s
+        if not 0.0 <= t <= guide.duration_s:
+            return
+        self.set_pose(*guide.pose(t))
+
+    def set_pose(self, azimuth: float, elevation: float, elbow: float, data: mujoco.MjData | None = None) -> None:
+        """Impose the shoulder's rotation and the elbow's angle (``sim_backend.guide``), at rest; positions
+        derived from them are the caller's (``mj_forward``)."""
+        data = self.data if data is None else data
+        shoulder, elbow_joint = self._joint["shoulder"], self._joint["elbow"]
+        data.qpos[shoulder.qposadr[0] : shoulder.qposadr[0] + 4] = shoulder_quat(azimuth, elevation)
+        data.qpos[elbow_joint.qposadr[0]] = elbow
+        data.qvel[self._arm_dofs] = 0.0
 
     @property
     def on_stand(self) -> bool:

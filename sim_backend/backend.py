@@ -19,6 +19,7 @@ from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
 from sim_backend.arm import MODEL_PATH, MotorModel, VirtualArm
+from sim_backend.guide import GuideOptions
 from sim_backend.myomuscle import SPRING_M_PER_COUNT, SpringOptions, SpringUnit
 from sim_backend.scenarios import ScenarioPhysics
 from sim_backend.shoulder import SocketOptions
@@ -66,6 +67,8 @@ class SimOptions(ConfigModel):
                                          "powered up anywhere would; 0: from the neutral rest length")
     stand_s: float = Field(default=0.0, ge=0, le=3600, description="the arm rests on its calibration stand, held "
                            "in the neutral posture, for this long after start (myod calibrate); no tilt then")
+    guide: GuideOptions | None = Field(default=None, description="after the stand (stand_s), a hand takes the "
+                                       "arm through its working range (myod calibrate --ranges guided); none: no hand")
     scenario: ScenarioPhysics | None = Field(default=None, json_schema_extra={"reference": "summary"},
                                              description="set by --scenario NAME (configs/scenarios/, docs/experiments.md), "
                                              "not written by hand")
@@ -149,6 +152,8 @@ class VirtualArmSetup:
         self.arm.place_motors(self.encoder_zero_m + 0.5 * (model_low + model_high))
         if options.stand_s > 0:
             self.arm.put_on_stand(options.stand_s)
+        if options.guide is not None:
+            self.arm.guide_from(options.stand_s + options.guide.after_stand_s, options.guide)
         else:
             self.arm.perturb_pose(math.radians(options.initial_tilt_deg))
 

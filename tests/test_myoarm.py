@@ -125,6 +125,29 @@ def test_the_cup_holds_the_ball_while_the_tendons_pull_and_lets_it_fall_when_the
     assert loose.dislocated and loose.dislocations == 1 and np.linalg.norm(loose.data.qpos[loose._head_adr]) > 0.02
 
 
+def test_the_virtual_hand_raises_the_arm_where_it_says_holds_it_still_around_the_moves_and_lets_go(myoarm_data):
+    """``sim_backend.guide``'s known answer: at each raise's peak the hand (tip, elbow straight) lies at the
+    guide's elevation from straight down, towards its azimuth (from the front, +x, towards +y); the hand
+    holds the arm hanging before and after its moves, then lets go (the arm moves on its own)."""
+    guide = {"after_stand_s": 0.2, "hold_s": 0.5, "segment_s": 1.0, "directions": 4, "elevation_deg": 20.0,
+             "elbow_deg": 45.0, "let_go_s": 0.5}
+    config = make_config(myoarm_data, **{"backend.options.guide": guide})
+    assert config.backend_options().guide.duration_s == 0.5 + 10 * 1.0 + 0.5  # 4 raises per elbow, 2 elbow moves
+    arm = create_backend(config).arm
+    shoulder, elbow = arm.model.joint("shoulder").qposadr[0], arm.model.joint("elbow").qposadr[0]
+    arm.advance(0.2 + 0.5 + 0.4)  # taken 0.2 s after the start, held 0.5 s: 0.4 s into the front raise
+    for k, azimuth in enumerate(np.radians([0, 90, 180, 270])):
+        arm.advance(0.1 if k == 0 else 1.0)  # the raise's middle: its peak
+        tip = arm.data.site("tip").xpos - arm.data.xpos[arm.model.body("humeral_head").id]
+        assert math.degrees(math.acos(-tip[2] / np.linalg.norm(tip))) == pytest.approx(20.0, abs=0.01)
+        assert tip[:2] / np.linalg.norm(tip[:2]) == pytest.approx([math.cos(azimuth), math.sin(azimuth)], abs=1e-4)
+    arm.advance(6.0 + 0.5 + 0.3)  # the rest of the moves (they end hanging, the elbow straight), into the last hold
+    held = np.r_[arm.data.qpos[shoulder : shoulder + 4], arm.data.qpos[elbow]]
+    assert held == pytest.approx([1, 0, 0, 0, 0], abs=1e-9)
+    arm.advance(1.0)  # let go: the arm is no longer held exactly there
+    assert np.abs(np.r_[arm.data.qpos[shoulder : shoulder + 4], arm.data.qpos[elbow]] - held).max() > 1e-6
+
+
 @pytest.mark.parametrize("pattern, name", [
     (lambda t: np.ones(11), "bias +1: every tendon paid out"),
     (lambda t: np.r_[np.ones(8), np.zeros(3)], "the shoulder tendons paid out"),
