@@ -20,7 +20,7 @@ import yaml
 from conftest import MYOD, REPO, Output, not_about_timing, summary_of, tripped_by_load
 from myod.bringup.calibrate import Limits
 from myod.config import parse_config, read_calibration_file
-from sim_backend.truth import true_calibration
+from sim_backend.truth import guided_travel, true_calibration
 from test_can_processes import virtual_robot
 
 TRAVEL_M = 0.02
@@ -36,14 +36,16 @@ def with_encoder_spread(data: dict, stand_s: float = STAND_S) -> dict:
     return data
 
 
-def wrong_calibration(data: dict, seed: int = 3) -> dict:
-    """Every muscle's calibration wrong: the centre up to 6 mm from the encoder zero, the range -20 .. +10 mm."""
+def wrong_calibration(data: dict, seed: int = 3, spring_max_m: float = 0.05) -> dict:
+    """Every muscle's calibration wrong: the centre up to 6 mm from the encoder zero, the range -20 .. +10 mm
+    (the spring's full scale ``spring_max_m`` is the sensor's, known)."""
     data = copy.deepcopy({k: v for k, v in data.items() if not k.startswith("x-")})
     data.pop("calibration_file", None)
     rng = np.random.default_rng(seed)
     for muscle in data["muscles"]:
         centre = float(rng.uniform(-0.006, 0.006))
-        muscle["calibration"] = {"length_min_m": centre - 0.02, "length_max_m": centre + 0.01, "spring_max_m": 0.05}
+        muscle["calibration"] = {"length_min_m": centre - 0.02, "length_max_m": centre + 0.01,
+                                 "spring_max_m": spring_max_m}
     return data
 
 
@@ -122,6 +124,43 @@ def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_
     run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--lockstep"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
+    figures = summary_of(run.stdout)
+    assert figures["dislocations"] == "0"
+    assert figures["state"] == "SAFE_HOLD (shutdown)", run.stderr[-3000:]  # no trip in the 60 s
+    assert float(figures["motion_amplitude_x"]) > 0.1  # and the arm did move
+
+
+@pytest.mark.slow
+def test_guided_calibration_finds_the_travel_the_myoarm_geometry_gives_and_the_arm_then_runs_60_s(tmp_path):
+    """The MyoMuscle arm's stiff tendons: moved alone, none shows the arm's travel (docs/virtual-arm.md).
+    Followed at pretension while the virtual hand raises the arm 20 degrees every way and bends the elbow
+    45, each motor's excursion is its path's change over those poses, which the model's geometry gives
+    (``guided_travel``); the half ranges follow the rule, and DEP then runs on them at the shipped kappa."""
+    travel, stand_s = 0.04, 60.0  # eleven zeros, each a few seconds: off the stand at 60 s
+    sim_data = with_encoder_spread(yaml.safe_load((REPO / "configs" / "sim-myoarm.yaml").read_text()), stand_s)
+    sim_data["backend"]["options"]["guide"] = {}
+    config = parse_config(sim_data)
+    wrong = wrong_calibration(sim_data, spring_max_m=config.backend_options().spring_max_m)
+    path = write(tmp_path / "arm.yaml", wrong)
+    guide = config.backend_options().guide  # taken 8 s after the stand, held 4 s; then the moves
+    moved_by = stand_s + guide.after_stand_s + guide.hold_s + guide.moving_s  # then held still for let_go_s
+    proc = subprocess.run(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "arm.cal.yaml"),
+                                  "--ranges", "guided", "--travel", str(travel), "--stand-until", str(stand_s),
+                                  "--guided-until", str(moved_by + 2), "--lockstep"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = summary_of(proc.stdout)
+    assert summary["complete"] == "True"
+    truth, least = guided_travel(config, travel), Limits.from_config(config, travel).min_half_range_m
+    for values in truth.values():
+        values["half_range_m"] = max(min(values["reach_out_m"], values["reach_in_m"]), least)
+    assert 20e-3 < truth["shoulder_front"]["reach_out_m"] < truth["shoulder_front"]["reach_in_m"] < 30e-3
+    assert truth["biceps"]["reach_out_m"] < 5e-3  # the elbow is straight when the arm hangs: its floor
+    check_against_truth(tmp_path / "arm.cal.yaml", summary, truth, wrong)
+
+    calibrated = using_file(wrong, "arm.cal.yaml")
+    calibrated["backend"]["options"].pop("guide")
+    run = subprocess.run(MYOD + ["run", "--config", str(write(tmp_path / "calibrated.yaml", calibrated)),
+                                 "--duration", "60", "--lockstep"], capture_output=True, text=True, timeout=600)
     figures = summary_of(run.stdout)
     assert figures["dislocations"] == "0"
     assert figures["state"] == "SAFE_HOLD (shutdown)", run.stderr[-3000:]  # no trip in the 60 s

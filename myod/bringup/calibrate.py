@@ -1,17 +1,25 @@
 """``myod calibrate``: find each muscle's zero and usable range, the way a careful technician would.
 
-Two phases, one muscle at a time, the others holding where they are; every set point goes through the
+Two phases; every set point goes through the
 loop and tension watchdog of ``myod run`` (``ControlLoop.source``), so a tendon is never paid out below
 the tension floor nor shortened above over-tension, and Ctrl-C ramps to hold.
 
 1. **Zero**, with the arm on its stand (held in its neutral posture): take up the tendon slowly until its
    spring shows the pretension; that rest length is the zero, l = 0. On the stand the pose cannot move,
    so each zero is independent of the order and of the others' (still wrong) zeros.
-2. **Range**, with the arm off the stand and every tendon at its zero: pay the tendon out until its
-   tension falls to the watchdog's release level (where it would stop paying out), and shorten it until the
-   tension reaches just below over-tension, each bounded by the maximum travel. l = +-1 lies symmetric about
-   the zero (l = 0 is the safe posture), so the half range is the smaller reach: moved alone, a muscle stays
-   between the tension limits over all of [-1, 1].
+2. **Range**, with the arm off the stand and every tendon at its zero, by one of two rules:
+
+   - *alone* (soft springs): one muscle at a time, the others holding, pay the tendon out until its
+     tension falls to the watchdog's release level (where it would stop paying out), and shorten it until
+     the tension reaches just below over-tension, each bounded by the maximum travel;
+   - *guided* (stiff springs, such as the MyoMuscle's: moved alone, a millimetre of tendon changes the
+     tension by several newtons before the arm moves, so no muscle alone shows the arm's travel): every
+     tendon follows at pretension while a hand moves the arm slowly through the range it will work in;
+     each motor's excursion either side of its zero is that muscle's reach, the change of its path
+     over the poses visited.
+
+   l = +-1 lies symmetric about the zero (l = 0 is the safe posture), so the half range is the smaller
+   reach (at least ``Limits.min_half_range_m``).
 
 The spring's full scale (``spring_max_m``) is the sensor's, from its data sheet: without a known force it
 cannot be measured, so it is kept as configured.
@@ -28,11 +36,18 @@ from myod.calibration import Calibration
 from myod.config import Config, Muscle, MuscleCalibration
 from myod.control.loop import ControlLoop
 
+Step = Callable[[float], bool]  # run the loop this long in the present phase; False if the run was stopped
+Wait = Callable[[Step], "str | None"]  # steps until the operator (or a timer) says go on; or why it cannot
+
 SPEED_M_S = 0.005  # the fastest a set point moves while seeking
 GAIN_PER_S = 3.0  # seek: metres/s of set-point speed per metre of spring elongation error
 SETTLED_S = 0.6  # a seek has ended when set point and spring have been steady this long
 SEEK_TIMEOUT_S = 20.0
 REST_S = 10.0  # off the stand, the arm comes to rest before the sweeps
+PROVISIONAL_REACH = 0.5
+FOLLOW_GAIN_PER_S = 20.0  # guided: metres/s of set-point speed per metre of spring error (a stiff spring's
+# few tenths of a millimetre of compression at the hand's speed); stable at 100 Hz and above
+FOLLOW_SPEED_M_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -56,7 +71,9 @@ class Limits:
 
 def provisional(config: Config, travel_m: float) -> Config:
     """The config with wide length ranges, centred where the config has them (or at the encoder zero):
-    wide enough to reach a zero up to ``travel_m`` away and sweep ``travel_m`` beyond it."""
+    wide enough to reach a zero up to ``travel_m`` away and sweep ``travel_m`` beyond it. The reflex's
+    reach below them is at most half such a range (``travel_m``, room enough), so that a long travel still
+    fits the protocol's set points."""
     muscles = []
     for muscle in config.muscles:
         c = muscle.calibration
@@ -64,7 +81,8 @@ def provisional(config: Config, travel_m: float) -> Config:
         wide = MuscleCalibration(length_min_m=centre - 2 * travel_m, length_max_m=centre + 2 * travel_m,
                                  spring_max_m=spring_max_of(config, muscle))
         muscles.append(muscle.model_copy(update={"calibration": wide}))
-    return config.model_copy(update={"muscles": muscles})
+    safety = config.safety.model_copy(update={"reflex_reach": min(config.safety.reflex_reach, PROVISIONAL_REACH)})
+    return config.model_copy(update={"muscles": muscles, "safety": safety})
 
 
 def spring_max_of(config: Config, muscle: Muscle) -> float:
@@ -133,6 +151,43 @@ class Seek:
         return float(np.mean([h[2] for h in self._recent(SETTLED_S)]))
 
 
+class Follow:
+    """Guided ranges: every connected tendon follows at pretension (its set point moves until its spring
+    shows s = 0) while a hand moves the arm; each muscle's motor position is tracked, its extremes kept.
+    ``homing`` then takes every set point back to its zero at SPEED_M_S. Following is not bounded by the
+    travel (a tendon that stopped following would go slack or pull the arm): the (provisional) calibration
+    bounds it, and the watchdog stops the run where the hand took the arm farther."""
+
+    def __init__(self, cal: Calibration, idx: np.ndarray, setpoint_m: np.ndarray, zero_m: np.ndarray, *,
+                 period_s: float) -> None:
+        self.cal, self.idx, self.zero_m = cal, idx, zero_m
+        self.setpoint_m = setpoint_m.copy()
+        half = cal.half_range_m[idx]  # where the calibration clips set points: no wind-up beyond
+        self.low_m, self.high_m = cal.centre_m[idx] - (1.0 + cal.reach) * half, cal.centre_m[idx] + half
+        self.gain, self.step_m, self.home_step_m = FOLLOW_GAIN_PER_S * period_s, FOLLOW_SPEED_M_S * period_s, \
+            SPEED_M_S * period_s
+        self.least_m = np.full(len(idx), np.inf)  # the extremes of each motor's measured position
+        self.most_m = np.full(len(idx), -np.inf)
+        self.homing = False
+
+    def __call__(self, x: np.ndarray, measurement) -> np.ndarray:  # noqa: ANN001
+        c, i = self.cal, self.idx
+        position = c.centre_m[i] + measurement.l[i] * c.half_range_m[i]
+        if self.homing:
+            step = np.clip(self.zero_m - self.setpoint_m, -self.home_step_m, self.home_step_m)
+        else:
+            np.minimum(self.least_m, position, out=self.least_m)
+            np.maximum(self.most_m, position, out=self.most_m)
+            error_m = measurement.s[i] * c.spring_max_m[i]  # too tight: pay out
+            step = np.clip(self.gain * error_m, -self.step_m, self.step_m)
+        self.setpoint_m = np.clip(self.setpoint_m + step, self.low_m, self.high_m)
+        return (self.setpoint_m - c.centre_m[i]) / c.half_range_m[i]
+
+    @property
+    def home(self) -> bool:
+        return bool(np.all(np.abs(self.setpoint_m - self.zero_m) < 1e-9))
+
+
 @dataclass
 class MuscleResult:
     name: str
@@ -168,19 +223,24 @@ class Calibrator:
     def stopped(self) -> bool:
         return self.should_stop() or self.loop.supervisor.ramping_home or self.loop.link_lost is not None
 
-    def run(self, wait_for_release: Callable[["Calibrator"], str | None]) -> str | None:
-        """Both phases; ``wait_for_release`` holds until the arm is off its stand (or says why it cannot).
-        None when every chosen muscle was measured, else why not."""
+    def run(self, wait_for_release: Wait, guided: Wait | None = None) -> str | None:
+        """Both phases. ``wait_for_release`` returns when the arm is off its stand (or says why it cannot),
+        holding every tendon at its zero meanwhile; ``guided``, if given, while a hand moves the arm through
+        its range (the tendons following). None when every chosen muscle was measured, else why not."""
         self.report("phase 1, the arm on its stand: each tendon taken up to pretension (its zero)")
         self.zeros()
         if not self.stopped:
-            problem = wait_for_release(self)
+            problem = wait_for_release(self.hold)
             if problem:
                 return problem
-            self.report(f"phase 2, the arm free: at rest for {REST_S:g} s, then each tendon paid out to the "
-                        "release level and shortened to the tension limit (its range)")
+            self.report(f"phase 2, the arm free: at rest for {REST_S:g} s, then " + (
+                "each tendon paid out to the release level and shortened to the tension limit (its range)"
+                if guided is None else "every tendon following at pretension while the arm is moved through "
+                "its working range (each motor's excursion is its range)"))
             if self.hold(REST_S):
-                self.ranges()
+                problem = self.ranges() if guided is None else self.guided_ranges(guided)
+                if problem:
+                    return problem
         if self.loop.link_lost is not None:
             return self.loop.link_lost
         if self.loop.supervisor.ramping_home:
@@ -226,6 +286,31 @@ class Calibrator:
             self.report(f"{self.names[k]:>20}: pays out {1000 * result.reach_out_m:6.2f} mm to the release level"
                         f"{' (travel)' if out.at_bound else ''}, shortens {1000 * result.reach_in_m:6.2f} mm "
                         f"{'(travel)' if inward.at_bound else 'to the tension limit'}")
+
+    def guided_ranges(self, guided: Wait) -> str | None:
+        """Phase 2, guided: every connected tendon follows at pretension while ``guided`` lets a hand move
+        the arm through its working range; then every set point back to its zero. Each chosen muscle's
+        reaches are how far its motor went either side of its zero (at most the travel)."""
+        travel = self.limits.travel_m
+        follow = Follow(self.cal, self.idx, self.setpoint_m, self.zero_m, period_s=self.loop.period_s)
+        problem = guided(lambda seconds: self._run(follow, lambda: False, seconds))
+        if problem or self.stopped:
+            return problem
+        follow.homing = True
+        if not self._run(follow, lambda: follow.home, SEEK_TIMEOUT_S):
+            return None
+        self.setpoint_m[:] = follow.setpoint_m
+        for k in self.chosen:
+            result = self.results[self.names[k]]
+            if not np.isfinite(result.zero_m):
+                continue
+            result.reach_out_m = float(np.clip(follow.most_m[k] - result.zero_m, 0.0, travel))
+            result.reach_in_m = float(np.clip(result.zero_m - follow.least_m[k], 0.0, travel))
+            if min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m:
+                result.notes.append(f"half range raised to the least, {1000 * self.limits.min_half_range_m:g} mm")
+            self.report(f"{self.names[k]:>20}: went {1000 * result.reach_out_m:6.2f} mm longer and "
+                        f"{1000 * result.reach_in_m:6.2f} mm shorter than its zero")
+        return None
 
     def hold(self, seconds: float) -> bool:
         """Every tendon at its zero for ``seconds`` (the arm settles); False if the run was stopped."""

@@ -154,6 +154,13 @@ def _add_robot_tools(sub, default_config) -> None:
                            "from where it starts (zero search) and from its zero (range sweeps) (default: %(default)s)")
     calibrate.add_argument("--stand-until", type=float, metavar="SECONDS", help="the virtual arm in this process: "
                            "it is on its stand until this robot time (its stand_s); default: ask, and wait for Enter")
+    calibrate.add_argument("--ranges", choices=("alone", "guided"), default="alone", help="alone: each muscle moved "
+                           "by itself, the others holding (soft springs); guided: every tendon follows at pretension "
+                           "while the arm is moved by hand through its working range (stiff springs: MyoMuscles) "
+                           "(default: %(default)s)")
+    calibrate.add_argument("--guided-until", type=float, metavar="SECONDS", help="--ranges guided, the virtual arm "
+                           "in this process: its hand (backend option guide) is done by this robot time; default: "
+                           "ask, and wait for Enter")
     calibrate.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
     scan = sub.add_parser("scan", help="list which boards and motors answer on the configured bus(es), how often "
                           "each ID reports and each bus's load; sends nothing")

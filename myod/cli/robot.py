@@ -134,18 +134,21 @@ def calibrate(args: argparse.Namespace) -> int:
                           f"one or more of {', '.join(connected)}")
     if not 0.002 <= args.travel <= 0.2:
         raise ConfigError(f"--travel: 0.002 to 0.2 m (got {args.travel:g})")
+    if args.guided_until is not None and args.ranges != "guided":
+        raise ConfigError("--guided-until: only with --ranges guided")
     if args.stand_until is None:
         _ask("Put the arm on its stand (held in its neutral posture, hanging), then press Enter")
     with operator_tool(provisional(config, args.travel), args.lockstep, "the calibration has ended",
                         summary=False) as loop:
-        if args.stand_until is not None and not loop.backend.supports_lockstep:
-            raise ConfigError("--stand-until: only for the virtual arm in this process, whose clock is the loop's; "
+        timed = "--stand-until" if args.stand_until is not None else "--guided-until"
+        if (args.stand_until, args.guided_until) != (None, None) and not loop.backend.supports_lockstep:
+            raise ConfigError(f"{timed}: only for the virtual arm in this process, whose clock is the loop's; "
                               "with boards on a bus, answer the prompts (myod sim: SIGUSR1 takes the arm off)")
         if args.stand_until is not None and loop.stats.robot_time_s >= args.stand_until:
             raise ConfigError(f"--stand-until: robot time is already {loop.stats.robot_time_s:.1f} s")
         calibrator = Calibrator(loop, Limits.from_config(config, args.travel), chosen, lockstep=args.lockstep,
                                 should_stop=lambda: signals.stop, report=lambda text: print(text, flush=True))
-        problem = calibrator.run(_stand_timer(args.stand_until) if args.stand_until is not None else _ask_release)
+        problem = calibrator.run(*_calibration_waits(args, calibrator))
         loop.shutdown(lockstep=args.lockstep)
     found = calibrator.calibration_of(config)
     _calibration_table(config, found, calibrator)
@@ -159,29 +162,47 @@ def calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _stand_timer(stand_until: float):
-    """The arm leaves its stand at robot time ``stand_until`` (the virtual arm's stand_s)."""
-    def wait(calibrator) -> str | None:  # noqa: ANN001
-        now = calibrator.loop.stats.robot_time_s
-        if now >= stand_until:
-            return f"the zeros took until robot time {now:.1f} s, past --stand-until {stand_until:g}: not trusted"
-        calibrator.hold(stand_until - now)
+def _calibration_waits(args: argparse.Namespace, calibrator):  # noqa: ANN001
+    """How each phase of ``myod calibrate`` waits: for the virtual arm's timers (``--stand-until``,
+    ``--guided-until``), or for the operator's Enter."""
+    def robot_time() -> float:
+        return calibrator.loop.stats.robot_time_s
+    release = (_timer(args.stand_until, "--stand-until", "the zeros", robot_time) if args.stand_until is not None
+               else _enter("Take the arm off its stand, then press Enter"))
+    if args.ranges == "alone":
+        return release, None
+    guided = (_timer(args.guided_until, "--guided-until", "the zeros and the rest", robot_time)
+              if args.guided_until is not None else
+              _enter("Move the arm slowly through the range it will work in (raise it in every direction, bend "
+                     "the elbow), back to hanging, then press Enter"))
+    return release, guided
+
+
+def _timer(until: float, flag: str, what: str, robot_time):  # noqa: ANN001
+    """Step the present phase until robot time ``until`` (the virtual arm's stand_s, or its hand's end)."""
+    def wait(step) -> str | None:  # noqa: ANN001
+        now = robot_time()
+        if now >= until:
+            return f"{what} took until robot time {now:.1f} s, past {flag} {until:g}: not trusted"
+        step(until - now)
         return None
     return wait
 
 
-def _ask_release(calibrator) -> str | None:  # noqa: ANN001
-    """Ask the operator to take the arm off its stand, holding every tendon at its zero meanwhile."""
-    import threading
+def _enter(prompt: str):
+    """Step the present phase until the operator presses Enter."""
+    def wait(step) -> str | None:  # noqa: ANN001
+        import threading
 
-    answer: list[str] = []
-    print("Take the arm off its stand, then press Enter", end=": ", flush=True)
-    reader = threading.Thread(target=lambda: answer.append(sys.stdin.readline()), daemon=True)
-    reader.start()
-    while reader.is_alive() and calibrator.hold(0.5):
-        pass
-    print(flush=True)
-    return "standard input closed before the arm was taken off its stand" if answer == [""] else None
+        answer: list[str] = []
+        print(prompt, end=": ", flush=True)
+        reader = threading.Thread(target=lambda: answer.append(sys.stdin.readline()), daemon=True)
+        reader.start()
+        while reader.is_alive() and step(0.5):
+            pass
+        print(flush=True)
+        return "standard input closed before the operator answered" if answer == [""] else None
+    return wait
 
 
 def _ask(prompt: str) -> None:
@@ -233,10 +254,12 @@ def _write_calibration(path: str, config, found: dict, calibrator, args) -> None
     entries = {name: c.model_dump() for name, c in read_calibration_file(target).items()} if target.exists() else {}
     entries.update(found)
     limits = calibrator.limits
+    reaches = (f"the reaches to the release level (s = {limits.low_s:+.3f}) and to s = {limits.high_s:+.3f}"
+               if args.ranges == "alone" else "how far the motor went either side of its zero, the tendon following "
+               "at pretension,\n# while the arm was moved through its working range (--ranges guided);")
     lines = [f"# myod calibrate, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
              "# zero: where the spring showed pretension with the arm on its stand; half range: the smaller of",
-             f"# the reaches to the release level (s = {limits.low_s:+.3f}) and to s = {limits.high_s:+.3f}, at most "
-             f"{1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
+             f"# {reaches} at most {1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
              "# spring_max_m is the spring's full scale from its data sheet (kept as configured).",
              "muscles:"]
     for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if
