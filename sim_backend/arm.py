@@ -88,12 +88,15 @@ UNIT_LENGTH_M, UNIT_WIDTH_M, UNIT_LEVER_M = 0.192, 0.060, 0.032
 
 
 def build_model(model_path: Path | str, tip_attachment: str | None, scenario: ScenarioPhysics | None,
-                socket: SocketOptions | None, muscle_unit_kg: float = 0.0) -> mujoco.MjModel:
-    """The MJCF with the chosen shoulder, the elbow muscles' units on the upper arm, a load hung on the
-    tip and a scenario's bodies, compiled."""
+                socket: SocketOptions | None, muscle_unit_kg: float = 0.0,
+                link_kg: dict[str, float] | None = None) -> mujoco.MjModel:
+    """The MJCF with the chosen shoulder, its links' masses (``link_kg``, by body), the elbow muscles'
+    units on the upper arm, a load hung on the tip and a scenario's bodies, compiled."""
     spec = mujoco.MjSpec.from_file(str(model_path))
     if socket is not None:
         make_socket(spec, socket)
+    for name, kg in (link_kg or {}).items():
+        set_mass(spec.body(name), kg)
     if muscle_unit_kg > 0:
         carry_elbow_units(spec.body("upper_arm"), muscle_unit_kg)
     if tip_attachment is not None:
@@ -101,6 +104,13 @@ def build_model(model_path: Path | str, tip_attachment: str | None, scenario: Sc
     if scenario is not None:
         add_to_spec(spec, scenario)
     return spec.compile()
+
+
+def set_mass(body: mujoco.MjsBody, kg: float) -> None:
+    """A link of another mass and the same shape: its inertia scaled with the mass, its centre kept."""
+    scale = kg / float(body.mass)
+    body.inertia = [float(v) * scale for v in body.inertia]
+    body.mass = kg
 
 
 def carry_elbow_units(body: mujoco.MjsBody, unit_kg: float) -> None:
@@ -131,31 +141,25 @@ class VirtualArm:
         springs: SpringOptions | None = None,
         socket: SocketOptions | None = None,
         muscle_unit_kg: float = 0.0,
+        link_kg: dict[str, float] | None = None,
+        routing_friction_n: float = 0.0,
     ) -> None:
         """``tip_attachment``: MJCF text whose worldbody bodies are hung on the arm's ``tip`` site, their
         names prefixed ``tip/``. ``scenario``: a load, post, hand and schedule (``sim_backend.scenarios``).
         ``springs``: the muscles' series-elastic elements are MyoMuscle springs (``sim_backend.myomuscle``),
         not the model's linear ones. ``socket``: the humeral head sits in a cup held by the tendons alone
         (``sim_backend.shoulder``), not on springs. ``muscle_unit_kg``: the elbow muscles' units carried
-        by the upper arm."""
-        self.model = build_model(model_path, tip_attachment, scenario, socket, muscle_unit_kg)
+        by the upper arm. ``link_kg``: links' masses by body (the MJCF's otherwise). ``routing_friction_n``:
+        dry friction on each connected tendon's sliding through its guides."""
+        self.model = build_model(model_path, tip_attachment, scenario, socket, muscle_unit_kg, link_kg)
         self.dislocation_m = DISLOCATION_M if socket is None else ball_out_m(socket)
         self.data = mujoco.MjData(self.model)
         self.scenario = None if scenario is None else ScenarioRuntime(self.model, self.data, scenario)
         self.motor = motor or MotorModel()
         self.muscles: tuple[str, ...] = tuple(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
                                               for i in range(self.model.nu))
-        unknown = sorted(set(disconnected) - set(self.muscles))
-        if unknown:
-            raise ValueError(f"unknown muscle(s) {unknown}; the model has {list(self.muscles)}")
-        self.connected = np.array([name not in disconnected for name in self.muscles])
         self.spring = None if springs is None else SpringUnit(springs)
-        if self.spring is not None:
-            # Pull-only up to what a blocked spring and its tendon can carry; the gains are set each step.
-            self.model.actuator_forcerange[:, 0] = -float(self.spring.tension_n(self.spring.max_elongation_m + 0.002))
-        # A disconnected tendon exerts no force: zero its spring (gain and length bias).
-        self.model.actuator_gainprm[~self.connected, 0] = 0.0
-        self.model.actuator_biasprm[~self.connected, 1] = 0.0
+        self.connected = self._connect(disconnected, routing_friction_n)
         self._joint = {name: self.model.joint(name) for name in
                        ("shoulder_dx", "shoulder_dy", "shoulder_dz", "shoulder", "elbow")}
         self._tip_sensor = self.model.sensor("tip_pos").adr[0]
@@ -179,6 +183,21 @@ class VirtualArm:
         self.stand_qpos: np.ndarray | None = None
         self.guide: tuple[float, GuideOptions] | None = None  # a hand takes the arm through its range from then
         self.reset(seed)
+
+    def _connect(self, disconnected, routing_friction_n: float) -> np.ndarray:  # noqa: ANN001
+        """Which muscles pull: a disconnected tendon hangs loose (no spring force, no friction in its
+        guides); the others rub with ``routing_friction_n``. Returns the connected mask."""
+        unknown = sorted(set(disconnected) - set(self.muscles))
+        if unknown:
+            raise ValueError(f"unknown muscle(s) {unknown}; the model has {list(self.muscles)}")
+        connected = np.array([name not in disconnected for name in self.muscles])
+        self.model.tendon_frictionloss[self.model.actuator_trnid[connected, 0]] = routing_friction_n
+        if self.spring is not None:
+            # Pull-only up to what a blocked spring and its tendon can carry; the gains are set each step.
+            self.model.actuator_forcerange[:, 0] = -float(self.spring.tension_n(self.spring.max_elongation_m + 0.002))
+        self.model.actuator_gainprm[~connected, 0] = 0.0  # zero spring: gain and length bias
+        self.model.actuator_biasprm[~connected, 1] = 0.0
+        return connected
 
     # -- state -------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:

@@ -54,6 +54,13 @@ class SimOptions(ConfigModel):
     muscle_unit_kg: float = Field(default=0.0, ge=0, le=2, description="mass of one muscle unit; the biceps' and "
                                   "triceps' ride on the upper arm (the others sit on the torso). Not public: "
                                   "0 leaves the links as the MJCF has them")
+    upper_arm_kg: float | None = Field(default=None, gt=0, le=10, description="the upper arm's mass (its shape "
+                                       "kept); none: the MJCF's 0.6 kg. The MyoArm's is not public (Roboy 2.0's "
+                                       "arm: 1.18 kg)")
+    forearm_kg: float | None = Field(default=None, gt=0, le=10, description="the forearm's mass (its shape kept); "
+                                     "none: the MJCF's 0.4 kg (Roboy 2.0's: 1.42 kg)")
+    routing_friction_n: float = Field(default=0.0, ge=0, le=50, description="dry friction of each tendon "
+                                      "sliding through its guides, N. Not public: 0 assumed")
     speed_limit_m_s: float = Field(default=0.2, gt=0, le=5, description="the virtual motors' speed limit, m/s of tendon")
     encoder_quantum_m: float = Field(default=1e-5, gt=0, le=1e-3, description="motor encoder resolution, m of tendon")
     spring_quantum_m: float | None = Field(default=None, gt=0, le=1e-2, description="spring sensor resolution, "
@@ -84,8 +91,11 @@ class SimOptions(ConfigModel):
 
     def arm_parts(self) -> dict:
         """The ``VirtualArm`` keywords these options choose: its springs, its shoulder, the units it carries."""
+        links = {"upper_arm": self.upper_arm_kg, "forearm": self.forearm_kg}
         return {"springs": self.myomuscle_spring if self.springs == "myomuscle" else None,
-                "socket": self.socket if self.shoulder == "socket" else None, "muscle_unit_kg": self.muscle_unit_kg}
+                "socket": self.socket if self.shoulder == "socket" else None, "muscle_unit_kg": self.muscle_unit_kg,
+                "link_kg": {body: kg for body, kg in links.items() if kg is not None},
+                "routing_friction_n": self.routing_friction_n}
 
 
 def check(config: Config) -> None:

@@ -107,6 +107,36 @@ def test_the_elbow_muscles_units_ride_on_the_upper_arm():
     assert loaded.inertia[1] == pytest.approx(bare.inertia[1] + 2 * (own + 0.4 * 0.032**2))
 
 
+def test_routing_friction_takes_energy_out_of_a_swing_and_only_through_connected_tendons():
+    """Released from 8 degrees, the arm swings on its tendons; dry friction in the tendons' guides (5 N each,
+    an assumption: none is public) takes most of the swing out within 2 s (control: no friction). A
+    disconnected tendon hangs loose and feels none."""
+    def swing(friction_n: float) -> tuple[float, np.ndarray]:
+        arm = VirtualArm(springs=SpringOptions(), socket=SocketOptions(), routing_friction_n=friction_n,
+                         disconnected=["triceps"])
+        arm.settle_neutral(0.002)
+        arm.set_pose(0.0, math.radians(8), 0.0)
+        path, before = 0.0, arm.data.site("tip").xpos.copy()
+        for _ in range(200):
+            arm.advance(0.01)
+            path, before = path + float(np.linalg.norm(arm.data.site("tip").xpos - before)), arm.data.site("tip").xpos.copy()
+        return path, arm.model.tendon_frictionloss.copy()
+
+    free, none = swing(0.0)
+    rubbing, friction = swing(5.0)
+    assert rubbing < 0.5 * free and free > 0.3  # metres of the hand's path in 2 s
+    assert list(none) == [0.0] * 11 and list(friction) == [5.0] * 9 + [0.0, 5.0]  # triceps: index 9
+
+
+def test_a_link_of_another_mass_keeps_its_shape_and_centre():
+    bare, heavy = VirtualArm().model, VirtualArm(link_kg={"upper_arm": 1.18, "forearm": 1.42}).model
+    for body, kg in (("upper_arm", 1.18), ("forearm", 1.42)):
+        assert heavy.body(body).mass[0] == pytest.approx(kg)
+        assert heavy.body_inertia[heavy.body(body).id] == pytest.approx(bare.body_inertia[bare.body(body).id] * kg
+                                                                        / bare.body(body).mass[0])
+        assert np.array_equal(heavy.body_ipos[heavy.body(body).id], bare.body_ipos[bare.body(body).id])
+
+
 def test_the_cup_holds_the_ball_while_the_tendons_pull_and_lets_it_fall_when_they_do_not():
     """The socket's own geometry: seated against the rim (clearance / cos(rim) above its centre) while
     tendons pull; with every shoulder tendon disconnected the arm's weight takes it out of the cup

@@ -4,9 +4,9 @@
 For each value of each unknown, changed alone from configs/sim-myoarm.yaml (in process, lockstep): a
 hostile controller paying every tendon out (bias +1) with the watchdog off and on, and DEP with it on.
 One JSON line per row: dislocations, the farthest the ball got from its seat, the final state, the
-share of cycles with a slack tendon.
+share of cycles with a slack tendon, the motion amplitude of x (as ``myod run``'s summary).
 
-    python tools/myoarm_sweep.py [--seconds 20] [--dep-seconds 60]
+    python tools/myoarm_sweep.py [--seconds 20] [--dep-seconds 60] [--only KEY ...]
 """
 
 from __future__ import annotations
@@ -34,6 +34,9 @@ UNKNOWNS = {
     "backend.options.myomuscle_spring.c4_m": [0.035],
     "backend.options.spring_noise_m": [0.0],
     "backend.options.muscle_unit_kg": [0.0, 0.8],
+    "backend.options.routing_friction_n": [1.0, 5.0],
+    "backend.options.upper_arm_kg": [1.18],  # Roboy 2.0's arm, the closest relative with numbers
+    "backend.options.forearm_kg": [1.42],
     "seed": [1, 2],
 }
 
@@ -65,16 +68,21 @@ def run(change: dict, hostile: bool, seconds: float) -> dict:
 
     loop.run(duration_s=seconds, lockstep=True, on_cycle=on_cycle)
     return {"dislocations": backend.ground_truth()["dislocations"], "head_max_mm": round(1000 * farthest[0], 1),
-            "state": loop.supervisor.state.name, "slack": round(loop.stats.slack_fraction, 3)}
+            "state": loop.supervisor.state.name, "slack": round(loop.stats.slack_fraction, 3),
+            "motion_x": round(loop.stats.motion_amplitude, 3)}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="each hostile run")
     parser.add_argument("--dep-seconds", type=float, default=60.0, help="each DEP run")
+    parser.add_argument("--only", nargs="+", metavar="KEY", choices=sorted(UNKNOWNS),
+                        help="only these unknowns (default: all)")
     args = parser.parse_args()
     logging.disable(logging.CRITICAL)
     for key, values in UNKNOWNS.items():
+        if args.only and key not in args.only:
+            continue
         for value in values:
             change = {key: value}
             print(json.dumps({"vary": key, "value": value,
