@@ -106,6 +106,9 @@ class DCMotorOptions(ConfigModel):
     gear_efficiency: float = Field(default=1.0, gt=0, le=1, description="the gearbox's efficiency, both ways: "
                                    "winding against a tension the motor supplies it / efficiency, paid out by it "
                                    "the motor feels it x efficiency (the MyoMuscle's: 0.59)")
+    spindle_radius_m: float | None = Field(default=None, gt=0.001, le=0.05, description="the emulated units' real "
+                                           "spindle, where it differs from what the host assumes; none: the host's "
+                                           "motor_board.winch_radius_m")
     status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
     # How the boards' sensors may count, against what the host assumes (its motor_board.direction): what
     # a first power-on can meet and the host side must survive (the API leaves signs and zeros open).

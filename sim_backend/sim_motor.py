@@ -40,7 +40,8 @@ def build_emulator(config: Config, options: SimMotorOptions, setup: VirtualArmSe
 
     mb = options.motor_board
     return MotorBoardEmulator(setup.arm, bus, protocol, setup.order, setup.encoder_zero_m, Mechanics(mb, config.muscle_names),
-                              options.motors, mb.winch_radius_m, mb.gear_ratio, bus_of=bus_of,
+                              options.motors, options.motors.spindle_radius_m or mb.winch_radius_m, mb.gear_ratio,
+                              bus_of=bus_of,
                               names=config.muscle_names)
 
 

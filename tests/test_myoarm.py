@@ -259,6 +259,28 @@ def test_the_emulated_motor_boards_report_in_the_muscle_units_own_counts():
         assert rows[name]["spring_force_n"] == pytest.approx(tension[k], rel=0.04), name
 
 
+def test_a_spindle_other_than_the_host_assumes_moves_the_tendon_by_its_own_radius():
+    """The units' spindle radius is not sure (Roboy's models: 4.5, 5 and 5.5 mm): the emulated units may
+    have another than the host's ``winch_radius_m``. One spindle turn, still 108544 counts to the host,
+    then moves the tendon 2 pi x 5.5 mm (control: the host's 4.5 mm when none is set)."""
+    def one_turn(spindle: float | None) -> float:
+        data = yaml.safe_load((REPO / "configs" / "motorboard-myoarm-sim.yaml").read_text())
+        data["backend"]["options"]["motors"]["spindle_radius_m"] = spindle
+        backend = create_backend(parse_config(data))
+        try:
+            emulator = backend.emulator
+            i = int(emulator.order[0])
+            before = float(emulator.arm.data.act[i])
+            emulator.theta[0] += 2 * math.pi * 53
+            emulator.advance(0.001)
+            return float(emulator.arm.data.act[i]) - before
+        finally:
+            backend.close()
+
+    assert one_turn(0.0055) == pytest.approx(2 * math.pi * 0.0055, rel=0.01)
+    assert one_turn(None) == pytest.approx(2 * math.pi * 0.0045, rel=0.01)
+
+
 def test_lockstep_on_the_myomuscle_arm_reproduces_bit_for_bit_and_resumes_from_a_snapshot(myoarm_data):
     """The springs' tangents live in the model, not in the snapshot: they are set again from the state
     before every step, so a run restored mid-way continues exactly as the original."""

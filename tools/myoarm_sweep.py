@@ -39,11 +39,20 @@ UNKNOWNS = {
     "backend.options.forearm_kg": [1.42],
     "seed": [1, 2],
 }
+# Through the emulated Myorobotics motor boards (configs/motorboard-myoarm-sim.yaml): the units' real
+# spindle against the 4.5 mm the host assumes (Roboy's models use 4.5, 5 and 5.5 mm).
+MOTOR_BOARD_UNKNOWNS = {
+    "backend.options.motors.spindle_radius_m": [0.0045, 0.005, 0.0055],
+}
 
 
-def config_with(change: dict):
-    data = yaml.safe_load((REPO / "configs" / "sim-myoarm.yaml").read_text())
-    data["backend"]["name"] = "sim"
+def config_with(change: dict, motor_boards: bool = False):
+    """configs/sim-myoarm.yaml on the in-process backend (or the motor-board config on its emulated boards),
+    with ``change`` (dotted keys) made."""
+    data = yaml.safe_load((REPO / "configs" / ("motorboard-myoarm-sim.yaml" if motor_boards else
+                                               "sim-myoarm.yaml")).read_text())
+    if not motor_boards:
+        data["backend"]["name"] = "sim"
     data.setdefault("zenoh", {})["enabled"] = False
     for dotted, value in change.items():
         *parents, last = dotted.split(".")
@@ -54,8 +63,8 @@ def config_with(change: dict):
     return parse_config(data)
 
 
-def run(change: dict, hostile: bool, seconds: float) -> dict:
-    config = config_with(change)
+def run(change: dict, hostile: bool, seconds: float, motor_boards: bool = False) -> dict:
+    config = config_with(change, motor_boards)
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
     if hostile:
@@ -76,19 +85,21 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="each hostile run")
     parser.add_argument("--dep-seconds", type=float, default=60.0, help="each DEP run")
-    parser.add_argument("--only", nargs="+", metavar="KEY", choices=sorted(UNKNOWNS),
+    parser.add_argument("--only", nargs="+", metavar="KEY", choices=sorted({*UNKNOWNS, *MOTOR_BOARD_UNKNOWNS}),
                         help="only these unknowns (default: all)")
     args = parser.parse_args()
     logging.disable(logging.CRITICAL)
-    for key, values in UNKNOWNS.items():
+    rows = [(key, values, False) for key, values in UNKNOWNS.items()]
+    rows += [(key, values, True) for key, values in MOTOR_BOARD_UNKNOWNS.items()]
+    for key, values, motor_boards in rows:
         if args.only and key not in args.only:
             continue
         for value in values:
             change = {key: value}
             print(json.dumps({"vary": key, "value": value,
-                              "hostile_off": run({**change, "safety.enabled": False}, True, args.seconds),
-                              "hostile_on": run(change, True, args.seconds),
-                              "dep_on": run(change, False, args.dep_seconds)}), flush=True)
+                              "hostile_off": run({**change, "safety.enabled": False}, True, args.seconds, motor_boards),
+                              "hostile_on": run(change, True, args.seconds, motor_boards),
+                              "dep_on": run(change, False, args.dep_seconds, motor_boards)}), flush=True)
     return 0
 
 
