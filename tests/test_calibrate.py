@@ -119,6 +119,7 @@ def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_
     assert summary["complete"] == "True"
     check_against_truth(tmp_path / "arm.cal.yaml", summary, known_answer(sim_data), wrong)
     assert "calibration_file: arm.cal.yaml" in proc.stdout  # how to use it
+    assert "--ranges guided" not in proc.stdout  # springs soft enough for the alone rule: no such hint
 
     calibrated = write(tmp_path / "calibrated.yaml", using_file(wrong, "arm.cal.yaml"))
     run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--lockstep"],

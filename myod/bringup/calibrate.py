@@ -286,6 +286,11 @@ class Calibrator:
             self.report(f"{self.names[k]:>20}: pays out {1000 * result.reach_out_m:6.2f} mm to the release level"
                         f"{' (travel)' if out.at_bound else ''}, shortens {1000 * result.reach_in_m:6.2f} mm "
                         f"{'(travel)' if inward.at_bound else 'to the tension limit'}")
+        floored = [r for r in self.results.values()
+                   if r.measured and min(r.reach_out_m, r.reach_in_m) < self.limits.min_half_range_m]
+        if len(floored) == len(self.results) > 1:
+            self.report("every half range was raised to the least: moved alone, a tendon this stiff reaches its "
+                        "tension limit before the arm moves; calibrate with --ranges guided (docs/hardware.md)")
 
     def guided_ranges(self, guided: Wait) -> str | None:
         """Phase 2, guided: every connected tendon follows at pretension while ``guided`` lets a hand move
