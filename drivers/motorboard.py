@@ -126,6 +126,10 @@ class Mechanics:
     def spring_m(self, ticks: np.ndarray) -> np.ndarray:
         return np.maximum(0.0, ticks * self.spring_m_per_tick)
 
+    @property
+    def has_force_fit(self) -> bool:
+        return bool(self._polys)
+
     def force_n(self, ticks: np.ndarray) -> dict[int, float]:
         """Spring force by muscle index, where a polynomial is configured."""
         return {i: float(poly(ticks[i])) for i, poly in self._polys.items()}
@@ -400,6 +404,18 @@ class MotorBoardBackend(Backend):
 
     def advance(self, period_s: float) -> None:
         self._time += period_s
+
+    def tension_n(self, s: np.ndarray) -> np.ndarray | None:
+        """From ``motor_board.spring_force_poly`` (strip counts to newtons), where one is configured: the
+        counts are s turned back into the spring's metres (``calibration.spring_max_m``)."""
+        if not self.mechanics.has_force_fit:
+            return None
+        cal = self.calibration
+        ticks = (np.asarray(s, dtype=float) + cal.alpha) * cal.spring_max_m / self.mechanics.spring_m_per_tick
+        tension = np.full(len(ticks), np.nan)
+        for k, force in self.mechanics.force_n(ticks).items():
+            tension[k] = force
+        return tension
 
     def faults(self) -> list[str]:
         found = [f"CAN bus-off on {t.channel_name}: no frame reaches its boards" for t in self.transports if t.bus_off]

@@ -124,6 +124,12 @@ class Backend(ABC):
         thread every cycle while telemetry runs on its own thread: must be cheap."""
         return Observation(self)
 
+    def tension_n(self, s: np.ndarray) -> np.ndarray | None:
+        """Each spring's tension in newtons from its normalised reading ``s`` (config order), where the
+        robot's springs have a force fit (NaN for the others); None where none has. Pure: the telemetry
+        thread calls it, off the loop."""
+        return None
+
     def snapshot(self) -> dict | None:
         """The robot's own state, JSON-ready, for ``myod run --resume``; None unless ``supports_snapshot``."""
         return None

@@ -259,6 +259,39 @@ def test_the_emulated_motor_boards_report_in_the_muscle_units_own_counts():
         assert rows[name]["spring_force_n"] == pytest.approx(tension[k], rel=0.04), name
 
 
+def test_the_state_carries_each_springs_tension_in_newtons_where_a_force_fit_is_configured():
+    """The motor-board profile's ``spring_force_poly`` (the Myorobotics host's D-311 fit, counts to N) gives
+    the state (Zenoh, recordings) and the TUI each tendon's tension in newtons; on the virtual arm it agrees
+    with the tension its physics applies (nothing was fitted to it). Without a fit the state has none
+    (control: configs/motorboard-sim.yaml)."""
+    import json
+
+    from myod.interfaces.messages import MessageBuilder
+    from myod.interfaces.tui.render import muscles_table
+
+    def state_of(name: str) -> tuple[dict, np.ndarray]:
+        config = parse_config(yaml.safe_load((REPO / "configs" / name).read_text()))
+        loop = ControlLoop(config, create_backend(config))
+        try:
+            loop.run(duration_s=1.0, lockstep=True)
+            cycle = loop.step()
+            arm = loop.backend.setup.arm
+            return json.loads(MessageBuilder(loop).state(cycle)), arm.tendon_tension()[loop.backend.setup.order]
+        finally:
+            loop.backend.close()
+
+    state, physics = state_of("motorboard-myoarm-sim.yaml")
+    assert state["tension_n"] == pytest.approx(physics.tolist(), rel=0.06, abs=1.0)
+    assert 10 < min(state["tension_n"]) and max(state["tension_n"]) < 80  # about the 34 N pretension, the arm at rest
+    from rich.console import Console
+
+    console = Console(width=100, record=True)
+    console.print(muscles_table(state))
+    assert f"{state['tension_n'][0]:4.0f} N" in console.export_text()
+    bare, _ = state_of("motorboard-sim.yaml")
+    assert "tension_n" not in bare
+
+
 def test_a_spindle_other_than_the_host_assumes_moves_the_tendon_by_its_own_radius():
     """The units' spindle radius is not sure (Roboy's models: 4.5, 5 and 5.5 mm): the emulated units may
     have another than the host's ``winch_radius_m``. One spindle turn, still 108544 counts to the host,

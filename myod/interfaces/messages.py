@@ -30,7 +30,7 @@ SCHEMAS: dict[str, dict] = {
                            "stamp": {"type": "number"}, "state": {"type": "string"}, "reason": {"type": "string"},
                            "muscles": {"type": "array", "items": {"type": "string"}},
                            "x": _NUMBERS, "y": _NUMBERS, "l": _NUMBERS, "s": _NUMBERS, "setpoint": _NUMBERS,
-                           "kappa": {"type": "number"}, "tau": {"type": "number"}, "flags": {"type": "object"}}},
+                           "tension_n": _NUMBERS, "kappa": {"type": "number"}, "tau": {"type": "number"}, "flags": {"type": "object"}}},
     CONTROLLER: {"type": "object", "required": ["schema", "time", "muscles", "C", "eigenvalues"],
                  "properties": {"schema": {"const": CONTROLLER}, "time": {"type": "number"},
                                 "C": {"type": "array", "items": _NUMBERS},
@@ -178,7 +178,15 @@ class MessageBuilder:
             "flags": {"valid": m.valid.tolist(), "reflex": flags.reflex.tolist(),
                       "release_blocked": flags.release_blocked.tolist(), "over_tension": flags.over_tension.tolist()},
             "reflexes": cycle.reflexes,
+            **self._tension(m.s),
         })
+
+    def _tension(self, s: np.ndarray) -> dict:
+        """``tension_n`` (N, 0.1 N; null where a spring has no force fit) for a backend that knows them."""
+        tension = self.loop.backend.tension_n(s)
+        if tension is None:
+            return {}
+        return {"tension_n": [None if v != v else v for v in np.round(tension, 1).tolist()]}
 
     def muscles_json(self, cycle: Cycle) -> bytes:
         """Foxglove's ``muscles`` topic (``myod.interfaces.foxglove_messages``)."""

@@ -45,6 +45,12 @@ def bar(value: float | None, low: float, high: float, width: int = BAR_WIDTH) ->
     return Text("".join(cells), style="cyan")
 
 
+def newtons(state: dict, i: int) -> str:
+    """`` 123 N`` where the state carries muscle i's tension in newtons (a spring with a force fit)."""
+    tension = (state.get("tension_n") or [None] * (i + 1))[i]
+    return "" if tension is None else f" {tension:4.0f} N"
+
+
 def muscles_table(state: dict | None, selected: int | None = None, bar_width: int = BAR_WIDTH,
                   short: bool = False) -> Table:
     """One row a muscle; ``selected`` (the one the jog keys move) is marked. ``short``: short labels."""
@@ -67,7 +73,8 @@ def muscles_table(state: dict | None, selected: int | None = None, bar_width: in
         s = state["s"][i]
         label = Text(f"> {name}", style="bold reverse") if i == selected else Text(f"  {name}")
         table.add_row(label, bar(state["x"][i], -2.0, 2.0, bar_width), bar(state["y"][i], -1.0, 1.0, bar_width),
-                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), "   --" if s is None else f" {s:+.2f}"), marks)
+                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), "   --" if s is None else f" {s:+.2f}",
+                                    newtons(state, i)), marks)
     return table
 
 
