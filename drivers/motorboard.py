@@ -61,6 +61,15 @@ class MotorBoardOptions(ConfigModel):
                                             "positive duty shortens the tendon (default +1: lengthens)")
     spring_force_poly: dict[str, list[float]] = Field(default_factory=dict, description="per muscle name: "
                                                       "force (N) as a polynomial in ticks, lowest order first")
+    encoder_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
+                                                    "the encoder counts down while a positive duty drives the "
+                                                    "motor (leads or encoder wired the other way); the host "
+                                                    "turns its counts and omega round")
+    spring_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
+                                                   "the spring's strip counts down as the spring is compressed")
+    spring_offset_ticks: dict[str, int] = Field(default_factory=dict, description="per muscle name: the strip's "
+                                                "count with the spring slack (an incremental encoder counts from "
+                                                "where the board powered up); the host subtracts it")
     kp_duty_per_m: float = Field(default=5e5, ge=0, le=1e9, description="position loop: duty per metre of error")
     kd_duty_per_m_s: float = Field(default=0.0, ge=0, le=1e7, description="velocity feedback: duty per m/s of "
                                    "tendon speed (the back-EMF already damps)")
@@ -110,8 +119,19 @@ class Mechanics:
         self.m_per_count = 2 * math.pi * options.winch_radius_m / (options.counts_per_rev * options.gear_ratio)
         self.direction = np.array([float(options.direction.get(n, 1)) for n in names])
         self.spring_m_per_tick = options.spring_m_per_tick
+        self.encoder_sign = np.array([float(options.encoder_sign.get(n, 1)) for n in names])
+        self.spring_sign = np.array([float(options.spring_sign.get(n, 1)) for n in names])
+        self.spring_offset_ticks = np.array([float(options.spring_offset_ticks.get(n, 0)) for n in names])
         self._polys = {i: np.polynomial.Polynomial(options.spring_force_poly[n])
                        for i, n in enumerate(names) if n in options.spring_force_poly}
+
+    def board_counts(self, k: int, counts: float) -> float:
+        """Motor k's encoder counts (or omega) as the host counts them: up while a positive duty drives it."""
+        return counts * self.encoder_sign[k]
+
+    def board_ticks(self, k: int, ticks: float) -> float:
+        """Motor k's spring ticks as the host counts them: from 0 at a slack spring, up as it is compressed."""
+        return (ticks - self.spring_offset_ticks[k]) * self.spring_sign[k]
 
     def position_m(self, counts: np.ndarray) -> np.ndarray:
         """Tendon rest length from the encoder zero (metres; + is longer)."""
@@ -146,7 +166,8 @@ def motor_ids(config: Config, options: MotorBoardOptions) -> list[MotorIds]:
 def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
     """Every ID on the bus belongs to one frame only; names in the per-muscle tables are muscles."""
     problems = [f"backend.options.motor_board.{table}.{name}: no such muscle"
-                for table in ("ids", "direction", "spring_force_poly")
+                for table in ("ids", "direction", "spring_force_poly", "encoder_sign", "spring_sign",
+                              "spring_offset_ticks")
                 for name in getattr(options, table) if name not in config.muscle_names]
     owner: dict[int, str] = {options.heartbeat_id: "the host heartbeat's ID (motor_board.heartbeat_id)"}
     for muscle, ids in zip(config.muscles, motor_ids(config, options)):
@@ -512,11 +533,13 @@ class MotorBoardBackend(Backend):
         for frame in transport.frames(self.protocol, self._rejected):
             k = frame.node
             if frame.kind == "MotorStatus":
-                self._omega[k], self._counts[k] = frame.signals["Omega"], frame.signals["Position"]
+                self._omega[k] = self.mechanics.board_counts(k, frame.signals["Omega"])
+                self._counts[k] = self.mechanics.board_counts(k, frame.signals["Position"])
                 self._seen[0, k] = self._cycle
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
-                self._current_ma[k], self._ticks[k] = frame.signals["Current"], frame.signals["Spring"]
+                self._current_ma[k] = frame.signals["Current"]
+                self._ticks[k] = self.mechanics.board_ticks(k, frame.signals["Spring"])
                 self.current_ma_peak[k] = max(self.current_ma_peak[k], abs(self._current_ma[k]))
                 self._seen[1, k] = self._cycle
             elif frame.kind == "MotorCommand":  # another host's (myod guard, jog, a second daemon): never ours

@@ -87,11 +87,13 @@ def test_the_control_run_latches_nothing():
     assert backend.health()["duty_saturation_fraction"] > 0  # the duty rules were exercised, not idle
 
 
-def wired(motors: dict, seconds: float, muscle: str = "biceps"):
-    """A lockstep run whose emulated boards count as ``motors`` says (encoder_sign, spring_sign, ...):
-    per cycle the muscle's |duty|, whether it is latched, and its true spring (metres)."""
+def wired(motors: dict, seconds: float, muscle: str = "biceps", told: dict | None = None):
+    """A lockstep run whose emulated boards count as ``motors`` says (encoder_sign, spring_sign, ...), the
+    host told ``told`` (``motor_board``'s same keys): per cycle the muscle's |duty|, whether it is latched,
+    and its true spring (metres)."""
     data = yaml.safe_load(SIM.read_text())
     data["backend"]["options"]["motors"].update(motors)
+    data["backend"]["options"]["motor_board"].update(told or {})
     config = parse_config(data, "wired")
     backend = create_backend(config)
     loop = ControlLoop(config, backend)
@@ -123,10 +125,43 @@ def test_a_motor_whose_encoder_counts_against_its_duty_is_stopped_within_50_ms()
     assert trace[latched[0] + 1:, 1].max() == 0.0  # and duty 0 from then on
 
 
+REVERSED_SPRING = {"spring_sign": {"biceps": -1}, "spring_offset_ticks": {"biceps": 500}}
+
+
+def test_boards_that_count_their_own_way_run_as_the_control_when_the_config_says_how():
+    """The API leaves the encoder's sign against the duty's, and the spring strip's sign and zero, to the
+    board: told per muscle (``motor_board.encoder_sign``, ``spring_sign``, ``spring_offset_ticks``), the
+    host sees exactly what it sees from boards that count its way, so the run is the control's, bit for
+    bit: each alone and all together."""
+    def run(motors: dict) -> tuple:
+        loop, backend, trace = wired(motors, 3.0, told=motors)
+        return (loop.supervisor.state.name, backend.health()["latched_motors"], loop.stats.motion_amplitude,
+                trace[:, 3].tolist(), backend.ground_truth()["dislocations"])
+
+    control = run({})
+    assert control[0] == "RUNNING" and control[1] == {} and control[4] == 0
+    for wiring in ({"encoder_sign": {"biceps": -1}}, REVERSED_SPRING, {"encoder_sign": {"biceps": -1}, **REVERSED_SPRING}):
+        assert run(wiring) == control, wiring
+
+
+def test_a_spring_counting_the_other_way_unknown_to_the_host_trips_the_run_before_the_spring_is_full():
+    """The same reversed, offset spring with the host not told: it reads a slack tendon that is not, the
+    reflex takes it up, and the watchdog stops the run (SAFE_HOLD: slack despite the reflex) with the
+    spring short of its full scale; the biceps' true spring went farther than in the control run
+    (test_boards_that_count_their_own_way...) - what ``myod check-wiring`` is for."""
+    loop, backend, trace = wired(REVERSED_SPRING, 6.0)
+    assert loop.supervisor.state.name == "SAFE_HOLD" and "slack" in loop.supervisor.reason
+    assert 0.016 < trace[:, 3].max() < 0.05 and backend.ground_truth()["dislocations"] == 0
+
+
 def test_the_emulated_boards_sensor_options_name_the_muscle_and_a_refused_status_says_why():
     data = yaml.safe_load(SIM.read_text())
     data["backend"]["options"]["motors"]["spring_sign"] = {"bicep": -1}
     with pytest.raises(ConfigError, match="backend.options.motors.spring_sign.bicep: no such muscle"):
+        parse_config(data, "bad")
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["motor_board"]["spring_offset_ticks"] = {"bicep": 500}  # the host's table too
+    with pytest.raises(ConfigError, match="backend.options.motor_board.spring_offset_ticks.bicep: no such muscle"):
         parse_config(data, "bad")
     data = yaml.safe_load(SIM.read_text())
     data["backend"]["options"]["motors"]["status_dlc"] = 6  # boards sending short status frames
