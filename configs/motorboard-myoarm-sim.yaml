@@ -2,7 +2,7 @@
 # (configs/sim-myoarm.yaml: progressive springs, the shoulder in its cup), with the boards' motors,
 # gearboxes and sensors from the MyoMuscle's data (docs/virtual-arm.md):
 #   myod run --config configs/motorboard-myoarm-sim.yaml --lockstep --duration 60
-# Work in progress (issue 26).
+# The host knows each spring's force (spring_force_poly): the state and the TUI show tension in N.
 robot: arm
 rate_hz: 100
 seed: 0

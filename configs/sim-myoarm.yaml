@@ -3,7 +3,8 @@
 # 8-9.5 kN/m on the tendon, the sensor reading its compression in 15 um counts), and the humeral head
 # is a 40 mm ball in a cup held there by the tendons alone, so slack tendons let it dislocate.
 #   myod run --config configs/sim-myoarm.yaml --lockstep --duration 60
-# Work in progress (issue 26): the experiments and their report still run on configs/sim.yaml.
+# The experiments' report runs on configs/sim.yaml; on this arm none of the paper's claims reproduces
+# (docs/experiments-myoarm-results.md). Calibrate a robot like it with myod calibrate --ranges guided.
 robot: arm
 rate_hz: 100
 seed: 0
