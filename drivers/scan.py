@@ -251,6 +251,9 @@ def _bus_loads(config: Config, options, protocol: proto.Protocol, report: ScanRe
             for channel in report.channels]
 
 
+SPRING_BELOW_ZERO_TICKS = 20  # a slack spring's reading may dither this far below its zero
+
+
 def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> None:
     board_options = options.motor_board or MotorBoardOptions()
     mechanics = Mechanics(board_options, config.muscle_names)
@@ -270,6 +273,10 @@ def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> No
             force = f", {forces[k]:.1f} N" if k in forces else ""  # from motor_board.spring_force_poly
             details.append(f"current {int(aux['Current'])} mA, spring {int(aux['Spring'])} ticks "
                            f"({1000 * springs[k]:.1f} mm{force})")
+            if ticks[k] < -SPRING_BELOW_ZERO_TICKS:  # the host reads it as slack, for ever
+                details.append(f"spring below its zero ({int(ticks[k])} ticks as the host counts them): the strip "
+                               "counts the other way or from another zero (motor_board.spring_sign, "
+                               "spring_offset_ticks)")
         if status is None or aux is None:
             details.append("silent: " + " and ".join(f"0x{i:03x}" for i, seen in
                                                      ((ids.status, status), (ids.status + 1, aux)) if seen is None))

@@ -42,13 +42,15 @@ class Boards:
         self.senders = [can.Bus(interface="virtual", channel=c, preserve_timestamps=True) for c in self.channels]
 
     def report(self, motors, period_s: float, seconds: float, *, bus_of=None, jitter_s: float = 0.0,
-               dlc: int = 8, t0: float = 1000.0) -> None:
-        """Status and aux frames of ``motors`` every ``period_s`` (+- ``jitter_s`` on every other one)."""
+               dlc: int = 8, t0: float = 1000.0, springs: dict[int, int] | None = None) -> None:
+        """Status and aux frames of ``motors`` every ``period_s`` (+- ``jitter_s`` on every other one); each
+        spring at 500 ticks unless ``springs`` says otherwise."""
         for i in range(round(seconds / period_s)):
             t = t0 + i * period_s + (jitter_s if i % 2 else 0.0)
             for k in motors:
+                spring = (springs or {}).get(k, 500)
                 for kind, signals in (("MotorStatus", {"Omega": 0.0, "Position": 100 * k}),
-                                      ("MotorAux", {"Current": 10, "Spring": 500, "Unused1": 0, "Unused2": 0})):
+                                      ("MotorAux", {"Current": 10, "Spring": spring, "Unused1": 0, "Unused2": 0})):
                     msg = self.protocol.encode(kind, k, **signals)
                     msg.timestamp = t
                     if dlc != 8:
@@ -141,6 +143,26 @@ def test_a_dlc_the_profile_refuses_is_shown_and_a_daemons_frames_are_not_the_boa
     assert data["buses"][0]["boards_load"] == pytest.approx(2 * N * 100 * frame_bits(8) / 1e6
                                                             - 2 * 100 * (frame_bits(8) - frame_bits(6)) / 1e6,
                                                             rel=1e-3)
+
+
+def test_a_spring_strip_counting_the_other_way_is_named_and_the_config_that_says_so_reads_it(boards):
+    """A spring reading below zero is one the host takes for slack for ever (a strip counting down, or
+    from another zero): scan names it and the keys that fix it; with ``motor_board.spring_sign`` set for
+    that muscle it reads the same ticks the right way round, and nothing is flagged."""
+    for told in ({}, {"spring_sign": {"shoulder_back_lat": -1}}):
+        data = yaml.safe_load((REPO / "configs" / "motorboard-robot.yaml").read_text())
+        data["backend"]["options"].update(interface="virtual", channel="can0")
+        data["backend"]["options"]["motor_board"].update(told)
+        config = parse_config(data, "scan-test")
+        assert config.muscle_names[3] == "shoulder_back_lat"
+        bench = boards(config)
+        bench.report(range(N), 0.010, 0.3, springs={3: -800, 4: -10})  # 4: a slack spring's dither
+        rows = {r["name"]: r["details"] for r in scan(config, 0.6, bench.listeners).as_dict()["rows"]}
+        flagged = [name for name, details in rows.items() if "below its zero" in details]
+        if told:
+            assert flagged == [] and "spring -800 ticks (16.0 mm" in rows["shoulder_back_lat"]
+        else:
+            assert flagged == ["shoulder_back_lat"] and "motor_board.spring_sign" in rows["shoulder_back_lat"]
 
 
 def test_a_timestamp_that_steps_back_is_counted_but_makes_no_interval():
