@@ -92,6 +92,11 @@ def spring_max_of(config: Config, muscle: Muscle) -> float:
     return float(getattr(config.backend_options(), "spring_max_m", 0.05))
 
 
+def motor_position_m(cal: Calibration, i, l: np.ndarray):  # noqa: ANN001 - an index or an index array
+    """Where muscle(s) ``i``'s motor is, in metres from the encoder zero, from the normalised length l."""
+    return cal.centre_m[i] + l[i] * cal.half_range_m[i]
+
+
 class Seek:
     """Set points for the connected muscles: the others at ``setpoint_m``, muscle ``k`` moving (at most
     SPEED_M_S, never beyond ``travel_m`` from where it starts) until its spring shows ``target_s``; with
@@ -123,7 +128,7 @@ class Seek:
             self.at_bound = abs(here - self.bound_m) < 1e-9 and abs(error_m) > 0.0005
         low, high = sorted((self.start_m, self.bound_m))
         self.setpoint_m[self.k] = float(np.clip(here + step, low, high))
-        position = float(self.cal.centre_m[i] + measurement.l[i] * self.cal.half_range_m[i])
+        position = float(motor_position_m(self.cal, i, measurement.l))
         self.history.append((measurement.time, self.setpoint_m[self.k], position, s))
         return (self.setpoint_m - self.cal.centre_m[self.idx]) / self.cal.half_range_m[self.idx]
 
@@ -164,15 +169,15 @@ class Follow:
         self.setpoint_m = setpoint_m.copy()
         half = cal.half_range_m[idx]  # where the calibration clips set points: no wind-up beyond
         self.low_m, self.high_m = cal.centre_m[idx] - (1.0 + cal.reach) * half, cal.centre_m[idx] + half
-        self.gain, self.step_m, self.home_step_m = FOLLOW_GAIN_PER_S * period_s, FOLLOW_SPEED_M_S * period_s, \
-            SPEED_M_S * period_s
+        self.gain = FOLLOW_GAIN_PER_S * period_s
+        self.step_m, self.home_step_m = FOLLOW_SPEED_M_S * period_s, SPEED_M_S * period_s
         self.least_m = np.full(len(idx), np.inf)  # the extremes of each motor's measured position
         self.most_m = np.full(len(idx), -np.inf)
         self.homing = False
 
     def __call__(self, x: np.ndarray, measurement) -> np.ndarray:  # noqa: ANN001
         c, i = self.cal, self.idx
-        position = c.centre_m[i] + measurement.l[i] * c.half_range_m[i]
+        position = motor_position_m(c, i, measurement.l)
         if self.homing:
             step = np.clip(self.zero_m - self.setpoint_m, -self.home_step_m, self.home_step_m)
         else:
@@ -281,13 +286,11 @@ class Calibrator:
                 return
             result.reach_out_m = max(0.0, out.result_m - zero)
             result.reach_in_m = max(0.0, zero - inward.result_m)
-            if min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m:
-                result.notes.append(f"half range raised to the least, {1000 * self.limits.min_half_range_m:g} mm")
+            self._note_floor(result)
             self.report(f"{self.names[k]:>20}: pays out {1000 * result.reach_out_m:6.2f} mm to the release level"
                         f"{' (travel)' if out.at_bound else ''}, shortens {1000 * result.reach_in_m:6.2f} mm "
                         f"{'(travel)' if inward.at_bound else 'to the tension limit'}")
-        floored = [r for r in self.results.values()
-                   if r.measured and min(r.reach_out_m, r.reach_in_m) < self.limits.min_half_range_m]
+        floored = [r for r in self.results.values() if r.measured and self._floored(r)]
         if len(floored) == len(self.results) > 1:
             self.report("every half range was raised to the least: moved alone, a tendon this stiff reaches its "
                         "tension limit before the arm moves; calibrate with --ranges guided (docs/hardware.md)")
@@ -311,11 +314,17 @@ class Calibrator:
                 continue
             result.reach_out_m = float(np.clip(follow.most_m[k] - result.zero_m, 0.0, travel))
             result.reach_in_m = float(np.clip(result.zero_m - follow.least_m[k], 0.0, travel))
-            if min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m:
-                result.notes.append(f"half range raised to the least, {1000 * self.limits.min_half_range_m:g} mm")
+            self._note_floor(result)
             self.report(f"{self.names[k]:>20}: went {1000 * result.reach_out_m:6.2f} mm longer and "
                         f"{1000 * result.reach_in_m:6.2f} mm shorter than its zero")
         return None
+
+    def _floored(self, result: MuscleResult) -> bool:
+        return min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m
+
+    def _note_floor(self, result: MuscleResult) -> None:
+        if self._floored(result):
+            result.notes.append(f"half range raised to the least, {1000 * self.limits.min_half_range_m:g} mm")
 
     def hold(self, seconds: float) -> bool:
         """Every tendon at its zero for ``seconds`` (the arm settles); False if the run was stopped."""
