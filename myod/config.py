@@ -353,6 +353,16 @@ def _check_renamed(data: dict) -> None:
             raise ConfigError(f"{section}.{old}: renamed to {section}.{new} ({why}); the value means the same")
 
 
+def set_dotted(data: dict, dotted: str, value: Any) -> None:
+    """In a config's YAML document, set ``a.b.c`` to ``value``, making the mappings on the way (for tools
+    and tests that vary one key of a shipped config)."""
+    *parents, last = dotted.split(".")
+    node = data
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[last] = value
+
+
 def parse_config(data: Any, source: str = "config") -> Config:
     """Validate a loaded YAML document, including the backend's own options and muscle set."""
     if not isinstance(data, dict):

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from myod.config import DEFAULT_CONFIG, Config, parse_config
+from myod.config import DEFAULT_CONFIG, Config, parse_config, set_dotted
 from tiers import (  # noqa: F401 (the tiers' hooks)
     _kept_in_its_tier, note_timing_trip, pytest_collection_modifyitems, pytest_configure, pytest_terminal_summary)
 
@@ -41,11 +41,7 @@ def make_config(data: dict, **changes) -> Config:
     """parse_config on a deep copy of ``data`` with dotted-key changes, e.g. ``**{"dep.kappa": 0.1}``."""
     data = copy.deepcopy(data)
     for dotted, value in changes.items():
-        *parents, last = dotted.split(".")
-        node = data
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[last] = value
+        set_dotted(data, dotted, value)
     return parse_config(data)
 
 

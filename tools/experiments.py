@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from myod.analysis import analyze, measures  # noqa: E402
+from myod.config import set_dotted  # noqa: E402
 from sim_backend.scenarios import Bottle, Pendulum, StringLength, load_scenario, scenario_names  # noqa: E402
 
 WINDOW_S = 15.0  # the windows before and after a scheduled change
@@ -401,11 +402,7 @@ def with_settings(settings: list[str], out: Path, base: Path | None = None) -> P
     data = yaml.safe_load((base or REPO / "configs" / "sim.yaml").read_text())
     for setting in settings:
         key, _, value = setting.partition("=")
-        node = data
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(value)
+        set_dotted(data, key, yaml.safe_load(value))
     path = out / "config.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

@@ -23,7 +23,7 @@ import yaml
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from myod.config import parse_config  # noqa: E402
+from myod.config import parse_config, set_dotted  # noqa: E402
 from myod.control.loop import ControlLoop  # noqa: E402
 from myod.registry import create_backend  # noqa: E402
 
@@ -55,11 +55,7 @@ def config_with(change: dict, motor_boards: bool = False):
         data["backend"]["name"] = "sim"
     data.setdefault("zenoh", {})["enabled"] = False
     for dotted, value in change.items():
-        *parents, last = dotted.split(".")
-        node = data
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[last] = value
+        set_dotted(data, dotted, value)
     return parse_config(data)
 
 
