@@ -9,7 +9,7 @@ import pytest
 
 from conftest import make_config
 from myod.registry import create_backend
-from myod.control.loop import ControlLoop
+from myod.control.loop import ControlLoop, LoopStats
 
 
 def lockstep(config, seconds, observe=None):
@@ -205,3 +205,16 @@ def test_every_observer_is_stopped_even_when_one_fails(direct_data):
         loop.stop_observers()
     assert counting.stopped == 1 and loop.observers == [] and loop.events.listeners == []
     loop.backend.close()
+
+
+def test_the_motion_amplitude_is_the_standard_deviation_of_x_averaged_over_muscles():
+    """Known answers on synthetic x: a still muscle 0, a sine of amplitude A gives A / sqrt(2), noise of
+    standard deviation sigma gives sigma, whatever their offsets; the summary averages over muscles (what
+    the MyoMuscle arm's sweep reads to tell a moving arm from one that stands still)."""
+    stats, rng = LoopStats(), np.random.default_rng(0)
+    t = np.arange(20000) * 0.01
+    for k in range(len(t)):
+        stats.add(np.array([0.3, 0.2 + 0.5 * np.sin(2 * np.pi * 0.7 * t[k]), -0.1 + 0.2 * rng.normal()]), False)
+    parts = [0.0, 0.5 / np.sqrt(2), 0.2]
+    assert stats.motion_amplitude == pytest.approx(np.mean(parts), rel=0.01)
+    assert LoopStats().motion_amplitude == 0.0
