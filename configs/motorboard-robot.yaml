@@ -6,10 +6,12 @@
 # Before the first run (docs/running-on-the-robot.md, docs/hardware.md):
 #   - motor_board: your boards' IDs (motor_board.ids), counts per revolution, gear ratio, winch radius and
 #     the spring encoder's metres per tick, from the arm's build;
+#   - each motor's signs and spring zero (the API leaves them to the board): with the arm on its stand,
+#     `myod check-wiring --config /etc/myod/myod.yaml --write /etc/myod/wiring.yaml` measures them and
+#     catches swapped IDs; then set wiring_file: wiring.yaml. Until then myod run and calibrate refuse;
 #   - the calibration below is a first guess (the virtual arm's); measure it on the stand with
 #     `myod calibrate --config /etc/myod/myod.yaml --write /etc/myod/calibration.yaml` and set
-#     calibration_file: calibration.yaml;
-#   - `myod check-wiring` catches swapped IDs and reversed motors before DEP runs.
+#     calibration_file: calibration.yaml.
 robot: arm
 rate_hz: 100
 
@@ -35,6 +37,7 @@ dep:
 sensors:
   alpha: 0.3
 
+# wiring_file: wiring.yaml             # written by myod check-wiring --write: signs and spring zeros
 # calibration_file: calibration.yaml   # written by myod calibrate; overrides the first guesses below
 x-calibration: &cal {length_min_m: -0.012, length_max_m: 0.012, spring_max_m: 0.05}
 x-two-joint: &cal2 {length_min_m: -0.03, length_max_m: 0.03, spring_max_m: 0.05}

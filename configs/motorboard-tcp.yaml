@@ -24,6 +24,17 @@ backend:
       spring_m_per_tick: 2.0e-5
       kp_duty_per_m: 500000.0
       kff_duty_per_m_s: 10000.0
+      # Each motor's signs and spring zero, as myod check-wiring --only signs measured them on myod sim's
+      # emulated boards (all wired the host's way). On a robot: check-wiring --write wiring.yaml and
+      # wiring_file: wiring.yaml instead (myod run refuses a motor whose signs are not stated).
+      direction: &all_plus {shoulder_front: 1, shoulder_front_lat: 1, shoulder_lat: 1, shoulder_back_lat: 1,
+                            shoulder_back: 1, shoulder_back_med: 1, shoulder_med: 1, shoulder_front_med: 1,
+                            biceps: 1, triceps: 1, biarticular: 1}
+      encoder_sign: *all_plus
+      spring_sign: *all_plus
+      spring_offset_ticks: {shoulder_front: 0, shoulder_front_lat: 0, shoulder_lat: 0, shoulder_back_lat: 0,
+                            shoulder_back: 0, shoulder_back_med: 0, shoulder_med: 0, shoulder_front_med: 0,
+                            biceps: 0, triceps: 0, biarticular: 0}
 
 dep:
   kappa: 0.4

@@ -498,5 +498,23 @@ def describe_bringup(config: Config) -> str:
     return f"start-up waits up to {options.bringup_timeout_s:g} s{server} for {what}"
 
 
+def not_ready_to_drive(config: Config) -> str | None:
+    """Motor-board profile: a connected motor whose signs or spring zero the config does not state (a new
+    robot) is not driven by a closed loop: with a wrong sign the tension floor and the watchdog would read
+    a tendon backwards."""
+    options: CanOptions = config.backend_options()  # type: ignore[assignment]
+    if options.profile != "motor-board":
+        return None
+    from drivers.motorboard import unmeasured_wiring
+
+    unknown = unmeasured_wiring(config, options.motor_board or MotorBoardOptions())
+    if not unknown:
+        return None
+    return (f"the signs and spring zero of {', '.join(unknown)} are not known (a new robot, or muscles "
+            "missing from motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks): measure them "
+            f"with the arm on its stand, myod check-wiring --config FILE --write wiring.yaml, and set "
+            "wiring_file: wiring.yaml in the config")
+
+
 ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True,
-                     describe_bringup=describe_bringup)
+                     describe_bringup=describe_bringup, not_ready_to_drive=not_ready_to_drive)

@@ -101,8 +101,10 @@ class MotorLatches:
         self._counts_then = np.where(new, counts, self._counts_then)
         self._cycle_then = np.where(new, cycle, self._cycle_then)
 
-    def check_drive(self, duty: np.ndarray, current_ma: np.ndarray) -> None:
-        """After the duty of this cycle is decided: the stall and over-current rules."""
+    def check_drive(self, duty: np.ndarray, current_ma: np.ndarray, runaway: bool = True) -> None:
+        """After the duty of this cycle is decided: the stall, runaway and over-current rules. ``runaway``
+        False: an open-loop probe of the signs (``myod check-wiring``), where a motor counting against its
+        duty is what is being measured and nothing closes a loop on it."""
         o, dt = self.options, self.period_s
         # Time driven since the encoder last moved: a pause in the driving (the tension floor or ceiling
         # holding the duty at 0 for a cycle) does not start it over; only motion does.
@@ -120,7 +122,7 @@ class MotorLatches:
         judged = (self._push_sign != 0) & (self._push_s > RUNAWAY_GRACE_S - 1e-9)
         self._net_m = np.where(judged, self._net_m + self._since_drive * self.m_per_count, 0.0)
         self._since_drive[:] = 0.0
-        for k in np.flatnonzero(self._net_m * self._push_sign < -o.stall_motion_m):
+        for k in np.flatnonzero((self._net_m * self._push_sign < -o.stall_motion_m) & runaway):
             self.latch(int(k), f"moves against its duty ({abs(self._net_m[k]) * 1e3:.1f} mm of encoder the other "
                                "way): motor leads or encoder reversed, its position loop would run away")
         push = np.where(np.abs(duty) >= o.stall_duty, np.sign(duty), 0.0)

@@ -31,7 +31,7 @@ from drivers.protocol import Protocol
 from drivers.transport import CanTransport, Waiting
 from myod.backend import Backend, Command, Measurement
 from myod.calibration import Calibration
-from myod.config import Config, ConfigError, ConfigModel
+from myod.config import WIRING_TABLES, Config, ConfigError, ConfigModel
 
 log = logging.getLogger(__name__)
 
@@ -153,6 +153,13 @@ class Mechanics:
     def force_n(self, ticks: np.ndarray) -> dict[int, float]:
         """Spring force by muscle index, where a polynomial is configured."""
         return {i: float(poly(ticks[i])) for i, poly in self._polys.items()}
+
+
+def unmeasured_wiring(config: Config, options: MotorBoardOptions) -> list[str]:
+    """The connected muscles whose signs and spring zero the config does not state in every one of
+    ``WIRING_TABLES`` (what ``myod check-wiring --write`` writes)."""
+    return [m.name for m in config.muscles
+            if m.connected and any(m.name not in getattr(options, table) for table in WIRING_TABLES)]
 
 
 def motor_ids(config: Config, options: MotorBoardOptions) -> list[MotorIds]:
@@ -318,6 +325,8 @@ class MotorBoardBackend(Backend):
         self._current_ma = np.zeros(n)
         self.current_ma_peak = np.zeros(n)  # the largest |current| each motor reported (health)
         self._ticks = np.zeros(n)
+        self._board_counts = np.zeros(n)  # the boards' own counts, before the host's signs and zeros
+        self._board_ticks = np.zeros(n)
         self._seen = np.full((2, n), -(10**9))  # cycle of the latest frame of each kind
         self._cycle = 0
         self._time = 0.0
@@ -425,6 +434,38 @@ class MotorBoardBackend(Backend):
 
     def advance(self, period_s: float) -> None:
         self._time += period_s
+
+    # -- bring-up probes (myod check-wiring) -----------------------------------------------------
+    def board_readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The newest encoder counts, spring ticks and validity as the boards sent them (before the
+        host's signs and zeros): what a probe of those signs must look at. Call after ``read``."""
+        return self._board_counts.copy(), self._board_ticks.copy(), self._valid.copy()
+
+    def write_duty(self, duty: np.ndarray) -> None:
+        """An open-loop duty per motor, in the boards' own sign, for a probe of what ``write`` assumes
+        (the signs, the spring's zero). The rules that do not depend on them hold as in ``write``: the
+        duty limit and slew, stale, rejected or implausible readings, stall and over-current latch the
+        motor at duty 0, an E-stop stops all; the tension floor and ceiling and the runaway rule, which
+        read the springs and encoders through those signs, are the probe's to keep (by travel bounds)."""
+        o = self.options
+        duty = np.clip(np.nan_to_num(np.asarray(duty, dtype=float)), -o.duty_limit, o.duty_limit)
+        duty = self.duty + np.clip(duty - self.duty, -self._duty_step, self._duty_step)
+        self.latches.check_drive(duty, self._current_ma, runaway=False)
+        duty[~self._valid | self.latches.latched | ~self.connected] = 0.0
+        if self._estopped:
+            duty[:] = 0.0
+        self._send_duty(duty)
+        self._target_m = self.mechanics.position_m(self._counts)
+
+    def rewire(self, options: MotorBoardOptions) -> None:
+        """Take the signs and zeros of ``options`` (the ones check-wiring measured) from the next cycle on:
+        the same boards, seen the way they really count."""
+        self.options, self.mechanics = options, Mechanics(options, self.config.muscle_names)
+        for k in range(len(self.duty)):
+            self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
+            self._ticks[k] = self.mechanics.board_ticks(k, self._board_ticks[k])
+        self._omega[:] = 0.0
+        self._target_m = self.mechanics.position_m(self._counts)
 
     def tension_n(self, s: np.ndarray) -> np.ndarray | None:
         """From ``motor_board.spring_force_poly`` (strip counts to newtons), where one is configured: the
@@ -534,12 +575,14 @@ class MotorBoardBackend(Backend):
             k = frame.node
             if frame.kind == "MotorStatus":
                 self._omega[k] = self.mechanics.board_counts(k, frame.signals["Omega"])
-                self._counts[k] = self.mechanics.board_counts(k, frame.signals["Position"])
+                self._board_counts[k] = frame.signals["Position"]
+                self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
                 self._seen[0, k] = self._cycle
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
                 self._current_ma[k] = frame.signals["Current"]
-                self._ticks[k] = self.mechanics.board_ticks(k, frame.signals["Spring"])
+                self._board_ticks[k] = frame.signals["Spring"]
+                self._ticks[k] = self.mechanics.board_ticks(k, self._board_ticks[k])
                 self.current_ma_peak[k] = max(self.current_ma_peak[k], abs(self._current_ma[k]))
                 self._seen[1, k] = self._cycle
             elif frame.kind == "MotorCommand":  # another host's (myod guard, jog, a second daemon): never ours

@@ -223,6 +223,9 @@ class Config(_Section):
     process: ProcessConfig = ProcessConfig()
     calibration_file: str | None = Field(default=None, description="the muscles' calibration as written by myod "
                                          "calibrate, a path relative to this config")
+    wiring_file: str | None = Field(default=None, description="motor-board profile: each motor's signs and "
+                                    "spring zero as written by myod check-wiring --write, a path relative to "
+                                    "this config")
     muscles: list[Muscle] = Field(min_length=1)  # each muscle's keys are listed one by one
 
     @model_validator(mode="after")
@@ -420,7 +423,8 @@ def parse_yaml(raw: bytes | str, source: str) -> Any:
 def load_config(path: str | Path | None = None, *, calibration_may_be_missing: bool = False) -> Config:
     """``calibration_may_be_missing``: a ``calibration_file`` not written yet is no error (myod calibrate)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    return parse_config(with_calibration_file(read_yaml_file(path), path, calibration_may_be_missing), str(path))
+    data = with_wiring_file(with_calibration_file(read_yaml_file(path), path, calibration_may_be_missing), path)
+    return parse_config(data, str(path))
 
 
 class CalibrationFile(ConfigModel):
@@ -468,6 +472,63 @@ def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = F
     data["muscles"] = [m | {"calibration": found[m["name"]].model_dump()}
                        if isinstance(m, dict) and m.get("name") in found else m for m in muscles]
     return data
+
+
+class MotorWiring(ConfigModel):
+    """One motor's signs and spring zero, as ``myod check-wiring`` measured them (motor-board profile)."""
+
+    direction: Literal[1, -1] = Field(description="+1: a positive duty lengthens the tendon")
+    encoder_sign: Literal[1, -1] = Field(description="+1: the encoder counts up under a positive duty")
+    spring_sign: Literal[1, -1] = Field(description="+1: the spring's count goes up as it is compressed")
+    spring_offset_ticks: int = Field(ge=-32768, le=32767, description="the spring's count when slack")
+
+
+class WiringFile(ConfigModel):
+    """What ``myod check-wiring --write`` writes: each motor's wiring, by muscle name."""
+
+    muscles: dict[str, MotorWiring]
+
+
+WIRING_TABLES = ("direction", "encoder_sign", "spring_sign", "spring_offset_ticks")  # motor_board's per-muscle
+
+
+def read_wiring_file(path: Path) -> dict[str, MotorWiring]:
+    try:
+        return WiringFile.model_validate(read_yaml_file(path, "wiring file")).muscles
+    except ValidationError as exc:
+        raise ConfigError("\n".join(f"{path}: {line}" for line in describe_errors(exc).splitlines())) from None
+
+
+def with_wiring_file(data: Any, config_path: Path) -> Any:
+    """The config document with ``backend.options.motor_board``'s per-muscle signs and zeros taken from its
+    ``wiring_file`` (a separate, machine-written file, as for the calibration). A muscle set in both is an
+    error naming the two places."""
+    if not isinstance(data, dict) or data.get("wiring_file") is None:
+        return data
+    name = data["wiring_file"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"wiring_file: expected a file name (got {_quote(name)})")
+    path = config_path.parent / name
+    found = read_wiring_file(path)
+    backend = data.get("backend")
+    options = backend.get("options") if isinstance(backend, dict) else None
+    if not isinstance(options, dict) or not (backend.get("name") == "sim-motor" or
+                                             options.get("profile") == "motor-board"):
+        raise ConfigError("wiring_file: only for the motor-board profile (backend can with profile: motor-board, "
+                          "or sim-motor)")
+    board = dict(options.get("motor_board") or {})
+    muscles = data.get("muscles")
+    named = {m.get("name") for m in muscles if isinstance(m, dict)} if isinstance(muscles, list) else set()
+    problems = [f"wiring_file: {path} wires {muscle!r}, which is not a muscle of this config"
+                for muscle in found if muscle not in named]
+    for table in WIRING_TABLES:
+        given = dict(board.get(table) or {})
+        problems += [f"backend.options.motor_board.{table}.{muscle}: also in wiring_file {path}; keep one of the two"
+                     for muscle in found if muscle in given]
+        board[table] = given | {muscle: getattr(wiring, table) for muscle, wiring in found.items()}
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return data | {"backend": backend | {"options": options | {"motor_board": board}}}
 
 
 def _loopback(host: str) -> bool:

@@ -33,6 +33,8 @@ class BackendEntry:
     drives_hardware: bool = False  # a real robot may be at the other end (config warnings say so louder)
     simulates: bool = False  # a simulated arm: scenarios (loads, post, hand) can be put into it
     describe_bringup: Callable[[Config], str | None] = lambda config: None  # what start-up waits for
+    # Why a closed loop (DEP, calibrate) must not drive this robot yet, and what to do first; None: it may.
+    not_ready_to_drive: Callable[[Config], str | None] = lambda config: None
 
 
 # name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).

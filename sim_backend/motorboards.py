@@ -112,9 +112,12 @@ class DCMotorOptions(ConfigModel):
     status_period_s: float = Field(default=0.01, ge=0.001, le=0.1, description="how often the boards report")
     # How the boards' sensors may count, against what the host assumes (its motor_board.direction): what
     # a first power-on can meet and the host side must survive (the API leaves signs and zeros open).
+    duty_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
+                                                 "the motor's leads are swapped: a positive duty turns it (and its "
+                                                 "encoder) the other way, so it shortens the tendon")
     encoder_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
-                                                    "the board's encoder (and omega) counts against the host's "
-                                                    "direction (leads or encoder wired the other way)")
+                                                    "the board's encoder (and omega) counts down while the motor "
+                                                    "lengthens the tendon (its A/B channels swapped)")
     spring_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
                                                    "the spring's incremental encoder counts down as it stretches")
     spring_offset_ticks: dict[str, int] = Field(default_factory=dict, description="per muscle name: the spring "
@@ -139,7 +142,9 @@ class MotorBoardEmulator:
         self._m_per_rad = winch_radius_m / gear_ratio  # tendon metres per motor radian
         n = len(self.order)
         self.duty = np.zeros(n)
-        self.theta = (arm.data.act[self.order] - self.home_m) / (self._m_per_rad * mechanics.direction)
+        # The emulated units all wind the same way (a positive motor angle lengthens the tendon), whatever
+        # the host's motor_board.direction assumes: a wrong assumption must show, not follow.
+        self.theta = (arm.data.act[self.order] - self.home_m) / self._m_per_rad
         self.omega = np.zeros(n)
         self.current = np.zeros(n)
         self._next_status = 0.0
@@ -154,12 +159,12 @@ class MotorBoardEmulator:
         self._springs: deque[tuple[float, float]] = deque()  # (time, least spring of a connected tendon)
         self._connected = arm.connected[self.order]
         names = names or [str(k) for k in range(n)]
+        self._duty_sign = [float(motor.duty_sign.get(name, 1)) for name in names]
         self._encoder_sign = np.array([float(motor.encoder_sign.get(name, 1)) for name in names])
         self._spring_sign = np.array([float(motor.spring_sign.get(name, 1)) for name in names])
         self._spring_offset = np.array([float(motor.spring_offset_ticks.get(name, 0)) for name in names])
-        # Per motor in config order: its arm index, encoder zero and direction.
-        self._motors = list(zip(self.order.tolist(), self.home_m.tolist(),
-                                np.broadcast_to(mechanics.direction, n).tolist()))
+        # Per motor in config order: its arm index, encoder zero and the sign of its leads.
+        self._motors = list(zip(self.order.tolist(), self.home_m.tolist(), self._duty_sign))
 
     # -- frames in ---------------------------------------------------------------------------------
     def process(self) -> None:
@@ -205,20 +210,19 @@ class MotorBoardEmulator:
         tensions = self.arm.tendon_tension().tolist()
         stuck = self.stalled | self._active("stalled") if (self.stalled or self.injected) else ()
         omegas, thetas, currents, wanted = self.omega.tolist(), self.theta.tolist(), [], []
-        for k, ((arm_k, home, direction), duty) in enumerate(zip(self._motors, self.duty.tolist())):
+        for k, ((arm_k, home, leads), duty) in enumerate(zip(self._motors, self.duty.tolist())):
             # The tension pulls the tendon longer: on the motor that is a torque in the lengthening direction.
-            new, current = motor_tick(m, omegas[k], duty, direction * tensions[arm_k] * m_per_rad)
+            new, current = motor_tick(m, omegas[k], leads * duty, tensions[arm_k] * m_per_rad)
             if k in stuck:
                 new = 0.0
             omegas[k] = new
             thetas[k] += new * TICK_S
-            currents.append(current)
-            wanted.append(home + direction * thetas[k] * m_per_rad)
+            currents.append(leads * current)
+            wanted.append(home + thetas[k] * m_per_rad)
         placed = self.arm.drive_motors(self._to_arm(np.array(wanted)))[self.order].tolist()
         for k, (got, want) in enumerate(zip(placed, wanted)):
             if abs(got - want) > 1e-12:  # the motor range's end stop
-                _, home, direction = self._motors[k]
-                thetas[k], omegas[k] = (got - home) / (direction * m_per_rad), 0.0
+                thetas[k], omegas[k] = (got - self._motors[k][1]) / m_per_rad, 0.0
         self.theta, self.omega, self.current = np.array(thetas), np.array(omegas), np.array(currents)
         self.arm.advance(TICK_S)
 

@@ -83,7 +83,7 @@ def _check(config: Config) -> None:
     options = config.backend_options()
     check_motor_ids(config, options.motor_board)
     unknown = [f"backend.options.motors.{table}.{name}: no such muscle" for table in
-               ("encoder_sign", "spring_sign", "spring_offset_ticks")
+               ("duty_sign", "encoder_sign", "spring_sign", "spring_offset_ticks")
                for name in getattr(options.motors, table) if name not in config.muscle_names]
     if unknown:
         raise ConfigError("\n".join(unknown))

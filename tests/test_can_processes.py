@@ -246,13 +246,13 @@ def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim
     assert "missing:" in proc.stderr and silent_row in proc.stderr
 
 
-def wiring_check(tmp_path, sim_config: str, run_config: str, mistakes) -> subprocess.CompletedProcess:
+def wiring_check(tmp_path, sim_config: str, run_config: str, mistakes, *args: str) -> subprocess.CompletedProcess:
     """myod sim with the true wiring; myod check-wiring with a config that has ``mistakes(config)`` made."""
     def edit(config: dict) -> None:  # the wiring is what is checked here, not the loop's timing
         mistakes(not_about_timing(config))
 
     with virtual_robot(tmp_path, sim_config, run_config, edit=edit) as (path, port):
-        return subprocess.run(MYOD + ["check-wiring", "--config", str(path)], capture_output=True, text=True,
+        return subprocess.run(MYOD + ["check-wiring", "--config", str(path), *args], capture_output=True, text=True,
                               timeout=300)
 
 
@@ -280,7 +280,7 @@ def test_check_wiring_names_swapped_ids_and_a_reversed_motor_on_motor_boards(tmp
                         "triceps": {"command": 0x110 + 8, "status": 0x120 + 16}}
         board["direction"] = {"shoulder_lat": -1}
 
-    proc = wiring_check(tmp_path, "motorboard-sim.yaml", "motorboard-tcp.yaml", mistakes)
+    proc = wiring_check(tmp_path, "motorboard-sim.yaml", "motorboard-tcp.yaml", mistakes, "--only", "jogs")
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert "biceps and triceps look swapped" in proc.stdout
     assert "shoulder_lat: the springs answered the opposite way" in proc.stdout

@@ -109,12 +109,14 @@ def wired(motors: dict, seconds: float, muscle: str = "biceps", told: dict | Non
 
 
 @pytest.mark.parametrize("board, told", [({"encoder_sign": {"biceps": -1}}, {}),
-                                         ({}, {"encoder_sign": {"biceps": -1}})],
-                         ids=["board-reversed", "config-wrong"])
+                                         ({}, {"encoder_sign": {"biceps": -1}}),
+                                         ({"duty_sign": {"biceps": -1}}, {}),
+                                         ({"duty_sign": {"biceps": -1}}, {"direction": {"biceps": -1}})],
+                         ids=["board-reversed", "config-wrong", "leads-swapped", "leads-swapped-half-told"])
 def test_a_motor_whose_encoder_counts_against_its_duty_is_stopped_within_50_ms(board, told):
     """Motor leads (or the encoder) reversed, or the config's encoder_sign wrong for a board that counts
-    the host's way: to the host a positive duty makes the encoder count down, and its loop would push ever
-    harder the wrong way. The runaway rule stops it within 50 ms of its first push (its first 20 ms not
+    the host's way, or swapped leads told only as a direction (swapped leads turn the encoder too): to the
+    host a positive duty makes the encoder count down, and its loop would push ever harder the wrong way. The runaway rule stops it within 50 ms of its first push (its first 20 ms not
     judged), long before the stall rule would (stall_s at the end of its travel); the control is
     test_the_control_run_latches_nothing."""
     loop, backend, trace = wired(board, 3.0, told=told)

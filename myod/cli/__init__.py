@@ -122,6 +122,25 @@ def _add_viewers(sub) -> None:
     record.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
 
 
+def _add_check_wiring(sub, default_config) -> None:
+    wiring = sub.add_parser("check-wiring", help="shorten each tendon a little in turn and compare the springs' "
+                            "answer with the virtual arm's: swapped IDs or cables, reversed motors, dead sensors")
+    wiring.add_argument("--config", default=str(default_config), help="default: %(default)s")
+    wiring.add_argument("--write", metavar="FILE", help="motor-board profile: write each motor's measured signs and "
+                        "spring zero to this wiring file (entries of motors not probed now are kept); reference it "
+                        "from the config as wiring_file")
+    wiring.add_argument("--muscles", help="comma-separated names to probe (default: every connected muscle)")
+    wiring.add_argument("--only", choices=("signs", "jogs"), help="motor-board profile: only the open-loop probe "
+                        "of the signs (the arm on its stand), or only the jogs against the model (signs as configured)")
+    wiring.add_argument("--stand-until", type=float, metavar="SECONDS", help="the virtual arm in this process: it is "
+                        "on its stand until this robot time (its stand_s); default: ask, and wait for Enter")
+    wiring.add_argument("--probe-duty", type=float, default=600.0, metavar="DUTY", help="|duty| of each probing "
+                        "push, of the boards' 4000 (default: %(default)s)")
+    wiring.add_argument("--probe-travel", type=float, metavar="METRES", help="how far each push moves the motor "
+                        "(default: 1.5 x the spring's pretension deflection + 4 mm, at most 0.05)")
+    wiring.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
+
+
 def _add_robot_tools(sub, default_config) -> None:
     """The tools that work on the robot itself: guard, jog, check-wiring, calibrate, scan, dbc."""
     guard = sub.add_parser("guard", help="motor-board profile: send duty 0 to every motor when the daemon goes "
@@ -140,10 +159,7 @@ def _add_robot_tools(sub, default_config) -> None:
                      "ramp home (default: %(default)s)")
     jog.add_argument("--config", default=str(default_config), help="default: %(default)s")
     jog.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
-    wiring = sub.add_parser("check-wiring", help="shorten each tendon a little in turn and compare the springs' "
-                            "answer with the virtual arm's: swapped IDs or cables, reversed motors, dead sensors")
-    wiring.add_argument("--config", default=str(default_config), help="default: %(default)s")
-    wiring.add_argument("--lockstep", action="store_true", help="simulators: as fast as possible")
+    _add_check_wiring(sub, default_config)
     calibrate = sub.add_parser("calibrate", help="find each muscle's zero (the arm on its stand) and usable range "
                                "(the arm free), one muscle at a time through the watchdog; write a calibration file")
     calibrate.add_argument("--config", default=str(default_config), help="default: %(default)s")

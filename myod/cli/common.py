@@ -67,6 +67,16 @@ class Signals:
         self.status_requested = True
 
 
+def require_ready_to_drive(config, command: str) -> None:
+    """Refuse a closed loop on a robot its backend says is not ready (motor boards whose signs are unknown)."""
+    from myod.config import ConfigError
+    from myod.registry import backend_entry
+
+    problem = backend_entry(config.backend.name).not_ready_to_drive(config)
+    if problem:
+        raise ConfigError(f"{command}: {problem}")
+
+
 def start_robot(config, snapshot, args):
     """Bring the robot up (a ConnectionError if it does not answer) and build the loop around it.
     From here on a stop signal no longer interrupts: the loop ramps to the safe posture instead."""

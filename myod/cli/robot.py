@@ -9,7 +9,8 @@ import os
 import sys
 import time
 
-from myod.cli.common import EXIT_CONFIG, EXIT_LINK_LOST, EXIT_NO_ROBOT, EXIT_OK, log, operator_tool, print_summary, signals
+from myod.cli.common import (EXIT_CONFIG, EXIT_LINK_LOST, EXIT_NO_ROBOT, EXIT_OK, log, operator_tool, print_summary,
+                             require_ready_to_drive, signals)
 
 
 def guard(args: argparse.Namespace) -> int:
@@ -88,35 +89,196 @@ def _jog_on(loop, config, args, connected: list[str], goal: float) -> int:
 
 
 def check_wiring(args: argparse.Namespace) -> int:
-    from myod.registry import create_backend
-    from myod.config import load_config, parse_config
-    from myod.control.loop import ControlLoop
-    from myod.bringup.wiring import diagnose, responses
+    """Motor-board profile: each motor's signs and spring zero measured open-loop, the arm on its stand
+    (``myod.bringup.signs``); then, the arm free, every tendon jogged and the springs' answer compared with
+    the virtual arm's (``myod.bringup.wiring``: swapped IDs or cables, dead sensors)."""
+    from myod.bringup.wiring import diagnose
+    from myod.config import ConfigError, load_config
 
     config = load_config(args.config)
-    model_data = config.model_dump()
-    model_data["backend"] = {"name": "sim", "options": {}}
-    model_config = parse_config(model_data, "the model of this arm")
-    model_backend = create_backend(model_config)
-    try:
-        model_loop = ControlLoop(model_config, model_backend)
-        log.info("the virtual arm's answer to each jog (the model)")
-        expected = responses(model_loop, lockstep=True, should_stop=lambda: signals.stop)
-    finally:
-        model_backend.close()
+    chosen = _chosen_muscles(config, args.muscles)
+    probing = _motor_board_options(config) is not None and args.only != "jogs"
+    if not 100 <= args.probe_duty <= 2000 or not (args.probe_travel is None or 0.002 <= args.probe_travel <= 0.1):
+        raise ConfigError("--probe-duty: 100 to 2000 (of 4000); --probe-travel: 0.002 to 0.1 m")
+    if _motor_board_options(config) is None and (args.write or args.only or args.stand_until is not None):
+        raise ConfigError("--write, --only, --stand-until: only for the Myorobotics motor boards (profile "
+                          "motor-board); myod's own boards keep their signs in their firmware")
+    if args.write and not probing:
+        raise ConfigError("--write: writes what the probe of the signs measured; not with --only jogs")
+    signs_only = args.only == "signs"
+    expected = None if signs_only else _model_responses(config)
+    if probing and args.stand_until is None:
+        _ask("Put the arm on its stand (held in its neutral posture), then press Enter", "check-wiring")
+    wiring, measured, released = {}, {}, None
     with operator_tool(config, args.lockstep, "the wiring check has ended", summary=False) as loop:
-        log.info("the robot's answer to each jog")
-        measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+        if args.stand_until is not None and not loop.backend.supports_lockstep:
+            raise ConfigError("--stand-until: only for the virtual arm in this process, whose clock is the loop's; "
+                              "with boards on a bus, answer the prompts (myod sim: SIGUSR1 takes the arm off)")
+        if probing:
+            wiring = _probe_signs(loop, config, chosen, args)
+            released = None if expected is None else _released(loop, args)
+            if released:
+                print(f"not jogged: {released}", file=sys.stderr)
+        if expected is not None and not signals.stop and loop.link_lost is None and not released:
+            log.info("the robot's answer to each jog")
+            from myod.bringup.wiring import responses
+
+            measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
         loop.shutdown(lockstep=args.lockstep)
-    findings = diagnose(measured, expected, loop._connected_idx)
+    findings = _sign_findings(config, wiring, written=bool(args.write))
+    if expected is not None:
+        findings += diagnose(measured, expected, loop._connected_idx)
     for finding in findings:
         print(finding)
+    if args.write and wiring:
+        _write_wiring(args, config, wiring)
     if signals.stop:
         print(f"stopped by {signals.signal_name}: not every muscle was checked", file=sys.stderr)
         return EXIT_OK
     if not findings:
-        print(f"wiring ok: each of the {len(expected)} muscles answered as its model does")
+        print(f"wiring ok: each of the {len(chosen) if signs_only else len(expected)} muscles answered "
+              + ("as the config says" if signs_only else "as its model does"))
     return EXIT_NO_ROBOT if findings else EXIT_OK
+
+
+def _chosen_muscles(config, muscles: str | None) -> list[str]:  # noqa: ANN001
+    """``--muscles`` (comma-separated) among the connected muscles; all connected ones if not given."""
+    from myod.config import ConfigError
+
+    connected = [m.name for m in config.muscles if m.connected]
+    chosen = connected if not muscles else [n.strip() for n in muscles.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in connected]
+    if unknown or not chosen:
+        raise ConfigError(f"--muscles: not connected muscles: {', '.join(unknown) or '(none given)'}; "
+                          f"one or more of {', '.join(connected)}")
+    return chosen
+
+
+def _motor_board_options(config):  # noqa: ANN001
+    """The config's motor-board options (the Myorobotics boards' profile, real or emulated), else None."""
+    options = config.backend_options()
+    if config.backend.name == "sim-motor" or getattr(options, "profile", None) == "motor-board":
+        from drivers.motorboard import MotorBoardOptions
+
+        return options.motor_board or MotorBoardOptions()
+    return None
+
+
+def _model_responses(config) -> dict:  # noqa: ANN001
+    """The virtual arm's answer to each jog (the model of this arm, lockstep, in this process)."""
+    from myod.config import parse_config
+    from myod.control.loop import ControlLoop
+    from myod.bringup.wiring import responses
+    from myod.registry import create_backend
+
+    model_data = config.model_dump()
+    model_data["backend"] = {"name": "sim", "options": {}}
+    model_backend = create_backend(parse_config(model_data, "the model of this arm"))
+    try:
+        log.info("the virtual arm's answer to each jog (the model)")
+        return responses(ControlLoop(parse_config(model_data, "the model of this arm"), model_backend),
+                         lockstep=True, should_stop=lambda: signals.stop)
+    finally:
+        model_backend.close()
+
+
+def _probe_signs(loop, config, chosen: list[str], args) -> dict:  # noqa: ANN001
+    """Each chosen motor pushed both ways, open loop; the backend then sees every motor found as it counts."""
+    from myod.bringup.calibrate import spring_max_of
+    from myod.bringup.signs import OpenLoop, ProbeLimits, probe
+
+    backend, mechanics = loop.backend, loop.backend.mechanics
+    if not hasattr(backend, "write_duty"):
+        from myod.config import ConfigError
+
+        raise ConfigError(f"check-wiring: backend {config.backend.name!r} offers no open-loop probe")
+
+    def limits_of(name: str) -> ProbeLimits:
+        muscle = config.muscles[config.muscle_names.index(name)]
+        return ProbeLimits.for_muscle(config, spring_max_of(config, muscle), mechanics.spring_m_per_tick,
+                                      duty=args.probe_duty, travel_m=args.probe_travel)
+    print("the arm on its stand: each motor pushed both ways, open loop, to find its signs and spring zero",
+          flush=True)
+    found = probe(OpenLoop(backend, config.period_s, args.lockstep, lambda: signals.stop), config, chosen,
+                  limits_of, mechanics.m_per_count, mechanics.spring_m_per_tick,
+                  report=lambda text: print(text, flush=True))
+    measured = {name: w.as_config() for name, w in found.items() if w.problem is None}
+    tables = {table: dict(getattr(backend.options, table)) | {n: w[table] for n, w in measured.items()}
+              for table in ("direction", "encoder_sign", "spring_sign", "spring_offset_ticks")}
+    backend.rewire(backend.options.model_copy(update=tables))
+    return found
+
+
+def _released(loop, args) -> str | None:  # noqa: ANN001
+    """Hold every tendon (l = 0) until the arm is off its stand: the virtual arm's ``--stand-until``, or
+    the operator's Enter. None when released, else why not."""
+    from myod.control.jog import Jog
+
+    names = [m.name for m in loop.config.muscles if m.connected]
+
+    def hold(seconds: float) -> bool:
+        loop.source = Jog(names, names[0], 0.0, 1.0, loop.period_s)
+        loop.run(duration_s=seconds, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+        loop.source = None
+        return not (signals.stop or loop.supervisor.ramping_home or loop.link_lost is not None)
+
+    wait = (_timer(args.stand_until, "--stand-until", "the probe", lambda: loop.stats.robot_time_s)
+            if args.stand_until is not None else _enter("Take the arm off its stand, then press Enter"))
+    problem = wait(hold)
+    if problem is None and (signals.stop or loop.supervisor.ramping_home or loop.link_lost is not None):
+        problem = "stopped" if signals.stop else (loop.link_lost or loop.supervisor.reason)
+    return problem
+
+
+def _sign_findings(config, found: dict, written: bool) -> list[str]:  # noqa: ANN001
+    """What the probe found that the config does not say (or could not find)."""
+    from myod.config import WIRING_TABLES
+
+    board, unset = _motor_board_options(config), {"spring_offset_ticks": 0}
+    findings = [f"{name}: signs not found: {w.problem}" for name, w in found.items() if w.problem]
+    for name, w in found.items():
+        if w.problem or written:
+            continue
+        configured = {table: getattr(board, table).get(name, unset.get(table, 1)) for table in WIRING_TABLES}
+        wrong = [f"{table} {configured[table]:+d} in the config, measured {value:+d}"
+                 for table, value in w.as_config().items() if configured[table] != value]
+        if wrong:
+            findings.append(f"{name}: {'; '.join(wrong)} (--write FILE writes what was measured)")
+    return findings
+
+
+def _write_wiring(args, config, found: dict) -> None:  # noqa: ANN001
+    """The wiring file: entries of muscles not probed now are kept; a header says how it was made."""
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    from myod.config import read_wiring_file
+
+    target = Path(args.write)
+    missing = [name for name, w in found.items() if w.problem]
+    if missing:
+        print(f"{target} not written: the signs of {', '.join(missing)} were not found", file=sys.stderr)
+        return
+    entries = {n: w.model_dump() for n, w in read_wiring_file(target).items()} if target.exists() else {}
+    entries.update({name: w.as_config() for name, w in found.items()})
+    lines = [f"# myod check-wiring, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
+             "# Motor-board profile, measured open loop with the arm on its stand: direction +1 where a positive duty",
+             "# lengthens the tendon; encoder_sign +1 where the encoder counts up under it; spring_sign +1 where the",
+             "# spring's count rises as it is compressed; spring_offset_ticks: its count with the tendon slack.",
+             "muscles:"]
+    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if n not in
+                                                                        config.muscle_names]:
+        e = entries[name]
+        lines.append(f"  {name}: {{direction: {e['direction']}, encoder_sign: {e['encoder_sign']}, spring_sign: "
+                     f"{e['spring_sign']}, spring_offset_ticks: {e['spring_offset_ticks']}}}")
+    target.write_text("\n".join(lines) + "\n")
+    read_wiring_file(target)  # what was written reads back
+    print(f"wrote {target} ({len(found)} motors probed now, {len(entries)} in the file)")
+    config_path = Path(args.config)
+    if config.wiring_file is None or (config_path.parent / config.wiring_file).resolve() != target.resolve():
+        print(f"to use it, add to {config_path}:  wiring_file: "
+              f"{os.path.relpath(target.resolve(), config_path.parent.resolve())}  (and remove the muscles from "
+              "motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks)")
 
 
 def calibrate(args: argparse.Namespace) -> int:
@@ -126,18 +288,14 @@ def calibrate(args: argparse.Namespace) -> int:
     from myod.config import ConfigError, load_config
 
     config = load_config(args.config, calibration_may_be_missing=True)
-    connected = [m.name for m in config.muscles if m.connected]
-    chosen = connected if not args.muscles else [n.strip() for n in args.muscles.split(",") if n.strip()]
-    unknown = [n for n in chosen if n not in connected]
-    if unknown or not chosen:
-        raise ConfigError(f"--muscles: not connected muscles: {', '.join(unknown) or '(none given)'}; "
-                          f"one or more of {', '.join(connected)}")
+    chosen = _chosen_muscles(config, args.muscles)
     if not 0.002 <= args.travel <= 0.2:
         raise ConfigError(f"--travel: 0.002 to 0.2 m (got {args.travel:g})")
     if args.guided_until is not None and args.ranges != "guided":
         raise ConfigError("--guided-until: only with --ranges guided")
+    require_ready_to_drive(config, "myod calibrate")
     if args.stand_until is None:
-        _ask("Put the arm on its stand (held in its neutral posture, hanging), then press Enter")
+        _ask("Put the arm on its stand (held in its neutral posture, hanging), then press Enter", "calibrate")
     with operator_tool(provisional(config, args.travel), args.lockstep, "the calibration has ended",
                         summary=False) as loop:
         timed = "--stand-until" if args.stand_until is not None else "--guided-until"
@@ -205,7 +363,7 @@ def _enter(prompt: str):
     return wait
 
 
-def _ask(prompt: str) -> None:
+def _ask(prompt: str, command: str) -> None:
     """A question answered with Enter; standard input closed is no answer."""
     print(prompt, end=": ", flush=True)
     with signals.interruptible():
@@ -213,7 +371,7 @@ def _ask(prompt: str) -> None:
     if not answer:
         from myod.config import ConfigError
 
-        raise ConfigError("calibrate: standard input is closed, so nobody can confirm the stand; for the virtual "
+        raise ConfigError(f"{command}: standard input is closed, so nobody can confirm the stand; for the virtual "
                           "arm in this process use --stand-until")
 
 

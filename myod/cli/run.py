@@ -7,8 +7,8 @@ import argparse
 import time
 
 from myod.cli.common import (
-    EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_OK, log, print_summary, signals, start_robot, summary_figures,
-    with_backend_name,
+    EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_OK, log, print_summary, require_ready_to_drive, signals, start_robot,
+    summary_figures, with_backend_name,
 )
 
 
@@ -16,6 +16,7 @@ def run(args: argparse.Namespace) -> int:
     from myod.config import config_warnings
 
     config, snapshot, scenario = _run_config(args)
+    require_ready_to_drive(config, "myod run")
     for warning in config_warnings(config):
         log.warning("%s", warning)
     signals.checkpoint()

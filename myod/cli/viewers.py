@@ -21,6 +21,9 @@ def check_config(args: argparse.Namespace) -> int:
     from myod.registry import backend_entry
 
     bringup = backend_entry(config.backend.name).describe_bringup(config)
+    not_ready = backend_entry(config.backend.name).not_ready_to_drive(config)
+    if not_ready:
+        print(f"WARNING: myod run and myod calibrate will refuse this robot: {not_ready}", file=sys.stderr)
     connected = sum(m.connected for m in config.muscles)
     if bringup:
         print(bringup)
