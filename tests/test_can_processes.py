@@ -328,3 +328,26 @@ def test_a_daemon_frozen_by_sigstop_is_in_a_latched_fault_after_sigcont(tmp_path
     state = summary_of(out)["state"]
     assert state.startswith("FAULT (the loop was frozen for"), (state, err[-2000:])
     assert "nothing drives until clear_fault" in state
+
+
+@pytest.mark.realtime
+def test_check_wiring_measures_the_signs_of_boards_in_another_process_and_writes_them(tmp_path):
+    """The open-loop probe in real time over TCP: `myod sim` with the biceps' leads swapped and the arm on
+    its stand, the daemon side told nothing (the stand confirmed on standard input)."""
+    sim = yaml.safe_load((REPO / "configs" / "motorboard-sim.yaml").read_text())
+    sim["backend"]["options"]["motors"]["duty_sign"] = {"biceps": -1}
+    (tmp_path / "boards.yaml").write_text(yaml.safe_dump(sim))
+
+    def unmeasured(config) -> None:
+        for table in ("direction", "encoder_sign", "spring_sign", "spring_offset_ticks"):
+            config["backend"]["options"]["motor_board"].pop(table)
+
+    with virtual_robot(tmp_path, str(tmp_path / "boards.yaml"), "motorboard-tcp.yaml", ("--stand", "300"),
+                       edit=lambda config: unmeasured(not_about_timing(config))) as (path, port):
+        proc = subprocess.run(MYOD + ["check-wiring", "--config", str(path), "--only", "signs", "--muscles",
+                                      "biceps,triceps", "--write", str(tmp_path / "wiring.yaml")], input="\n",
+                              capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    written = yaml.safe_load((tmp_path / "wiring.yaml").read_text())["muscles"]
+    assert written["biceps"] == {"direction": -1, "encoder_sign": -1, "spring_sign": 1, "spring_offset_ticks": 0}
+    assert written["triceps"] == {"direction": 1, "encoder_sign": 1, "spring_sign": 1, "spring_offset_ticks": 0}
