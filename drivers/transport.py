@@ -122,6 +122,7 @@ class CanTransport:
         self.channel_name = channel_name  # both directions appear under this channel in traffic logs
         self._clock = clock
         self.counters: Counter[str] = Counter()
+        self.received_frames = 0  # data frames received (tools/bench.py: the cost per frame)
         self.warn = RateLimitedLog()
         self.bus_off = False
         self.lost: str | None = None  # why the link is gone, once it is
@@ -182,6 +183,7 @@ class CanTransport:
                     self.bus_off = True
                     log.error("CAN bus-off reported by the controller: no frame reaches the boards")
                 continue
+            self.received_frames += 1
             yield msg
 
     def frames(self, protocol, rejected: Callable | None = None) -> Iterator:

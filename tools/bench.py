@@ -16,9 +16,11 @@ asserted (shared machines are noisy).
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -28,6 +30,7 @@ from myod.config import load_config
 from myod.control.dep import DEP
 from myod.control.loop import ControlLoop
 
+REPO = Path(__file__).resolve().parent.parent
 
 def dep_step_us(n: int, steps: int, repeats: int) -> float:
     rng = np.random.default_rng(0)
@@ -535,6 +538,117 @@ def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> 
     return health.get("sample_age_ms_p50_p99") or health.get("reaction_ms_p50_p99")
 
 
+KHZ_SPLIT = [["shoulder_front", "shoulder_front_lat", "shoulder_lat"],  # + triceps, biarticular on can0
+             ["shoulder_back_lat", "shoulder_back", "shoulder_back_med"], ["shoulder_med", "shoulder_front_med", "biceps"]]
+
+
+def _khz_sim(status_period_s: float):
+    """The motor-board virtual arm with its boards reporting every ``status_period_s``, on four buses."""
+    from myod.config import set_dotted
+    from myod.yaml_safe import load_yaml
+
+    data = load_yaml((REPO / "configs" / "motorboard-sim.yaml").read_text())
+    set_dotted(data, "backend.options.motors.status_period_s", status_period_s)
+    set_dotted(data, "backend.options.extra_buses", KHZ_SPLIT)
+    return data
+
+
+def host_cost_per_frame(status_period_s: float, seconds: float) -> dict:
+    """Lockstep, in one process (virtual buses): the host side's time per cycle (the driver's read, with its
+    drain of every frame waiting, and write), per received frame, with the boards on the 4-bus split."""
+    from myod.config import parse_config
+
+    config = parse_config(_khz_sim(status_period_s))
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    loop.run(duration_s=1.0, lockstep=True)
+    spent, read, write = [0.0], backend.read, backend.write
+
+    def timed(call):  # noqa: ANN001, ANN202
+        def wrapper(*args):  # noqa: ANN002, ANN202
+            began = time.perf_counter()
+            try:
+                return call(*args)
+            finally:
+                spent[0] += time.perf_counter() - began
+        return wrapper
+    backend.read, backend.write = timed(read), timed(write)
+    received = sum(t.received_frames for t in backend.transports)
+    steps = loop.stats.steps
+    loop.run(duration_s=seconds, lockstep=True)
+    frames = sum(t.received_frames for t in backend.transports) - received
+    cycles = loop.stats.steps - steps
+    backend.close()
+    return {"host_ms_per_cycle": 1e3 * spent[0] / cycles, "frames_per_cycle": frames / cycles,
+            "us_per_frame": 1e6 * spent[0] / max(1, frames)}
+
+
+def kilohertz_split(seconds: float) -> dict:
+    """Real time, two processes: ``myod sim`` with 11 boards reporting at 1 kHz on four buses over TCP, the
+    daemon planning them (status_hz 1000, max_bus_load 0.9: three motors a bus); the sample age, the daemon's
+    CPU per cycle, both processes' share of a core, the overruns."""
+    import os
+    import subprocess
+    import sys
+
+    from myod.config import parse_config
+    from myod.yaml_safe import load_yaml
+
+    with socket_port() as port:
+        pass
+    (path := REPO / ".bench-khz-sim.yaml").write_text(json.dumps(_khz_sim(0.001)))
+    sim = subprocess.Popen([sys.executable, "-m", "myod.cli", "sim", "--config", str(path), "--listen",
+                            f"127.0.0.1:{port}"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        data = load_yaml((REPO / "configs" / "motorboard-tcp.yaml").read_text())
+        options = data["backend"]["options"]
+        options["bus_kwargs"]["port"] = port
+        options["extra_buses"] = [{"channel": f"can{i + 1}", "muscles": group, "bus_kwargs": {
+            "host": "127.0.0.1", "port": port + 1 + i, "tcp_tune": True}} for i, group in enumerate(KHZ_SPLIT)]
+        options["motor_board"].update(status_hz=1000.0, max_bus_load=0.9)
+        config = parse_config(data)
+        backend = create_backend(config)
+        loop = ControlLoop(config, backend)
+        loop.run(duration_s=2.0)
+        backend.sample_ages.clear()
+        sim_cpu, cpu, wall, steps = _cpu_of(sim.pid), time.process_time(), time.monotonic(), loop.stats.steps
+        overruns = loop.stats.overruns
+        loop.run(duration_s=seconds)
+        wall, cpu = time.monotonic() - wall, time.process_time() - cpu
+        result = {"sample_age_ms_p50_p99": backend.health()["sample_age_ms_p50_p99"],
+                  "daemon_ms_per_cycle": 1e3 * cpu / (loop.stats.steps - steps), "daemon_share": cpu / wall,
+                  "sim_share": (_cpu_of(sim.pid) - sim_cpu) / wall, "overruns": loop.stats.overruns - overruns,
+                  "state": loop.supervisor.state.value}
+        loop.shutdown()
+        backend.close()
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=30)
+        path.unlink(missing_ok=True)
+    return result
+
+
+def _cpu_of(pid: int) -> float:
+    """A process's CPU seconds so far (Linux /proc)."""
+    import os
+
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _report_kilohertz(quick: bool) -> None:
+    print("Motor boards reporting at 1 kHz (the API does not say how often; the only other public host stopped at two "
+          "motors 'due to CAN bandwidth'), 11 motors on four buses (3/3/3/2), 100 Hz")
+    for period in (0.01, 0.001):
+        cost = host_cost_per_frame(period, 2.0 if quick else 10.0)
+        print(f"  lockstep, status every {1e3 * period:4.0f} ms: host {cost['host_ms_per_cycle']:5.2f} ms per cycle, "
+              f"{cost['frames_per_cycle']:5.0f} frames per cycle, {cost['us_per_frame']:4.1f} us per frame")
+    split = kilohertz_split(5.0 if quick else 20.0)
+    print(f"  real time, two processes over TCP: sample age p50/p99 {split['sample_age_ms_p50_p99']} ms   target p99 "
+          f"<= 1.5 ms;  daemon {split['daemon_ms_per_cycle']:.2f} ms CPU per cycle ({100 * split['daemon_share']:.0f} % "
+          f"of a core), myod sim {100 * split['sim_share']:.0f} %;  {split['overruns']} overruns, {split['state']}")
+
+
 def guard_take_over_ms() -> float:
     """``myod sim`` (motor boards), ``myod guard`` and ``myod run``; the daemon killed with SIGKILL: the
     longest time any emulated motor went without a command frame (the guard's duty 0 ends it)."""
@@ -674,6 +788,7 @@ def main() -> None:
         print(f"  {name:13s}: p50 {ages[0]:5.2f} ms  p99 {ages[1]:5.2f} ms"
               + ("   target p99 <= 2 ms (sample-driven: boards sample on Sync)" if name == "myod profile"
                  else "   (the boards report at their own 10 ms period)"))
+    _report_kilohertz(args.quick)
     print("myod guard (motor-board profile): kill -9 of the daemon, three processes over TCP   target <= 100 ms")
     print(f"  longest command silence of any motor: {guard_take_over_ms():.0f} ms (the guard takes over after 50 ms)")
     _report_observers(args.quick)
