@@ -2,7 +2,7 @@
 # (configs/sim-myoarm.yaml: progressive springs, the shoulder in its cup), with the boards' motors,
 # gearboxes and sensors from the MyoMuscle's data (docs/virtual-arm.md):
 #   myod run --config configs/motorboard-myoarm-sim.yaml --lockstep --duration 60
-# The host knows each spring's force (spring_force_poly): the state and the TUI show tension in N.
+# The host knows each spring's force (spring_type): the state and the TUI show tension in N.
 robot: arm
 rate_hz: 100
 seed: 0
@@ -32,18 +32,11 @@ backend:
       # its 0.59 efficiency leaves. The stall watch must not take that for a stalled motor.
       stall_current_ma: 3000
       over_current_ma: 6000     # 0.2 s at 3/4 of the driver's (assumed) 8 A limit
-      spring_force_poly:        # tendon force (N) from strip counts: the Myorobotics host's fit of the D-311
-        shoulder_front:      [0.0, 0.237536, -0.000032]
-        shoulder_front_lat:  [0.0, 0.237536, -0.000032]
-        shoulder_lat:        [0.0, 0.237536, -0.000032]
-        shoulder_back_lat:   [0.0, 0.237536, -0.000032]
-        shoulder_back:       [0.0, 0.237536, -0.000032]
-        shoulder_back_med:   [0.0, 0.237536, -0.000032]
-        shoulder_med:        [0.0, 0.237536, -0.000032]
-        shoulder_front_med:  [0.0, 0.237536, -0.000032]
-        biceps:              [0.0, 0.237536, -0.000032]
-        triceps:             [0.0, 0.237536, -0.000032]
-        biarticular:         [0.0, 0.237536, -0.000032]
+      spring_type:              # tendon force (N) from strip counts: the Myorobotics host's fit of the D-311
+        {shoulder_front: myorobotics-soft, shoulder_front_lat: myorobotics-soft, shoulder_lat: myorobotics-soft,
+         shoulder_back_lat: myorobotics-soft, shoulder_back: myorobotics-soft, shoulder_back_med: myorobotics-soft,
+         shoulder_med: myorobotics-soft, shoulder_front_med: myorobotics-soft, biceps: myorobotics-soft,
+         triceps: myorobotics-soft, biarticular: myorobotics-soft}
     motors:                     # the emulated MyoMuscle motors (sim_backend/myomuscle.py, MOTOR)
       supply_v: 24.0
       resistance_ohm: 0.797

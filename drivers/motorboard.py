@@ -24,7 +24,7 @@ from collections import deque
 from typing import Callable, Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from drivers.motor_safety import MotorLatches
 from drivers.protocol import Protocol
@@ -39,6 +39,16 @@ DUTY_MAX = 4000.0  # the API's full scale
 HEARTBEAT_ID = 0x7F0  # the host heartbeat's default ID (myod's, not the boards' API)
 BUS_LOAD_BUDGET = 0.5  # of the bitrate: room for error frames, retransmissions and a board faster than planned
 HEARTBEAT_PERIOD_S = 0.02  # the host heartbeat's period (myod guard's silence, 50 ms, spans two and more)
+
+
+# The Myorobotics host's spring fits, tendon force (N) from the strip's counts, lowest order first
+# (FlexRayHardwareInterface.cpp of the Myorobotics/Roboy FlexRay host, its switch on springType; how they
+# were measured is not documented). "soft" is commented there as the D-311 spring the MyoArm's muscles carry.
+SPRING_TYPES: dict[str, list[float]] = {
+    "myorobotics-soft": [0.0, 0.237536, -0.000032],
+    "myorobotics-medium": [1.604382, 0.508932, -0.000117],
+    "myorobotics-hard": [1.186483, 0.938377, -0.000274, 0.000001],
+}
 
 
 class MotorIds(ConfigModel):
@@ -61,6 +71,9 @@ class MotorBoardOptions(ConfigModel):
                                             "positive duty shortens the tendon (default +1: lengthens)")
     spring_force_poly: dict[str, list[float]] = Field(default_factory=dict, description="per muscle name: "
                                                       "force (N) as a polynomial in ticks, lowest order first")
+    spring_type: dict[str, Literal[tuple(SPRING_TYPES)]] = Field(  # type: ignore[valid-type]
+        default_factory=dict, description="per muscle name: one of the Myorobotics host's published spring fits "
+        f"({', '.join(SPRING_TYPES)}; soft: the D-311) in place of spring_force_poly")
     encoder_sign: dict[str, Literal[1, -1]] = Field(default_factory=dict, description="per muscle name: -1 where "
                                                     "the encoder counts down while a positive duty drives the "
                                                     "motor (leads or encoder wired the other way); the host "
@@ -111,6 +124,17 @@ class MotorBoardOptions(ConfigModel):
                 raise ValueError(f"{name}: 1 to 4 coefficients (up to a cubic)")
         return polys
 
+    @model_validator(mode="after")
+    def _one_force_fit(self) -> "MotorBoardOptions":
+        both = sorted(set(self.spring_type) & set(self.spring_force_poly))
+        if both:
+            raise ValueError(f"spring_type and spring_force_poly both give the force of {', '.join(both)}; keep one")
+        return self
+
+    def force_polys(self) -> dict[str, list[float]]:
+        """Each muscle's force fit (N from counts): its spring type's, or its own polynomial."""
+        return {name: SPRING_TYPES[kind] for name, kind in self.spring_type.items()} | self.spring_force_poly
+
 
 class Mechanics:
     """The one place that turns a motor's counts and ticks into metres and newtons (and back)."""
@@ -122,8 +146,8 @@ class Mechanics:
         self.encoder_sign = np.array([float(options.encoder_sign.get(n, 1)) for n in names])
         self.spring_sign = np.array([float(options.spring_sign.get(n, 1)) for n in names])
         self.spring_offset_ticks = np.array([float(options.spring_offset_ticks.get(n, 0)) for n in names])
-        self._polys = {i: np.polynomial.Polynomial(options.spring_force_poly[n])
-                       for i, n in enumerate(names) if n in options.spring_force_poly}
+        polys = options.force_polys()
+        self._polys = {i: np.polynomial.Polynomial(polys[n]) for i, n in enumerate(names) if n in polys}
 
     def board_counts(self, k: int, counts: float) -> float:
         """Motor k's encoder counts (or omega) as the host counts them: up while a positive duty drives it."""
@@ -173,7 +197,7 @@ def motor_ids(config: Config, options: MotorBoardOptions) -> list[MotorIds]:
 def check_motor_ids(config: Config, options: MotorBoardOptions) -> None:
     """Every ID on the bus belongs to one frame only; names in the per-muscle tables are muscles."""
     problems = [f"backend.options.motor_board.{table}.{name}: no such muscle"
-                for table in ("ids", "direction", "spring_force_poly", "encoder_sign", "spring_sign",
+                for table in ("ids", "direction", "spring_force_poly", "spring_type", "encoder_sign", "spring_sign",
                               "spring_offset_ticks")
                 for name in getattr(options, table) if name not in config.muscle_names]
     owner: dict[int, str] = {options.heartbeat_id: "the host heartbeat's ID (motor_board.heartbeat_id)"}

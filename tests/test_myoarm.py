@@ -260,7 +260,7 @@ def test_the_emulated_motor_boards_report_in_the_muscle_units_own_counts():
 
 
 def test_the_state_carries_each_springs_tension_in_newtons_where_a_force_fit_is_configured():
-    """The motor-board profile's ``spring_force_poly`` (the Myorobotics host's D-311 fit, counts to N) gives
+    """The motor-board profile's ``spring_type`` (the Myorobotics host's D-311 fit, counts to N) gives
     the state (Zenoh, recordings) and the TUI each tendon's tension in newtons; on the virtual arm it agrees
     with the tension its physics applies (nothing was fitted to it). Without a fit the state has none
     (control: configs/motorboard-sim.yaml)."""
@@ -290,6 +290,22 @@ def test_the_state_carries_each_springs_tension_in_newtons_where_a_force_fit_is_
     assert f"{state['tension_n'][0]:4.0f} N" in console.export_text()
     bare, _ = state_of("motorboard-sim.yaml")
     assert "tension_n" not in bare
+
+
+def test_a_named_spring_type_is_its_published_fit_and_one_fit_per_muscle_is_allowed():
+    """Known answers: the soft (D-311) fit at 144 counts (about the MyoMuscle's pretension) is 0.237536 x 144 -
+    0.000032 x 144^2 = 33.5416 N; the hard fit's cubic term counts too. A muscle with a type and a polynomial
+    is refused naming both keys; an unknown type names the known ones."""
+    from drivers.motorboard import Mechanics, MotorBoardOptions
+
+    options = MotorBoardOptions(spring_type={"biceps": "myorobotics-soft", "triceps": "myorobotics-hard"},
+                                spring_force_poly={"biarticular": [1.0, 2.0]})
+    force = Mechanics(options, ["biceps", "triceps", "biarticular", "other"]).force_n(np.array([144.0, 100.0, 3.0, 5.0]))
+    assert force == pytest.approx({0: 33.541632, 1: 1.186483 + 93.8377 - 2.74 + 1.0, 2: 7.0})
+    with pytest.raises(ValueError, match="spring_type and spring_force_poly both give the force of biceps"):
+        MotorBoardOptions(spring_type={"biceps": "myorobotics-soft"}, spring_force_poly={"biceps": [0.0, 1.0]})
+    with pytest.raises(ValueError, match="myorobotics-medium"):
+        MotorBoardOptions(spring_type={"biceps": "D-311"})
 
 
 def test_a_spindle_other_than_the_host_assumes_moves_the_tendon_by_its_own_radius():
