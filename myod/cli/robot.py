@@ -249,7 +249,6 @@ def _sign_findings(config, found: dict, written: bool) -> list[str]:  # noqa: AN
 
 def _write_wiring(args, config, found: dict) -> None:  # noqa: ANN001
     """The wiring file: entries of muscles not probed now are kept; a header says how it was made."""
-    from datetime import datetime, timezone
     from pathlib import Path
 
     from myod.config import read_wiring_file
@@ -261,24 +260,39 @@ def _write_wiring(args, config, found: dict) -> None:  # noqa: ANN001
         return
     entries = {n: w.model_dump() for n, w in read_wiring_file(target).items()} if target.exists() else {}
     entries.update({name: w.as_config() for name, w in found.items()})
-    lines = [f"# myod check-wiring, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
-             "# Motor-board profile, measured open loop with the arm on its stand: direction +1 where a positive duty",
-             "# lengthens the tendon; encoder_sign +1 where the encoder counts up under it; spring_sign +1 where the",
-             "# spring's count rises as it is compressed; spring_offset_ticks: its count with the tendon slack.",
-             "muscles:"]
-    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if n not in
-                                                                        config.muscle_names]:
-        e = entries[name]
-        lines.append(f"  {name}: {{direction: {e['direction']}, encoder_sign: {e['encoder_sign']}, spring_sign: "
-                     f"{e['spring_sign']}, spring_offset_ticks: {e['spring_offset_ticks']}}}")
-    target.write_text("\n".join(lines) + "\n")
-    read_wiring_file(target)  # what was written reads back
+    header = ["# Motor-board profile, measured open loop with the arm on its stand: direction +1 where a positive duty",
+              "# lengthens the tendon; encoder_sign +1 where the encoder counts up under it; spring_sign +1 where the",
+              "# spring's count rises as it is compressed; spring_offset_ticks: its count with the tendon slack."]
+    _write_per_muscle(target, "myod check-wiring", args.config, header, config, entries, read_wiring_file,
+                      lambda e: ", ".join(f"{key}: {value}" for key, value in e.items()))
     print(f"wrote {target} ({len(found)} motors probed now, {len(entries)} in the file)")
-    config_path = Path(args.config)
-    if config.wiring_file is None or (config_path.parent / config.wiring_file).resolve() != target.resolve():
-        print(f"to use it, add to {config_path}:  wiring_file: "
-              f"{os.path.relpath(target.resolve(), config_path.parent.resolve())}  (and remove the muscles from "
-              "motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks)")
+    _say_how_to_use(args.config, "wiring_file", config.wiring_file, target,
+                    "the muscles from motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks")
+
+
+def _write_per_muscle(target, tool: str, config_path: str, header: list[str], config, entries: dict,  # noqa: ANN001
+                      read_back, row) -> None:  # noqa: ANN001
+    """A machine-written per-muscle file (calibration, wiring): when, by what, from which config, then one
+    flow-style line per muscle, the config's first; read back before it counts as written."""
+    from datetime import datetime, timezone
+
+    lines = [f"# {tool}, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {config_path}", *header,
+             "muscles:"]
+    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if
+                                                                        n not in config.muscle_names]:
+        lines.append(f"  {name}: {{{row(entries[name])}}}")
+    target.write_text("\n".join(lines) + "\n")
+    read_back(target)
+
+
+def _say_how_to_use(config_path: str, key: str, configured: str | None, target, remove: str) -> None:  # noqa: ANN001
+    """The line that tells how to point the config at the file just written, unless it already is."""
+    from pathlib import Path
+
+    path = Path(config_path)
+    if configured is None or (path.parent / configured).resolve() != target.resolve():
+        print(f"to use it, add to {path}:  {key}: {os.path.relpath(target.resolve(), path.parent.resolve())}"
+              f"  (and remove {remove})")
 
 
 def calibrate(args: argparse.Namespace) -> int:
@@ -403,7 +417,6 @@ def _calibration_table(config, found: dict, calibrator) -> None:
 
 def _write_calibration(path: str, config, found: dict, calibrator, args) -> None:
     """The calibration file: entries of muscles not calibrated now are kept; a header says how it was made."""
-    from datetime import datetime, timezone
     from pathlib import Path
 
     from myod.config import read_calibration_file
@@ -415,25 +428,15 @@ def _write_calibration(path: str, config, found: dict, calibrator, args) -> None
     reaches = (f"the reaches to the release level (s = {limits.low_s:+.3f}) and to s = {limits.high_s:+.3f}"
                if args.ranges == "alone" else "how far the motor went either side of its zero, the tendon following "
                "at pretension,\n# while the arm was moved through its working range (--ranges guided);")
-    lines = [f"# myod calibrate, {datetime.now(timezone.utc).isoformat(timespec='seconds')}, from {args.config}",
-             "# zero: where the spring showed pretension with the arm on its stand; half range: the smaller of",
-             f"# {reaches} at most {1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
-             "# spring_max_m is the spring's full scale from its data sheet (kept as configured).",
-             "muscles:"]
-    for name in [m.name for m in config.muscles if m.name in entries] + [n for n in entries if
-                                                                        n not in config.muscle_names]:
-        e = entries[name]
-        lines.append(f"  {name}: {{length_min_m: {e['length_min_m']:.6f}, length_max_m: {e['length_max_m']:.6f}, "
-                     f"spring_max_m: {e['spring_max_m']}}}")
-    target.write_text("\n".join(lines) + "\n")
-    read_calibration_file(target)  # what was written reads back
+    header = ["# zero: where the spring showed pretension with the arm on its stand; half range: the smaller of",
+              f"# {reaches} at most {1000 * limits.travel_m:g} mm, at least {1000 * limits.min_half_range_m:g} mm.",
+              "# spring_max_m is the spring's full scale from its data sheet (kept as configured)."]
+    _write_per_muscle(target, "myod calibrate", args.config, header, config, entries, read_calibration_file,
+                      lambda e: f"length_min_m: {e['length_min_m']:.6f}, length_max_m: {e['length_max_m']:.6f}, "
+                                f"spring_max_m: {e['spring_max_m']}")
     print(f"wrote {target} ({len(found)} muscles calibrated now, {len(entries)} in the file)")
-    config_path = Path(args.config)
-    if config.calibration_file is None or \
-            (config_path.parent / config.calibration_file).resolve() != target.resolve():
-        print(f"to use it, add to {config_path}:  calibration_file: "
-              f"{os.path.relpath(target.resolve(), config_path.parent.resolve())}"
-              "  (and remove the muscles' own calibration: entries)")
+    _say_how_to_use(args.config, "calibration_file", config.calibration_file, target,
+                    "the muscles' own calibration: entries")
 
 
 def scan(args: argparse.Namespace) -> int:
