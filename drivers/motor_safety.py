@@ -14,6 +14,10 @@ does), the loop never closes on its readings again, and it stays so until an ope
 - **stalled**: driven (``|duty| >= stall_duty`` or ``|current| >= stall_current_ma``) for ``stall_s``
   in all since the encoder last moved ``stall_motion_m``: a motor that cannot turn, a frozen encoder;
 - **over-current**: ``|current| >= over_current_ma`` for ``over_current_s``;
+- **spring out of its range**: a spring reading below its zero by more than SPRING_BELOW_ZERO of full
+  scale, or above full scale by more than SPRING_ABOVE_FULL: no spring can be, so its zero or its sign is
+  not what the config says (an incremental encoder counts from where its board powered up). Read through
+  them, a compressed spring looks slack and the reflex would wind it in for ever; latched at once;
 - **runaway**: driven one way (``|duty| >= stall_duty``, the same sign since) while its encoder has
   moved more than ``stall_motion_m`` the other way, not counting frames in which it slowed down (a
   motor coasting on after its duty reversed) nor the push's first RUNAWAY_GRACE_S (frames on their way
@@ -33,6 +37,8 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 JUMP_WINDOW_S = 0.1
+SPRING_BELOW_ZERO = 0.05  # of full scale: noise and a zero a few counts off are not faults
+SPRING_ABOVE_FULL = 0.10
 RUNAWAY_GRACE_S = 0.02  # a push's first 20 ms: frames still on their way from before it are not judged
 
 
@@ -100,6 +106,13 @@ class MotorLatches:
         self._omega_then = np.where(new, omega, self._omega_then)
         self._counts_then = np.where(new, counts, self._counts_then)
         self._cycle_then = np.where(new, cycle, self._cycle_then)
+
+    def check_springs(self, fraction: np.ndarray) -> None:
+        """``fraction``: each spring's reading (signed, unclipped) as a fraction of its full scale."""
+        for k in np.flatnonzero(~((fraction >= -SPRING_BELOW_ZERO) & (fraction <= 1.0 + SPRING_ABOVE_FULL))):
+            self.latch(int(k), f"reads its spring at {100 * fraction[k]:+.0f} % of full scale, where no spring can be: "
+                               "its zero or its sign is not what the config says (motor_board.spring_offset_ticks, "
+                               "spring_sign; myod check-wiring measures them)")
 
     def check_drive(self, duty: np.ndarray, current_ma: np.ndarray, runaway: bool = True) -> None:
         """After the duty of this cycle is decided: the stall, runaway and over-current rules. ``runaway``

@@ -361,6 +361,8 @@ class MotorBoardBackend(Backend):
         self._floor_m = calibration.spring_max_m * alpha * min(1.0, 2 * fraction)  # the watchdog's release level
         # ... and its over-tension level: no motor winds a tendon in above it, whatever its encoder says.
         self._ceiling_m = calibration.spring_max_m * (config.safety.over_tension_level + alpha)
+        self._spring_fraction_per_tick = options.spring_m_per_tick / calibration.spring_max_m
+        self._probing = False  # from start_probe until rewire: the rules that read through the signs are off
         self._duty_step = options.duty_slew_per_cycle
         self._estopped = False
         self._newest_status = 0.0
@@ -414,6 +416,8 @@ class MotorBoardBackend(Backend):
         # Beyond the plausible excursion a reading is not for the controller (a motor overshooting the
         # reflex's reach); a whole range beyond it, no motor can be: the encoder is wrong, latch.
         self.latches.check_readings(self._cycle, self._seen, self._counts, self._omega, where, (low - 2.0, high + 2.0))
+        if not self._probing:  # (the probe of the springs' signs and zeros reads them raw)
+            self.latches.check_springs(self._ticks * self._spring_fraction_per_tick)
         self._valid = fresh & ~self.latches.latched  # what the host loop may close on
         plausible = (where >= low) & (where <= high)
         return Measurement(self._time, l, s, x, self._valid & plausible)
@@ -465,6 +469,11 @@ class MotorBoardBackend(Backend):
         host's signs and zeros): what a probe of those signs must look at. Call after ``read``."""
         return self._board_counts.copy(), self._board_ticks.copy(), self._valid.copy()
 
+    def start_probe(self) -> None:
+        """A probe of the signs and zeros begins (``write_duty`` cycles): until ``rewire``, the rules that read
+        the springs and encoders through them (the spring's range, the runaway rule) do not judge."""
+        self._probing = True
+
     def write_duty(self, duty: np.ndarray) -> None:
         """An open-loop duty per motor, in the boards' own sign, for a probe of what ``write`` assumes
         (the signs, the spring's zero). The rules that do not depend on them hold as in ``write``: the
@@ -474,7 +483,7 @@ class MotorBoardBackend(Backend):
         o = self.options
         duty = np.clip(np.nan_to_num(np.asarray(duty, dtype=float)), -o.duty_limit, o.duty_limit)
         duty = self.duty + np.clip(duty - self.duty, -self._duty_step, self._duty_step)
-        self.latches.check_drive(duty, self._current_ma, runaway=False)
+        self.latches.check_drive(duty, self._current_ma, runaway=not self._probing)
         duty[~self._valid | self.latches.latched | ~self.connected] = 0.0
         if self._estopped:
             duty[:] = 0.0
@@ -485,6 +494,7 @@ class MotorBoardBackend(Backend):
         """Take the signs and zeros of ``options`` (the ones check-wiring measured) from the next cycle on:
         the same boards, seen the way they really count."""
         self.options, self.mechanics = options, Mechanics(options, self.config.muscle_names)
+        self._probing = False
         for k in range(len(self.duty)):
             self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
             self._ticks[k] = self.mechanics.board_ticks(k, self._board_ticks[k])

@@ -150,14 +150,19 @@ def test_boards_that_count_their_own_way_run_as_the_control_when_the_config_says
         assert run(wiring) == control, wiring
 
 
-def test_a_spring_counting_the_other_way_unknown_to_the_host_trips_the_run_before_the_spring_is_full():
-    """The same reversed, offset spring with the host not told: it reads a slack tendon that is not, the
-    reflex takes it up, and the watchdog stops the run (SAFE_HOLD: slack despite the reflex) with the
-    spring short of its full scale; the biceps' true spring went farther than in the control run
-    (test_boards_that_count_their_own_way...) - what ``myod check-wiring`` is for."""
-    loop, backend, trace = wired(REVERSED_SPRING, 6.0)
-    assert loop.supervisor.state.name == "SAFE_HOLD" and "slack" in loop.supervisor.reason
-    assert 0.016 < trace[:, 3].max() < 0.05 and backend.ground_truth()["dislocations"] == 0
+@pytest.mark.parametrize("board", [REVERSED_SPRING, {"spring_sign": {"biceps": -1}},
+                                   {"spring_offset_ticks": {"biceps": -2000}}, {"spring_offset_ticks": {"biceps": 3000}}],
+                         ids=["reversed-and-offset", "reversed", "zero-40mm-low", "zero-60mm-high"])
+def test_a_spring_read_where_no_spring_can_be_latches_its_motor_before_it_is_driven(board):
+    """A spring counting the other way, or from another zero, the host not told: read through the
+    config, the biceps' spring is below its zero (a compressed spring would look slack, and the reflex
+    wind it in for ever) or beyond its full scale. Latched on the first reading, duty 0 from the start,
+    alone; its true spring never beyond where it started (the control run: test_the_control_run_latches_nothing)."""
+    loop, backend, trace = wired(board, 2.0)
+    assert trace[0, 2] and trace[:, 1].max() == 0.0
+    assert list(backend.health()["latched_motors"]) == ["biceps"]
+    assert "where no spring can be" in backend.health()["latched_motors"]["biceps"]
+    assert trace[:, 3].max() <= trace[0, 3] + 1e-4 and backend.ground_truth()["dislocations"] == 0
 
 
 def test_the_emulated_boards_sensor_options_name_the_muscle_and_a_refused_status_says_why():

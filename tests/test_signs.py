@@ -173,6 +173,29 @@ def test_a_motor_that_cannot_move_gets_no_signs_and_is_latched_by_the_stall_rule
     assert first > 0 and np.array(cycles.duties)[:first, k].any() and not np.array(cycles.duties)[first:].any()
 
 
+def test_the_rules_that_read_through_the_signs_are_off_while_probing_and_back_once_rewired():
+    """The emulated biceps' spring counts the other way: read through the host's default signs it is below
+    its zero, which latches at once in a run; during the probe (which reads the boards raw) it does not;
+    rewired with what the probe found the run reads it right, and rewired with the sign still wrong the
+    rule latches it again."""
+    config = emulated({"spring_sign": {"biceps": -1}})
+    backend = create_backend(config)
+    try:
+        m = backend.mechanics
+        found = probe(OpenLoop(backend, config.period_s, lockstep=True), config, ["biceps"],
+                      lambda name: ProbeLimits.for_muscle(config, 0.05, m.spring_m_per_tick), m.m_per_count,
+                      m.spring_m_per_tick, report=lambda text: None)
+        assert found["biceps"].spring_sign == -1 and backend.health()["latched_motors"] == {}
+        backend.rewire(backend.options.model_copy(update={"spring_sign": {"biceps": -1}}))
+        backend.read()
+        assert backend.health()["latched_motors"] == {}
+        backend.rewire(backend.options.model_copy(update={"spring_sign": {}}))
+        backend.read()
+        assert "where no spring can be" in backend.health()["latched_motors"]["biceps"]
+    finally:
+        backend.close()
+
+
 def write_config(tmp_path, motors: dict, extra: dict | None = None):  # noqa: ANN001
     data = yaml.safe_load(SIM.read_text())
     set_dotted(data, "backend.options.stand_s", 25.0)
@@ -190,8 +213,8 @@ BOARDS = {"duty_sign": {"biceps": -1}, "encoder_sign": {"triceps": -1}, "spring_
 def test_check_wiring_writes_what_it_measured_and_the_written_config_runs_as_a_right_one(tmp_path):
     """Three boards wired wrong three ways: check-wiring --write finds each, the file it writes is taken
     through wiring_file, and the run on it is the run of boards wired right, bit for bit (the host sees
-    what it would see from them); the same run without the file (the counterfactual) stops the
-    swapped leads' motor at once."""
+    what it would see from them); the same run without the file (the counterfactual) latches the
+    reversed spring's motor on its first reading."""
     config = write_config(tmp_path, BOARDS)
     check = subprocess.run(MYOD + ["check-wiring", "--config", str(config), "--lockstep", "--only", "signs",
                                    "--stand-until", "25", "--muscles", "biceps,triceps,shoulder_lat", "--write",
@@ -212,8 +235,8 @@ def test_check_wiring_writes_what_it_measured_and_the_written_config_runs_as_a_r
     assert runs["with"]["backend"]["latched_motors"] == {} and runs["with"]["dislocations"] == "0"
     assert runs["with"]["motion_amplitude_x"] == runs["right"]["motion_amplitude_x"]
     assert runs["with"]["final_setpoints"] == runs["right"]["final_setpoints"]
-    latched = runs["without"]["backend"]["latched_motors"]  # the first of the two motors that count backwards
-    assert latched and set(latched) <= {"biceps", "triceps"} and all("against its duty" in r for r in latched.values())
+    latched = runs["without"]["backend"]["latched_motors"]  # the reversed spring at once, perhaps a motor too
+    assert "where no spring can be" in latched["shoulder_lat"] and set(latched) <= {"biceps", "triceps", "shoulder_lat"}
 
 
 def test_a_robot_whose_signs_are_not_known_is_refused_until_check_wiring_has_written_them(tmp_path):

@@ -140,6 +140,7 @@ class OpenLoop:
     def __init__(self, backend, period_s: float, lockstep: bool, should_stop=lambda: False) -> None:  # noqa: ANN001
         self.backend, self.period_s, self.lockstep, self.should_stop = backend, period_s, lockstep, should_stop
         self._deadline = time.monotonic()
+        backend.start_probe()  # until the backend is rewired with what was found
 
     def step(self, duty: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self.backend.read()
