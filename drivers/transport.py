@@ -108,6 +108,10 @@ def open_bus(interface: str, channel: str, bitrate: int, bus_kwargs: dict, wait_
     elif interface != "virtual":
         kwargs.setdefault("bitrate", bitrate)
     try:
+        if interface == "socketcand":  # myod's client: whole reads, no warning per split frame
+            from drivers.socketcand_client import SocketcandBus
+
+            return SocketcandBus(channel, **kwargs)
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError) as exc:
         raise ConnectionError(f"cannot open CAN interface {interface} {channel}: {exc}") from None

@@ -21,6 +21,7 @@ import can
 log = logging.getLogger(__name__)
 
 MAX_LINE = 256  # bytes: the longest valid "< send ... >" is about 40; anything longer is garbage
+MAX_FRAMES_PER_WRITE = 64  # frames to a client in one write, at most (about 2.5 KB)
 _SEND = re.compile(r"<\s*send\s+([0-9A-Fa-f]+)\s+([0-9A-Fa-f]+)((?:\s+[0-9A-Fa-f]{1,2})*)\s*>")
 
 
@@ -181,7 +182,12 @@ class SocketcandServer:
             msg = bus.recv(timeout=0.1)
             if msg is None:
                 continue
+            # Whatever else is waiting goes in the same write: one system call and TCP segment for a
+            # burst (11 boards report together) instead of one per frame, and no frame waits for it.
+            waiting = [msg]
+            while len(waiting) < MAX_FRAMES_PER_WRITE and (more := bus.recv(timeout=0)) is not None:
+                waiting.append(more)
             try:
-                conn.sendall(frame_text(msg).encode("ascii"))
+                conn.sendall("".join(map(frame_text, waiting)).encode("ascii"))
             except OSError:
                 return
