@@ -8,7 +8,7 @@
 #     the spring encoder's metres per tick, from the arm's build;
 #   - each motor's signs and spring zero (the API leaves them to the board): with the arm on its stand,
 #     `myod check-wiring --config /etc/myod/myod.yaml --write /etc/myod/wiring.yaml` measures them and
-#     catches swapped IDs; then set wiring_file: wiring.yaml. Until then myod run and calibrate refuse;
+#     catches swapped IDs; then set wiring_file: wiring.yaml. Until then myod run, calibrate and jog refuse;
 #   - the calibration below is a first guess (the virtual arm's); measure it on the stand with
 #     `myod calibrate --config /etc/myod/myod.yaml --write /etc/myod/calibration.yaml` and set
 #     calibration_file: calibration.yaml.

@@ -278,7 +278,7 @@ def test_check_wiring_names_swapped_ids_and_a_reversed_motor_on_motor_boards(tmp
         board = config["backend"]["options"]["motor_board"]
         board["ids"] = {"biceps": {"command": 0x110 + 9, "status": 0x120 + 18},
                         "triceps": {"command": 0x110 + 8, "status": 0x120 + 16}}
-        board["direction"] = {"shoulder_lat": -1}
+        board["direction"] = board["direction"] | {"shoulder_lat": -1}  # (the other motors' signs stay stated)
 
     proc = wiring_check(tmp_path, "motorboard-sim.yaml", "motorboard-tcp.yaml", mistakes, "--only", "jogs")
     assert proc.returncode == 1, proc.stderr[-2000:]

@@ -228,8 +228,10 @@ def test_check_wiring_writes_what_it_measured_and_the_written_config_runs_as_a_r
     for name, boards, extra, seconds in (("with", BOARDS, {"wiring_file": "wiring.yaml"}, 4), ("right", {}, {}, 4),
                                          ("without", BOARDS, {}, 3)):
         path = write_config(tmp_path, boards, extra | {"seed": 3})
-        proc = subprocess.run(MYOD + ["run", "--config", str(path), "--lockstep", "--duration", str(seconds)],
+        proc = subprocess.run(MYOD + ["run", "--config", str(path), "--lockstep", "--no-zenoh", "--duration",
+                                      str(seconds)],
                               capture_output=True, text=True, timeout=300)
+        assert "summary:" in proc.stdout, f"{name}: {proc.returncode} {proc.stderr[-3000:]}"
         runs[name] = summary_of(proc.stdout)
         runs[name]["backend"] = ast.literal_eval(runs[name]["backend"])
     assert runs["with"]["backend"]["latched_motors"] == {} and runs["with"]["dislocations"] == "0"
@@ -240,8 +242,8 @@ def test_check_wiring_writes_what_it_measured_and_the_written_config_runs_as_a_r
 
 
 def test_a_robot_whose_signs_are_not_known_is_refused_until_check_wiring_has_written_them(tmp_path):
-    """The CAN driver with the motor-board profile (a real robot) refuses DEP and calibrate while any
-    connected motor's signs are not stated, naming the muscles and the command that measures them;
+    """The CAN driver with the motor-board profile (a real robot) refuses DEP, calibrate, jog and the
+    jogs of check-wiring (every closed loop) while any connected motor's signs are not stated, naming the muscles and the command that measures them;
     check-config only warns. With the wiring file in place the refusal is gone."""
     data = yaml.safe_load((REPO / "configs" / "motorboard-robot.yaml").read_text())  # as shipped: not measured
     path = tmp_path / "robot.yaml"
@@ -250,13 +252,17 @@ def test_a_robot_whose_signs_are_not_known_is_refused_until_check_wiring_has_wri
     problem = entry.not_ready_to_drive(load_config(path))
     assert "shoulder_front" in problem and "myod check-wiring" in problem and "wiring_file" in problem
     # (--lockstep: refused before the backend's own answer, that it cannot run in lockstep)
-    proc = subprocess.run(MYOD + ["run", "--config", str(path), "--lockstep", "--duration", "1"], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(MYOD + ["run", "--config", str(path), "--lockstep", "--no-zenoh", "--duration", "1"],
+                          capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "not known" in proc.stderr and "check-wiring" in proc.stderr
     calibrate = subprocess.run(MYOD + ["calibrate", "--config", str(path), "--write", str(tmp_path / "c.yaml"),
                                        "--lockstep"],
                                capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert calibrate.returncode == 2 and "not known" in calibrate.stderr
+    for command in (["jog", "biceps", "--by", "-0.1"], ["check-wiring", "--only", "jogs"]):  # closed loops too
+        refused = subprocess.run(MYOD + command + ["--config", str(path), "--lockstep"], capture_output=True,
+                                 text=True, timeout=60, stdin=subprocess.DEVNULL)
+        assert refused.returncode == 2 and "not known" in refused.stderr, command
     check = subprocess.run(MYOD + ["check-config", str(path)], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0 and "will refuse" in check.stderr
     names = [m["name"] for m in data["muscles"]]

@@ -56,6 +56,7 @@ def jog(args: argparse.Namespace) -> int:
         raise ConfigError("jog: --speed 0.01 .. 5 l units/s, --hold 0 .. 600 s")
     for warning in config_warnings(config):
         log.warning("%s", warning)
+    require_ready_to_drive(config, "myod jog")
     with operator_tool(config, args.lockstep, "the jog has ended") as loop:
         return _jog_on(loop, config, args, connected, goal)
 
@@ -105,26 +106,32 @@ def check_wiring(args: argparse.Namespace) -> int:
                           "motor-board); myod's own boards keep their signs in their firmware")
     if args.write and not probing:
         raise ConfigError("--write: writes what the probe of the signs measured; not with --only jogs")
+    if not probing:  # the jogs close the loop: on motor boards only with the signs stated
+        require_ready_to_drive(config, "myod check-wiring --only jogs")
     signs_only = args.only == "signs"
     expected = None if signs_only else _model_responses(config)
     if probing and args.stand_until is None:
         _ask("Put the arm on its stand (held in its neutral posture), then press Enter", "check-wiring")
-    wiring, measured, released = {}, {}, None
+    wiring, measured, blocked = {}, {}, None
     with operator_tool(config, args.lockstep, "the wiring check has ended", summary=False) as loop:
         if args.stand_until is not None and not loop.backend.supports_lockstep:
             raise ConfigError("--stand-until: only for the virtual arm in this process, whose clock is the loop's; "
                               "with boards on a bus, answer the prompts (myod sim: SIGUSR1 takes the arm off)")
         if probing:
             wiring = _probe_signs(loop, config, chosen, args)
-            released = None if expected is None else _released(loop, args)
-            if released:
-                print(f"not jogged: {released}", file=sys.stderr)
-        if expected is not None and not signals.stop and loop.link_lost is None and not released:
+            # No loop is closed on a motor whose signs are not known: the boards are left at duty 0 (held).
+            blocked = "--only signs" if signs_only else _unknown_signs(loop, config, wiring)
+            if blocked is None:
+                blocked = _released(loop, args)
+            if blocked and not signs_only:
+                print(f"not jogged: {blocked}", file=sys.stderr)
+        if expected is not None and not signals.stop and loop.link_lost is None and not blocked:
             log.info("the robot's answer to each jog")
             from myod.bringup.wiring import responses
 
             measured = responses(loop, lockstep=args.lockstep, should_stop=lambda: signals.stop)
-        loop.shutdown(lockstep=args.lockstep)
+        if not (probing and blocked):
+            loop.shutdown(lockstep=args.lockstep)
     findings = _sign_findings(config, wiring, written=bool(args.write))
     if expected is not None:
         findings += diagnose(measured, expected, loop._connected_idx)
@@ -207,6 +214,25 @@ def _probe_signs(loop, config, chosen: list[str], args) -> dict:  # noqa: ANN001
               for table in ("direction", "encoder_sign", "spring_sign", "spring_offset_ticks")}
     backend.rewire(backend.options.model_copy(update=tables))
     return found
+
+
+def _unknown_signs(loop, config, found: dict) -> str | None:  # noqa: ANN001
+    """Why no loop may be closed after the probe (None: it may): it was stopped, a motor's signs were not
+    found, or (on a real robot) a motor not probed has none in the config either."""
+    from drivers.motorboard import unmeasured_wiring
+    from myod.registry import backend_entry
+
+    if signals.stop or loop.link_lost is not None:
+        return "stopped" if signals.stop else loop.link_lost
+    missing = [name for name, w in found.items() if w.problem]
+    if missing:
+        return f"the signs of {', '.join(missing)} were not found (see above); the motors are held at duty 0"
+    unstated = unmeasured_wiring(config, loop.backend.options) if backend_entry(config.backend.name).drives_hardware \
+        else []
+    if unstated:
+        return (f"the signs of {', '.join(unstated)} are neither measured now nor in the config (probe them too: "
+                "--muscles)")
+    return None
 
 
 def _released(loop, args) -> str | None:  # noqa: ANN001
