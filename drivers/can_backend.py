@@ -516,5 +516,15 @@ def not_ready_to_drive(config: Config) -> str | None:
             "wiring_file: wiring.yaml in the config")
 
 
+def _alpha_for_pretension(config: Config) -> float:
+    options: CanOptions = config.backend_options()  # type: ignore[assignment]
+    if options.profile != "motor-board":
+        raise ConfigError("sensors.pretension_n: myod's boards report s, not newtons; give sensors.alpha")
+    from drivers.motorboard import alpha_for_pretension
+
+    return alpha_for_pretension(config, options.motor_board or MotorBoardOptions())
+
+
 ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True,
-                     describe_bringup=describe_bringup, not_ready_to_drive=not_ready_to_drive)
+                     describe_bringup=describe_bringup, not_ready_to_drive=not_ready_to_drive,
+                     alpha_for_pretension=_alpha_for_pretension)

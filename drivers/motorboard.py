@@ -179,6 +179,33 @@ class Mechanics:
         return {i: float(poly(ticks[i])) for i, poly in self._polys.items()}
 
 
+def alpha_for_pretension(config: Config, options: MotorBoardOptions) -> float:
+    """``sensors.alpha`` for ``sensors.pretension_n``: each connected muscle's force fit solved for the strip
+    count at which its spring pulls that force, as a fraction of its full scale. One alpha serves every
+    muscle, so theirs must agree within 2 % (the same spring everywhere); ConfigError naming them if not,
+    or if a muscle has no fit or cannot pull that force within its full scale."""
+    from myod.config import spring_max_of
+
+    force, polys, problems, alphas = config.sensors.pretension_n, options.force_polys(), [], {}
+    for muscle in (m for m in config.muscles if m.connected):
+        if muscle.name not in polys:
+            problems.append(f"{muscle.name}: no force fit (motor_board.spring_type or spring_force_poly)")
+            continue
+        full_scale = spring_max_of(config, muscle) / options.spring_m_per_tick  # counts
+        roots = (np.polynomial.Polynomial(polys[muscle.name]) - force).roots()
+        counts = sorted(r.real for r in roots if abs(r.imag) < 1e-9 and 0 < r.real < full_scale)
+        if not counts:
+            problems.append(f"{muscle.name}: its spring does not pull {force:g} N within its full scale")
+            continue
+        alphas[muscle.name] = counts[0] / full_scale
+    if alphas and max(alphas.values()) > 1.02 * min(alphas.values()):
+        problems.append("the muscles' springs give different alphas (" + ", ".join(
+            f"{name} {alpha:.3f}" for name, alpha in alphas.items()) + "): one alpha serves all; give sensors.alpha")
+    if problems:
+        raise ConfigError("sensors.pretension_n: " + "; ".join(problems))
+    return float(np.mean(list(alphas.values())))
+
+
 def unmeasured_wiring(config: Config, options: MotorBoardOptions) -> list[str]:
     """The connected muscles whose signs and spring zero the config does not state in every one of
     ``WIRING_TABLES`` (what ``myod check-wiring --write`` writes)."""

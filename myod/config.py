@@ -92,6 +92,10 @@ class DEPConfig(_Section):
 
 class Sensors(_Section):
     alpha: float = Field(default=0.1, gt=0, lt=1, description="pretension: s = 0 at alpha of full scale")
+    pretension_n: float | None = Field(default=None, gt=0, le=10_000, description="pretension in newtons, in "
+                                       "place of alpha, where the backend knows each spring's force (motor "
+                                       "boards: motor_board.spring_type or spring_force_poly); alpha follows "
+                                       "from it, one for all muscles")
     beta: float | Literal["auto"] = Field(
         default="auto", description="x = l + beta*s; auto: spring_max / half range, so x tracks path length")
 
@@ -381,8 +385,35 @@ def parse_config(data: Any, source: str = "config") -> Config:
     config.backend_options()
     from myod.registry import backend_entry
 
-    backend_entry(config.backend.name).check(config)
+    entry = backend_entry(config.backend.name)
+    if config.sensors.pretension_n is not None:
+        if entry.alpha_for_pretension is None:
+            raise ConfigError(f"sensors.pretension_n: backend {config.backend.name!r} knows no spring's force in "
+                              "newtons; give sensors.alpha (the pretension as a fraction of the spring's full scale)")
+        config = _with_alpha(data, config, entry.alpha_for_pretension(config))
+    entry.check(config)
     return config
+
+
+def _with_alpha(data: dict, config: Config, alpha: float) -> Config:
+    """The config validated again with ``sensors.alpha`` from ``sensors.pretension_n`` (a config that gives
+    both is refused: which one would hold?)."""
+    if "alpha" in config.sensors.model_fields_set:
+        raise ConfigError("sensors.alpha, sensors.pretension_n: give one of the two (pretension as a fraction of "
+                          "full scale, or in newtons)")
+    data = dict(data) | {"sensors": dict(data["sensors"]) | {"alpha": round(alpha, 6)}}
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"sensors.pretension_n {config.sensors.pretension_n:g} N gives alpha {alpha:.4f}:\n"
+                          + describe_errors(exc, model=Config)) from None
+
+
+def spring_max_of(config: Config, muscle: Muscle) -> float:
+    """The spring's full scale: the muscle's own, else the backend's default (the virtual arm's)."""
+    if muscle.calibration is not None:
+        return muscle.calibration.spring_max_m
+    return float(getattr(config.backend_options(), "spring_max_m", 0.05))
 
 
 def _backend_option_errors(data: dict) -> str:

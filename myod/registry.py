@@ -22,6 +22,7 @@ def _no_check(config: Config) -> None:
     return None
 
 
+
 @dataclass(frozen=True)
 class BackendEntry:
     """What a backend registers: its options model, a constructor, and an optional config check
@@ -35,6 +36,9 @@ class BackendEntry:
     describe_bringup: Callable[[Config], str | None] = lambda config: None  # what start-up waits for
     # Why a closed loop (DEP, calibrate) must not drive this robot yet, and what to do first; None: it may.
     not_ready_to_drive: Callable[[Config], str | None] = lambda config: None
+    # sensors.alpha for a pretension given in newtons (sensors.pretension_n), from the springs' force fits;
+    # None: this backend knows no spring's force.
+    alpha_for_pretension: Callable[[Config], float] | None = None
 
 
 # name -> "module:attribute" of a BackendEntry, imported only when used (mujoco is heavy).

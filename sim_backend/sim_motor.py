@@ -95,4 +95,11 @@ def _check(config: Config) -> None:
                           "(xdot = 0 every other step) and the arm would barely move")
 
 
-ENTRY = BackendEntry(options=SimMotorOptions, factory=SimMotorBackend, check=_check, simulates=True)
+def _alpha_for_pretension(config: Config) -> float:
+    from drivers.motorboard import alpha_for_pretension
+
+    return alpha_for_pretension(config, config.backend_options().motor_board)
+
+
+ENTRY = BackendEntry(options=SimMotorOptions, factory=SimMotorBackend, check=_check, simulates=True,
+                     alpha_for_pretension=_alpha_for_pretension)

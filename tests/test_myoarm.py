@@ -8,6 +8,7 @@ must, so "0 dislocations" can fail."""
 from __future__ import annotations
 
 import math
+import re
 
 import can
 import numpy as np
@@ -306,6 +307,41 @@ def test_a_named_spring_type_is_its_published_fit_and_one_fit_per_muscle_is_allo
         MotorBoardOptions(spring_type={"biceps": "myorobotics-soft"}, spring_force_poly={"biceps": [0.0, 1.0]})
     with pytest.raises(ValueError, match="myorobotics-medium"):
         MotorBoardOptions(spring_type={"biceps": "D-311"})
+
+
+def test_a_pretension_in_newtons_gives_the_alpha_its_springs_force_fit_says_and_nothing_else_is_guessed():
+    """Known answer: the soft (D-311) fit pulls F = 0.237536 c - 0.000032 c^2 at c counts; F at alpha 0.1 of
+    the MyoMuscle config's full scale gives alpha 0.1 back. Refused, naming why: both alpha and newtons; a
+    muscle whose spring differs (one alpha serves all); one without a fit; a force beyond full scale; a
+    backend that knows no force."""
+    from drivers.motorboard import SPRING_TYPES
+    from myod.config import ConfigError, spring_max_of
+
+    base = yaml.safe_load((REPO / "configs" / "motorboard-myoarm-sim.yaml").read_text())
+    config = parse_config(base)
+    counts = 0.1 * spring_max_of(config, config.muscles[0]) / config.backend_options().motor_board.spring_m_per_tick
+    force = float(np.polynomial.Polynomial(SPRING_TYPES["myorobotics-soft"])(counts))
+
+    def with_pretension(newtons: float, edit=lambda data: None) -> dict:  # noqa: ANN001
+        data = yaml.safe_load((REPO / "configs" / "motorboard-myoarm-sim.yaml").read_text())
+        data["sensors"] = {"pretension_n": newtons}
+        edit(data)
+        return data
+    assert parse_config(with_pretension(force)).sensors.alpha == pytest.approx(0.1, abs=1e-6)
+    types = lambda data: data["backend"]["options"]["motor_board"]["spring_type"]  # noqa: E731
+    refusals = {
+        "give one of the two": lambda data: data["sensors"].update(alpha=0.1),
+        "give different alphas (": lambda data: types(data).update(biceps="myorobotics-hard"),
+        "triceps: no force fit": lambda data: types(data).pop("triceps"),
+    }
+    for says, edit in refusals.items():
+        with pytest.raises(ConfigError, match=re.escape(says)):
+            parse_config(with_pretension(force, edit))
+    with pytest.raises(ConfigError, match="does not pull 900 N within its full scale"):
+        parse_config(with_pretension(900.0))
+    plain = yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()) | {"sensors": {"pretension_n": 30.0}}
+    with pytest.raises(ConfigError, match="knows no spring's force in newtons; give sensors.alpha"):
+        parse_config(plain)
 
 
 def test_a_spindle_other_than_the_host_assumes_moves_the_tendon_by_its_own_radius():

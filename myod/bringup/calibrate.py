@@ -33,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from myod.calibration import Calibration
-from myod.config import Config, Muscle, MuscleCalibration
+from myod.config import Config, MuscleCalibration, spring_max_of  # noqa: F401 - spring_max_of: used here, re-exported
 from myod.control.loop import ControlLoop
 
 Step = Callable[[float], bool]  # run the loop this long in the present phase; False if the run was stopped
@@ -83,13 +83,6 @@ def provisional(config: Config, travel_m: float) -> Config:
         muscles.append(muscle.model_copy(update={"calibration": wide}))
     safety = config.safety.model_copy(update={"reflex_reach": min(config.safety.reflex_reach, PROVISIONAL_REACH)})
     return config.model_copy(update={"muscles": muscles, "safety": safety})
-
-
-def spring_max_of(config: Config, muscle: Muscle) -> float:
-    """The spring's full scale: the muscle's own, else the backend's default (the virtual arm's)."""
-    if muscle.calibration is not None:
-        return muscle.calibration.spring_max_m
-    return float(getattr(config.backend_options(), "spring_max_m", 0.05))
 
 
 def motor_position_m(cal: Calibration, i, l: np.ndarray):  # noqa: ANN001 - an index or an index array
