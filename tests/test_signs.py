@@ -15,9 +15,8 @@ import pytest
 import yaml
 
 from conftest import MYOD, REPO, summary_of
-from myod.bringup.calibrate import spring_max_of
 from myod.bringup.signs import FLAT_M, OpenLoop, ProbeLimits, Push, judge, probe
-from myod.config import ConfigError, load_config, parse_config, set_dotted
+from myod.config import ConfigError, load_config, parse_config, set_dotted, spring_max_of
 from myod.registry import backend_entry, create_backend
 
 SIM = REPO / "configs" / "motorboard-sim.yaml"

@@ -33,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from myod.calibration import Calibration
-from myod.config import Config, MuscleCalibration, spring_max_of  # noqa: F401 - spring_max_of: used here, re-exported
+from myod.config import Config, MuscleCalibration, spring_max_of
 from myod.control.loop import ControlLoop
 
 Step = Callable[[float], bool]  # run the loop this long in the present phase; False if the run was stopped

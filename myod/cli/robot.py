@@ -191,8 +191,8 @@ def _model_responses(config) -> dict:  # noqa: ANN001
 
 def _probe_signs(loop, config, chosen: list[str], args) -> dict:  # noqa: ANN001
     """Each chosen motor pushed both ways, open loop; the backend then sees every motor found as it counts."""
-    from myod.bringup.calibrate import spring_max_of
     from myod.bringup.signs import OpenLoop, ProbeLimits, probe
+    from myod.config import WIRING_TABLES, spring_max_of
 
     backend, mechanics = loop.backend, loop.backend.mechanics
     if not hasattr(backend, "write_duty"):
@@ -211,7 +211,7 @@ def _probe_signs(loop, config, chosen: list[str], args) -> dict:  # noqa: ANN001
                   report=lambda text: print(text, flush=True))
     measured = {name: w.as_config() for name, w in found.items() if w.problem is None}
     tables = {table: dict(getattr(backend.options, table)) | {n: w[table] for n, w in measured.items()}
-              for table in ("direction", "encoder_sign", "spring_sign", "spring_offset_ticks")}
+              for table in WIRING_TABLES}
     backend.rewire(backend.options.model_copy(update=tables))
     return found
 
