@@ -304,3 +304,18 @@ def test_a_wiring_file_is_refused_for_myods_own_boards(tmp_path):
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     with pytest.raises(ConfigError, match="only for the motor-board profile"):
         load_config(path)
+
+
+def test_when_the_probe_finds_no_signs_check_wiring_closes_no_loop_and_says_why(tmp_path):
+    """A travel too short for the spring to go slack (2 mm against 15 mm of pretension): no signs for the
+    biceps, nothing written, no jogs, and the robot's loop never runs (its state line never comes: only
+    the model's does); the boards are left at duty 0."""
+    config = write_config(tmp_path, {})
+    proc = subprocess.run(MYOD + ["check-wiring", "--config", str(config), "--lockstep", "--stand-until", "25",
+                                  "--muscles", "biceps", "--probe-travel", "0.002", "--write",
+                                  str(tmp_path / "wiring.yaml")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
+    assert "biceps: signs not found: its spring never went slack" in proc.stdout
+    assert "not jogged: the signs of biceps were not found" in proc.stderr
+    assert "not written: the signs of biceps were not found" in proc.stderr and not (tmp_path / "wiring.yaml").exists()
+    assert proc.stderr.count("state: INIT ->") == 1  # the model's loop; the robot's never stepped
