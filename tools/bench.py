@@ -618,7 +618,8 @@ def kilohertz_split(seconds: float) -> dict:
         result = {"sample_age_ms_p50_p99": backend.health()["sample_age_ms_p50_p99"],
                   "daemon_ms_per_cycle": 1e3 * cpu / (loop.stats.steps - steps), "daemon_share": cpu / wall,
                   "sim_share": (_cpu_of(sim.pid) - sim_cpu) / wall, "overruns": loop.stats.overruns - overruns,
-                  "state": loop.supervisor.state.value}
+                  "state": loop.supervisor.state.value + (f" ({loop.supervisor.reason})" if
+                                                          loop.supervisor.state.value != "RUNNING" else "")}
         loop.shutdown()
         backend.close()
     finally:
