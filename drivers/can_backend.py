@@ -474,7 +474,7 @@ def create_motor_board_backend(config: Config, options: CanOptions) -> MotorBoar
                                 bus_of=bus_assignment(config, [b.muscles for b in options.extra_buses]),
                                 stale_after_cycles=options.stale_after_cycles,
                                 bringup_timeout_s=options.bringup_timeout_s,
-                                max_length_excursion=options.max_length_excursion)
+                                max_length_excursion=options.max_length_excursion, bitrate=options.bitrate)
     return started(backend)
 
 

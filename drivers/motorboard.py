@@ -356,7 +356,8 @@ class MotorBoardBackend(Backend):
     def __init__(self, config: Config, transports: CanTransport | list[CanTransport], options: MotorBoardOptions,
                  calibration: Calibration, *, bus_of: list[int] | None = None, stale_after_cycles: int = 3,
                  bringup_timeout_s: float = 30.0, max_length_excursion: float = 1.5,
-                 clock: Callable[[], float] = time.monotonic, session: int | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, session: int | None = None,
+                 bitrate: float = 1e6) -> None:
         """``clock`` tells a late cycle (the heartbeat follows at once): the wall clock on a bus, a
         simulator's own time in lockstep. ``session``: the heartbeat's, random unless given (lockstep)."""
         self.transports = transports if isinstance(transports, list) else [transports]
@@ -405,6 +406,10 @@ class MotorBoardBackend(Backend):
         self._saturated_cycles = 0
         self._cycles_written = 0
         self._pump: Callable[[], None] = lambda: time.sleep(0.005)
+        self._bitrate = bitrate
+        self._status_frames = 0  # MotorStatus frames received: the boards' real rate, measured in the run
+        self._rate_window: tuple[float, int] | None = None
+        self.status_hz_measured: float | None = None
 
     # -- bring-up --------------------------------------------------------------------------------
     def start(self, pump: Callable[[], None] = lambda: time.sleep(0.005)) -> None:
@@ -489,6 +494,37 @@ class MotorBoardBackend(Backend):
 
     def advance(self, period_s: float) -> None:
         self._time += period_s
+        second = round(self.config.rate_hz)  # the rate is measured over the run's second second
+        if self._cycle in (second, 2 * second):
+            self._measure_status_rate()
+
+    def _measure_status_rate(self) -> None:
+        """How often the boards really report, from the frames of one second of the run (the API does not
+        say; the bus plan assumed ``motor_board.status_hz`` or the control rate). Logged once; a warning,
+        naming the key and the split, when the measured traffic is over the load budget."""
+        now = self._clock()
+        if self._rate_window is None:
+            self._rate_window = (now, self._status_frames)
+            return
+        began, frames = self._rate_window
+        motors = int(self.connected.sum()) or len(self.duty)
+        if now <= began:
+            return
+        self.status_hz_measured = (self._status_frames - frames) / (now - began) / motors
+        planned = self.options.status_hz or self.config.rate_hz
+        loads = {self.transports[bus].channel_name: motor_board_bus_load(
+            self._bus_of.count(bus), self.config.rate_hz, self.status_hz_measured, self._bitrate)["load"]
+            for bus in sorted(set(self._bus_of))}
+        over = {bus: load for bus, load in loads.items() if load > self.options.max_bus_load}
+        said = (f"the motor boards report at {self.status_hz_measured:.0f} Hz each (measured; the bus plan "
+                f"assumed {planned:g} Hz): " + ", ".join(f"{bus} {100 * load:.0f} %" for bus, load in loads.items())
+                + f" of {self._bitrate / 1e6:g} Mbit/s")
+        if over:
+            log.warning("%s, over the %.0f %% budget: frames will be late or lost. Set "
+                        "backend.options.motor_board.status_hz: %.0f and myod check-config names a split "
+                        "(extra_buses)", said, 100 * self.options.max_bus_load, self.status_hz_measured)
+        else:
+            log.info("%s", said)
 
     # -- bring-up probes (myod check-wiring) -----------------------------------------------------
     def board_readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -580,6 +616,7 @@ class MotorBoardBackend(Backend):
         names = self.config.muscle_names
         return {
             "profile": "motor-board",
+            "status_hz_measured": None if self.status_hz_measured is None else round(self.status_hz_measured, 1),
             "sample_age_ms_p50_p99": [round(float(np.percentile(ages, q)), 3) for q in (50, 99)] if len(ages) else None,
             "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
             "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
@@ -639,6 +676,7 @@ class MotorBoardBackend(Backend):
                 self._board_counts[k] = frame.signals["Position"]
                 self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
                 self._seen[0, k] = self._cycle
+                self._status_frames += 1
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
                 self._current_ma[k] = frame.signals["Current"]

@@ -434,6 +434,32 @@ def test_two_buses_at_200_hz_each_under_half_load():
         backend.close()
 
 
+@pytest.mark.parametrize("period_s, over", [(0.001, True), (0.01, False)], ids=["1-kHz", "control-rate"])
+def test_the_boards_real_status_rate_is_measured_in_the_run_and_a_plan_it_breaks_is_named(period_s, over, caplog):
+    """The API does not say how often a board reports; the bus plan assumes status_hz or the control rate.
+    In the run the driver measures it (over its second second): boards at 1 kHz on one bus are 312.5 % of
+    1 Mbit/s (11 x (100 + 2 x 1000) + 50 frames/s of 135 bits), named with the key that plans them; at the
+    control rate the same line is information, not a warning."""
+    import logging
+
+    data = yaml.safe_load(SIM.read_text())
+    data["backend"]["options"]["motors"]["status_period_s"] = period_s
+    config = parse_config(data)
+    backend = create_backend(config)
+    try:
+        with caplog.at_level(logging.INFO, logger="drivers.motorboard"):
+            ControlLoop(config, backend).run(duration_s=2.2, lockstep=True)
+        measured = backend.health()["status_hz_measured"]
+    finally:
+        backend.close()
+    assert measured == pytest.approx(1 / period_s, rel=0.02)
+    said = [r for r in caplog.records if "the motor boards report at" in r.getMessage()]
+    assert len(said) == 1 and (said[0].levelno == logging.WARNING) == over
+    if over:
+        assert "can0 312 %" in said[0].getMessage() or "can0 313 %" in said[0].getMessage()
+        assert "motor_board.status_hz: 1000" in said[0].getMessage()
+
+
 def test_bus_assignment_and_sample_rate_are_checked():
     from myod.yaml_safe import load_yaml
 
