@@ -23,14 +23,28 @@ def served(request):
     server.start()
     boards = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     client = SocketcandBus("can0", host="127.0.0.1", port=server.address[1], tcp_tune=True)
-    time.sleep(0.1)  # the server's forwarding thread starts after the handshake
+    _synced(boards, client)
     yield server, boards, client
     client.shutdown()
     boards.shutdown()
     server.stop()
 
 
-def received(client: SocketcandBus, n: int, within_s: float = 5.0) -> list[can.Message]:
+def _synced(boards: can.BusABC, client: SocketcandBus, within_s: float = 20.0) -> None:
+    """Until a frame from the boards' side has come through (the server forwards a client's frames only
+    once its side of the bus is up, after the handshake): a sentinel every 50 ms, then nothing waiting."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        boards.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b""))
+        if client.recv(timeout=0.05) is not None:
+            break
+    else:
+        raise AssertionError("no frame came through the socketcand server")
+    while client.recv(timeout=0.2) is not None:
+        pass
+
+
+def received(client: SocketcandBus, n: int, within_s: float = 20.0) -> list[can.Message]:
     got, deadline = [], time.monotonic() + within_s
     while len(got) < n and time.monotonic() < deadline:
         msg = client.recv(timeout=0.05)
