@@ -148,6 +148,14 @@ class MotorLatches:
         for k in np.flatnonzero(self._over_current_s >= o.over_current_s - 1e-9):
             self.latch(int(k), f"draws {abs(current_ma[k]):.0f} mA for {o.over_current_s:g} s (over-current)")
 
+    def reframe(self) -> None:
+        """The encoder is seen through other signs from now on (``rewire``): what it did before is not
+        compared with what it does next (a sign flipped is no encoder jump, and no push against its duty)."""
+        self._counts_then[:] = np.nan
+        self._omega_then[:] = 0.0
+        self._since_drive[:] = 0.0
+        self._net_m[:] = 0.0
+
     def faults(self) -> list[str]:
         return [f"motor of {self.names[k]} {reason}: duty 0 until clear_fault" for k, reason in enumerate(self.reasons)
                 if reason is not None]

@@ -149,13 +149,13 @@ class Mechanics:
         polys = options.force_polys()
         self._polys = {i: np.polynomial.Polynomial(polys[n]) for i, n in enumerate(names) if n in polys}
 
-    def board_counts(self, k: int, counts: float) -> float:
-        """Motor k's encoder counts (or omega) as the host counts them: up while a positive duty drives it."""
-        return counts * self.encoder_sign[k]
+    def host_counts(self, counts: np.ndarray) -> np.ndarray:
+        """Every motor's encoder counts (or omega) as the host counts them: up while a positive duty drives it."""
+        return counts * self.encoder_sign
 
-    def board_ticks(self, k: int, ticks: float) -> float:
-        """Motor k's spring ticks as the host counts them: from 0 at a slack spring, up as it is compressed."""
-        return (ticks - self.spring_offset_ticks[k]) * self.spring_sign[k]
+    def host_ticks(self, ticks: np.ndarray) -> np.ndarray:
+        """Every spring's ticks as the host counts them: from 0 at a slack spring, up as it is compressed."""
+        return (ticks - self.spring_offset_ticks) * self.spring_sign
 
     def position_m(self, counts: np.ndarray) -> np.ndarray:
         """Tendon rest length from the encoder zero (metres; + is longer)."""
@@ -377,7 +377,10 @@ class MotorBoardBackend(Backend):
         self._current_ma = np.zeros(n)
         self.current_ma_peak = np.zeros(n)  # the largest |current| each motor reported (health)
         self._ticks = np.zeros(n)
-        self._board_counts = np.zeros(n)  # the boards' own counts, before the host's signs and zeros
+        # The boards' own counts, before the host's signs and zeros: stored per frame, turned into the
+        # host's view (_counts, _omega, _ticks) once per drain for all motors.
+        self._board_counts = np.zeros(n)
+        self._board_omega = np.zeros(n)
         self._board_ticks = np.zeros(n)
         self._seen = np.full((2, n), -(10**9))  # cycle of the latest frame of each kind
         self._cycle = 0
@@ -558,10 +561,8 @@ class MotorBoardBackend(Backend):
         the same boards, seen the way they really count."""
         self.options, self.mechanics = options, Mechanics(options, self.config.muscle_names)
         self._probing = False
-        for k in range(len(self.duty)):
-            self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
-            self._ticks[k] = self.mechanics.board_ticks(k, self._board_ticks[k])
-        self._omega[:] = 0.0
+        self._to_host()
+        self.latches.reframe()  # the same motion seen through new signs is no jump and no runaway
         self._target_m = self.mechanics.position_m(self._counts)
 
     def tension_n(self, s: np.ndarray) -> np.ndarray | None:
@@ -663,6 +664,13 @@ class MotorBoardBackend(Backend):
     def _drain(self) -> None:
         for transport in self.transports:
             self._drain_one(transport)
+        self._to_host()
+
+    def _to_host(self) -> None:
+        mechanics = self.mechanics
+        self._counts = mechanics.host_counts(self._board_counts)
+        self._omega = mechanics.host_counts(self._board_omega)
+        self._ticks = mechanics.host_ticks(self._board_ticks)
 
     def _rejected(self, error) -> None:  # noqa: ANN001 - a FrameError
         if error.node is not None and error.kind in ("MotorStatus", "MotorAux"):
@@ -672,16 +680,14 @@ class MotorBoardBackend(Backend):
         for frame in transport.frames(self.protocol, self._rejected):
             k = frame.node
             if frame.kind == "MotorStatus":
-                self._omega[k] = self.mechanics.board_counts(k, frame.signals["Omega"])
+                self._board_omega[k] = frame.signals["Omega"]
                 self._board_counts[k] = frame.signals["Position"]
-                self._counts[k] = self.mechanics.board_counts(k, self._board_counts[k])
                 self._seen[0, k] = self._cycle
                 self._status_frames += 1
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
                 self._current_ma[k] = frame.signals["Current"]
                 self._board_ticks[k] = frame.signals["Spring"]
-                self._ticks[k] = self.mechanics.board_ticks(k, self._board_ticks[k])
                 self.current_ma_peak[k] = max(self.current_ma_peak[k], abs(self._current_ma[k]))
                 self._seen[1, k] = self._cycle
             elif frame.kind == "MotorCommand":  # another host's (myod guard, jog, a second daemon): never ours

@@ -258,10 +258,10 @@ def _motor_rows(config: Config, options, latest: dict, report: ScanReport) -> No
     board_options = options.motor_board or MotorBoardOptions()
     mechanics = Mechanics(board_options, config.muscle_names)
     n = len(config.muscles)
-    counts = np.array([mechanics.board_counts(k, latest.get(("MotorStatus", k), {}).get("Position", 0))
-                       for k in range(n)], dtype=float)
-    ticks = np.array([mechanics.board_ticks(k, latest.get(("MotorAux", k), {}).get("Spring", 0)) for k in range(n)],
-                     dtype=float)
+    counts = mechanics.host_counts(np.array([latest.get(("MotorStatus", k), {}).get("Position", 0) for k in range(n)],
+                                            dtype=float))
+    ticks = mechanics.host_ticks(np.array([latest.get(("MotorAux", k), {}).get("Spring", 0) for k in range(n)],
+                                          dtype=float))
     metres, springs, forces = mechanics.position_m(counts), mechanics.spring_m(ticks), mechanics.force_n(ticks)
     for k, (muscle, ids) in enumerate(zip(config.muscles, motor_ids(config, board_options))):
         status, aux = latest.get(("MotorStatus", k)), latest.get(("MotorAux", k))

@@ -385,6 +385,20 @@ def test_after_clear_fault_the_current_rules_start_over_and_latch_again_on_time(
     assert again == [100 + stall_cycles - 1, 100 + over_cycles - 1], (first, again)
 
 
+@pytest.mark.parametrize("reframed", [True, False])
+def test_an_encoder_seen_through_flipped_signs_is_no_jump_only_after_reframe(reframed):
+    """check-wiring rewires a motor whose encoder sign it measured: the same position, seen through the
+    new sign, moves from +60 mm to -60 mm between two frames. After ``reframe`` (what ``rewire`` does) that
+    is no encoder jump; without it (the control) the jump rule latches the motor."""
+    rules = latches()
+    seen = np.ones((2, 2))
+    rules.check_readings(1, seen, np.array([60_000.0, 0.0]), np.zeros(2), np.zeros(2), (-2, 2))
+    if reframed:
+        rules.reframe()
+    rules.check_readings(2, seen + 1, np.array([-60_000.0, 0.0]), np.zeros(2), np.zeros(2), (-2, 2))
+    assert rules.latched.tolist() == [not reframed, False]
+
+
 def test_implausible_readings_latch_at_once():
     rules = latches()
     seen = np.ones((2, 2))

@@ -630,12 +630,12 @@ def test_an_implausible_motor_position_makes_its_muscle_invalid_on_this_profile_
         c.centre_m[0] = 0.006  # a robot's calibration is rarely centred on the encoder's zero (the sim's is)
         for where, plausible in ((1.0 + 0.8 * margin, True), (1.0 + 1.2 * margin, False),
                                  (-1.0 - c.reach - 0.8 * margin, True), (-1.0 - c.reach - 1.2 * margin, False)):
-            backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
+            backend._board_counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + where * c.half_range_m[0]))[0]
             backend._seen[:] = backend._cycle + 1  # as if every status frame had just come
             assert bool(backend.read().valid[0]) is plausible, where
             assert not backend.latches.latched.any()  # an overshoot: not for DEP, but no sensor fault
         # A whole range beyond that no motor can be: its encoder is wrong; that motor alone is latched.
-        backend._counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + 4.0 * c.half_range_m[0]))[0]
+        backend._board_counts[0] = backend.mechanics.counts(np.full(11, c.centre_m[0] + 4.0 * c.half_range_m[0]))[0]
         backend._seen[:] = backend._cycle + 1
         assert not backend.read().valid[0]
         assert backend.latches.latched.tolist() == [True] + [False] * 10
