@@ -464,15 +464,29 @@ class CalibrationFile(ConfigModel):
     muscles: dict[str, MuscleCalibration]
 
 
-def calibration_file_path(config_path: Path, name: str) -> Path:
+def file_beside(config_path: Path, name: str) -> Path:
+    """A file a config names (calibration_file, wiring_file): relative to the config's own directory."""
     return config_path.parent / name
 
 
 def read_calibration_file(path: Path) -> dict[str, MuscleCalibration]:
+    return _read_per_muscle(path, CalibrationFile, "calibration file")
+
+
+def _read_per_muscle(path: Path, model: type[BaseModel], what: str) -> dict:
+    """A machine-written per-muscle file (calibration, wiring) as its model's ``muscles``, or ConfigError
+    naming the file and the key."""
     try:
-        return CalibrationFile.model_validate(read_yaml_file(path, "calibration file")).muscles
+        return model.model_validate(read_yaml_file(path, what)).muscles
     except ValidationError as exc:
         raise ConfigError("\n".join(f"{path}: {line}" for line in describe_errors(exc).splitlines())) from None
+
+
+def _file_name(data: dict, key: str) -> str:
+    name = data[key]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{key}: expected a file name (got {_quote(name)})")
+    return name
 
 
 def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = False) -> Any:
@@ -482,10 +496,7 @@ def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = F
     and layout, and one arm's calibration can be kept, compared and re-made on its own."""
     if not isinstance(data, dict) or data.get("calibration_file") is None:
         return data
-    name = data["calibration_file"]
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"calibration_file: expected a file name (got {_quote(name)})")
-    path = calibration_file_path(config_path, name)
+    path = file_beside(config_path, _file_name(data, "calibration_file"))
     if may_be_missing and not path.exists():
         return data
     found = read_calibration_file(path)
@@ -524,10 +535,7 @@ WIRING_TABLES = ("direction", "encoder_sign", "spring_sign", "spring_offset_tick
 
 
 def read_wiring_file(path: Path) -> dict[str, MotorWiring]:
-    try:
-        return WiringFile.model_validate(read_yaml_file(path, "wiring file")).muscles
-    except ValidationError as exc:
-        raise ConfigError("\n".join(f"{path}: {line}" for line in describe_errors(exc).splitlines())) from None
+    return _read_per_muscle(path, WiringFile, "wiring file")
 
 
 def with_wiring_file(data: Any, config_path: Path) -> Any:
@@ -536,10 +544,7 @@ def with_wiring_file(data: Any, config_path: Path) -> Any:
     error naming the two places."""
     if not isinstance(data, dict) or data.get("wiring_file") is None:
         return data
-    name = data["wiring_file"]
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"wiring_file: expected a file name (got {_quote(name)})")
-    path = config_path.parent / name
+    path = file_beside(config_path, _file_name(data, "wiring_file"))
     found = read_wiring_file(path)
     backend = data.get("backend")
     options = backend.get("options") if isinstance(backend, dict) else None
