@@ -46,6 +46,12 @@ class FrameLayout:
     def encode(self, signals: dict[str, float]) -> bytes:
         """As cantools' ``encode(strict=False)``: a missing signal is a KeyError, a value its bits cannot
         hold an OverflowError, NaN for an integer signal a ValueError."""
+        if self._struct is not None:
+            packer, names, floats = self._struct
+            try:
+                return packer.pack(*[signals[n] if f else round(signals[n]) for n, f in zip(names, floats)])
+            except struct.error:
+                pass  # out of range: the general path below raises cantools' error
         payload = 0
         for name, shift, mask, sign, fmt, scale, offset, conversion in self._fields:
             value = signals[name]
@@ -66,8 +72,8 @@ class FrameLayout:
     def decode(self, data: bytes) -> dict[str, float]:
         """As cantools' ``decode(decode_choices=False)``, for a payload of the message's length."""
         if self._struct is not None:
-            unpack, names = self._struct
-            return dict(zip(names, unpack(data)))
+            packer, names, _ = self._struct
+            return dict(zip(names, packer.unpack(data)))
         payload, out = int.from_bytes(data, "little"), {}
         for name, shift, mask, sign, fmt, scale, offset, conversion in self._fields:
             raw = (payload >> shift) & mask
@@ -83,16 +89,16 @@ class FrameLayout:
 
 
 def _whole_bytes(fields: list, length: int):  # noqa: ANN202
-    """(unpack, names) decoding every signal in one ``struct.unpack``, where each is unscaled and fills
-    whole bytes (1, 2, 4 or 8, integer or float): the motor boards' frames. None otherwise. 3x faster
-    than the shifts on those frames, and they come at up to 22,000 a second (11 motors at 1 kHz)."""
+    """(struct, names, which are floats) coding every signal in one ``struct`` call, where each is unscaled
+    and fills whole bytes (1, 2, 4 or 8, integer or float): the motor boards' frames. None otherwise. 3x
+    faster than the shifts on those frames, and they come at up to 22,000 a second (11 motors at 1 kHz)."""
     codes = {8: "b", 16: "h", 32: "i", 64: "q"}
-    fmt, at, names = "<", 0, []
+    fmt, at, names, floats = "<", 0, [], []
     for name, shift, mask, sign, flt, scale, offset, _ in sorted(fields, key=lambda field: field[1]):
         bits = mask.bit_length()
         if shift % 8 or bits not in codes or (scale, offset) != (1, 0) or shift < 8 * at:
             return None
         code = flt[1] if flt else (codes[bits] if sign else codes[bits].upper())
         fmt += "x" * (shift // 8 - at) + code
-        at, names = shift // 8 + bits // 8, names + [name]
-    return struct.Struct(fmt + "x" * (length - at)).unpack, tuple(names)
+        at, names, floats = shift // 8 + bits // 8, names + [name], floats + [flt is not None]
+    return struct.Struct(fmt + "x" * (length - at)), tuple(names), tuple(floats)

@@ -39,6 +39,7 @@ DUTY_MAX = 4000.0  # the API's full scale
 HEARTBEAT_ID = 0x7F0  # the host heartbeat's default ID (myod's, not the boards' API)
 BUS_LOAD_BUDGET = 0.5  # of the bitrate: room for error frames, retransmissions and a board faster than planned
 HEARTBEAT_PERIOD_S = 0.02  # the host heartbeat's period (myod guard's silence, 50 ms, spans two and more)
+IDLE_POLL_MIN_S = 0.00025  # between cycles, frames are taken in at most this often
 
 
 # The Myorobotics host's spring fits, tendon force (N) from the strip's counts, lowest order first
@@ -400,11 +401,11 @@ class MotorBoardBackend(Backend):
         self._session = int.from_bytes(os.urandom(4), "little") if session is None else session
         self._heartbeat_seq = 0
         self._beat_every = max(1, round(HEARTBEAT_PERIOD_S * config.rate_hz))  # cycles
-        self._clock = clock
-        self._last_write_time = -1e9
+        self._clock, self._last_write_time = clock, -1e9
         self._silent_bus_cycles = max(stale_after_cycles + 1, round(config.rate_hz))  # a second: the bus is lost
         self._foreign: dict[str, tuple[int, set[str]]] = {}  # bus -> (cycle of the last, muscles commanded)
-        self.sample_ages: deque[float] = deque(maxlen=10_000)
+        # The newest status to the read's end, and to the command sent from it:
+        self.sample_ages, self.command_ages = deque(maxlen=10_000), deque(maxlen=10_000)
         self.tracking_errors_m: deque[np.ndarray] = deque(maxlen=1000)
         self._saturated_cycles = 0
         self._cycles_written = 0
@@ -440,6 +441,8 @@ class MotorBoardBackend(Backend):
     def read(self) -> Measurement:
         self._cycle += 1
         self._drain()
+        if self._newest_status:
+            self.sample_ages.append(time.time() - self._newest_status)
         raw = np.vstack([self.mechanics.position_m(self._counts), self.mechanics.spring_m(self._ticks)])
         l, s, x = self.calibration.normalise(raw)
         fresh = ((self._cycle - self._seen) <= self.stale_after_cycles).all(axis=0)
@@ -492,7 +495,7 @@ class MotorBoardBackend(Backend):
         self._cycles_written += 1
         self._saturated_cycles += bool((np.abs(duty) >= 0.999 * o.duty_limit).any())
         if self._newest_status:
-            self.sample_ages.append(time.time() - self._newest_status)
+            self.command_ages.append(time.time() - self._newest_status)
             self._newest_status = 0.0
 
     def advance(self, period_s: float) -> None:
@@ -612,13 +615,13 @@ class MotorBoardBackend(Backend):
                          if self._cycle - seen[0] <= 1}  # a sender still active is reported again at once
 
     def health(self) -> dict:
-        ages = np.array(self.sample_ages) * 1e3
         errors = np.concatenate(self.tracking_errors_m) * 1e3 if self.tracking_errors_m else np.zeros(0)
         names = self.config.muscle_names
         return {
             "profile": "motor-board",
             "status_hz_measured": None if self.status_hz_measured is None else round(self.status_hz_measured, 1),
-            "sample_age_ms_p50_p99": [round(float(np.percentile(ages, q)), 3) for q in (50, 99)] if len(ages) else None,
+            "sample_age_ms_p50_p99": _p50_p99_ms(self.sample_ages),
+            "command_age_ms_p50_p99": _p50_p99_ms(self.command_ages),
             "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
             "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
                                           round(float(errors.max()), 3)] if errors.size else None,
@@ -651,19 +654,34 @@ class MotorBoardBackend(Backend):
         every bus when ``beat`` (each cycle's write: every HEARTBEAT_PERIOD_S)."""
         duty = np.where(np.isfinite(duty), np.clip(duty, -DUTY_MAX, DUTY_MAX), 0.0)
         self.duty = duty
+        frames: list[list] = [[] for _ in self.transports]  # per bus, in order, one write each
         if beat:
             self._heartbeat_seq = (self._heartbeat_seq + 1) & 0xFFFFFFFF
             frame = self.protocol.encode("HostHeartbeat", None, checked=False, Sequence=self._heartbeat_seq,
                                          Session=self._session)
-            for transport in self.transports:
-                transport.send(frame)
+            for bus in frames:
+                bus.append(frame)
         for k, value in enumerate(duty):
-            self.transports[self._bus_of[k]].send(self.protocol.encode("MotorCommand", k, checked=False,
-                                                                       DutyCycle=float(value), Unused=0.0))
+            frames[self._bus_of[k]].append(self.protocol.encode("MotorCommand", k, checked=False,
+                                                                DutyCycle=float(value), Unused=0.0))
+        for transport, bus in zip(self.transports, frames):
+            transport.send_many(bus)
+
+    def idle(self, until: float, clock: Callable[[], float], sleep: Callable[[float], None]) -> None:
+        """Between cycles, the frames are taken in once a status period (boards reporting at 1 kHz send
+        22 frames a millisecond for 11 motors): the cycle's read then finds one period's worth, not a
+        cycle's, and takes 0.1 ms, not 2 (tools/bench.py). What comes now counts for the next cycle."""
+        status_hz = self.status_hz_measured or self.options.status_hz or self.config.rate_hz
+        poll = max(IDLE_POLL_MIN_S, 1.0 / status_hz)
+        while until - clock() > poll:
+            sleep(poll)
+            for transport in self.transports:  # (the host's view of them: when the read has them all)
+                self._drain_one(transport, self._cycle + 1)
+        sleep(max(0.0, until - clock()))
 
     def _drain(self) -> None:
         for transport in self.transports:
-            self._drain_one(transport)
+            self._drain_one(transport, self._cycle)
         self._to_host()
 
     def _to_host(self) -> None:
@@ -676,20 +694,20 @@ class MotorBoardBackend(Backend):
         if error.node is not None and error.kind in ("MotorStatus", "MotorAux"):
             self.latches.rejected(error.node, str(error))
 
-    def _drain_one(self, transport: CanTransport) -> None:
+    def _drain_one(self, transport: CanTransport, cycle: int) -> None:
         for frame in transport.frames(self.protocol, self._rejected):
             k = frame.node
             if frame.kind == "MotorStatus":
                 self._board_omega[k] = frame.signals["Omega"]
                 self._board_counts[k] = frame.signals["Position"]
-                self._seen[0, k] = self._cycle
+                self._seen[0, k] = cycle
                 self._status_frames += 1
                 self._newest_status = max(self._newest_status, frame.timestamp)
             elif frame.kind == "MotorAux":
                 self._current_ma[k] = frame.signals["Current"]
                 self._board_ticks[k] = frame.signals["Spring"]
                 self.current_ma_peak[k] = max(self.current_ma_peak[k], abs(self._current_ma[k]))
-                self._seen[1, k] = self._cycle
+                self._seen[1, k] = cycle
             elif frame.kind == "MotorCommand":  # another host's (myod guard, jog, a second daemon): never ours
                 transport.counters["foreign_commands"] += 1
                 self._note_foreign(transport.channel_name, self.config.muscle_names[k])
@@ -704,3 +722,7 @@ class MotorBoardBackend(Backend):
             log.warning("motor commands from another sender on %s (%s)", bus, what)
             seen = set()
         self._foreign[bus] = (self._cycle, seen | {what})
+
+
+def _p50_p99_ms(seconds: deque[float]) -> list[float] | None:
+    return [round(1e3 * float(np.percentile(seconds, q)), 3) for q in (50, 99)] if seconds else None

@@ -25,6 +25,11 @@ MAX_PENDING = 4096  # bytes without a closing ">": not socketcand, dropped
 HANDSHAKE_S = 5.0
 
 
+def _send_text(msg: can.Message) -> str:
+    can_id = f"{msg.arbitration_id & 0x1FFFFFFF:08X}" if msg.is_extended_id else f"{msg.arbitration_id & 0x7FF:03X}"
+    return f"< send {can_id} {msg.dlc:X} {' '.join(f'{b:02X}' for b in bytes(msg.data)[:msg.dlc])} >"
+
+
 class SocketcandBus(can.BusABC):
     def __init__(self, channel: str, host: str = "127.0.0.1", port: int = 29536, tcp_tune: bool = False,
                  can_filters=None, **kwargs) -> None:  # noqa: ANN001, ANN003 - python-can's signature
@@ -100,8 +105,11 @@ class SocketcandBus(can.BusABC):
                 is_error_frame=error, data=data_bytes if not error else b"\x00", is_rx=True, channel=self.channel))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        can_id = f"{msg.arbitration_id & 0x1FFFFFFF:08X}" if msg.is_extended_id else f"{msg.arbitration_id & 0x7FF:03X}"
-        text = f"< send {can_id} {msg.dlc:X} {' '.join(f'{b:02X}' for b in bytes(msg.data)[:msg.dlc])} >"
+        self.send_many([msg])
+
+    def send_many(self, msgs: list[can.Message]) -> None:
+        """Frames in order, in one write."""
+        text = "".join(map(_send_text, msgs))
         try:
             self._sock.sendall(text.encode("ascii"))
         except OSError as exc:

@@ -136,10 +136,20 @@ class CanTransport:
 
     def send(self, msg: can.Message) -> bool:
         """Queue a frame; False if it could not be (counted, logged at a bounded rate, never raised)."""
+        return self.send_many([msg])
+
+    def send_many(self, msgs: list[can.Message]) -> bool:
+        """Queue frames in order: a bus that can take them in one write (``send_many``, as myod's socketcand
+        client does: one system call and one TCP segment, not one per frame) gets them so, any other one
+        by one. False if any could not be sent (counted, logged at a bounded rate, never raised)."""
         if self.lost is not None:
             return False
         try:
-            self.bus.send(msg, timeout=0)
+            if len(msgs) > 1 and hasattr(self.bus, "send_many"):
+                self.bus.send_many(msgs)
+            else:
+                for msg in msgs:
+                    self.bus.send(msg, timeout=0)
         except (can.CanError, OSError) as exc:  # e.g. ENOBUFS, "Transmit buffer full": drop, count, carry on
             if link_failure(exc):  # ... unless the link itself is gone
                 self._lose(f"send: {short_error(exc)}")
@@ -148,7 +158,8 @@ class CanTransport:
             self.warn("send_error", "CAN send failed: %s", short_error(exc))
             return False
         if self._logger is not None:
-            self._log(msg, rx=False)
+            for msg in msgs:
+                self._log(msg, rx=False)
         return True
 
     def _log(self, msg: can.Message, *, rx: bool) -> None:

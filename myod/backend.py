@@ -7,6 +7,7 @@ name in ``myod.registry``; hardware (``drivers``) and simulation (``sim_backend`
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,6 +110,12 @@ class Backend(ABC):
 
     def advance(self, period_s: float) -> None:
         """Let one control period of robot time pass. Hardware: time passes by itself, nothing to do."""
+
+    def idle(self, until: float, clock: Callable[[], float], sleep: Callable[[float], None]) -> None:
+        """Real time, between two cycles: wait until ``until`` on ``clock``. Boards that report faster than
+        the loop reads may have their frames taken in meanwhile, so that the next read finds only the
+        newest few waiting (a fresher sample, a shorter read)."""
+        sleep(max(0.0, until - clock()))
 
     def ground_truth(self) -> dict | None:
         """What only a simulator knows (pose, shoulder displacement); None on hardware."""

@@ -250,14 +250,17 @@ class MotorBoardEmulator:
                         -32768, 32767)
         milliamps = np.clip(np.rint(self.current * 1000.0), -32768, 32767)
         silent = self._inject(counts, counts_per_ms, spring_m)
+        frames: list[list[can.Message]] = [[] for _ in self.buses]
         for k in range(len(self.order)):
             if k in self.unplugged or k in silent:
                 continue
-            bus = self.buses[self._bus_of[k]]
-            self._transmit(bus, self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
-                                                     Position=int(counts[k])))
-            self._transmit(bus, self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]),
-                                                     Spring=int(ticks[k]), Unused1=0, Unused2=0))
+            frames[self._bus_of[k]] += [
+                self.protocol.encode("MotorStatus", k, checked=False, Omega=float(counts_per_ms[k]),
+                                     Position=int(counts[k])),
+                self.protocol.encode("MotorAux", k, checked=False, Current=int(milliamps[k]), Spring=int(ticks[k]),
+                                     Unused1=0, Unused2=0)]
+        for bus, msgs in zip(self.buses, frames):
+            self._transmit(bus, msgs)
 
     def _inject(self, counts: np.ndarray, counts_per_ms: np.ndarray, spring_m: np.ndarray) -> set[int]:
         """The injected faults' effect on this status (in place); the silent motors. Records each
@@ -286,11 +289,17 @@ class MotorBoardEmulator:
                 counts[k], counts_per_ms[k] = fault._frozen
         return silent
 
-    def _transmit(self, bus: can.BusABC, msg: can.Message) -> None:
+    def _transmit(self, bus: can.BusABC, msgs: list[can.Message]) -> None:
+        """A tick's frames on one bus: together where the bus takes them so (``myod sim``'s server)."""
         if self.motor.status_dlc != 8:  # a board sending shorter status frames
-            msg.data, msg.dlc = bytes(msg.data)[:self.motor.status_dlc], self.motor.status_dlc
+            for msg in msgs:
+                msg.data, msg.dlc = bytes(msg.data)[:self.motor.status_dlc], self.motor.status_dlc
         try:
-            bus.send(msg)
+            if hasattr(bus, "send_many"):
+                bus.send_many(msgs)
+            else:
+                for msg in msgs:
+                    bus.send(msg)
         except can.CanError as exc:
             log.debug("motor board frame not sent: %s", exc)
 

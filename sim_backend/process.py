@@ -50,9 +50,9 @@ class SimProcess:
             self.buses, where = [], []
             for i in range(1 + len(extra)):
                 virtual = f"myod-sim-{next(_channels)}"
-                self.buses.append(can.Bus(interface="virtual", channel=virtual, receive_own_messages=False))
                 self.servers.append(SocketcandServer(virtual, host=listen[0], port=listen[1] + i if listen[1] else 0,
                                                      bus_name=f"can{i}"))
+                self.buses.append(self.servers[-1].boards_bus())
                 host, port = self.servers[-1].address[:2]
                 where.append(f"socketcand tcp {host}:{port}, bus can{i}")
             self.where = "; ".join(where)

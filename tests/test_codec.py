@@ -94,6 +94,25 @@ def test_values_the_bits_cannot_hold_are_refused_as_cantools_refuses_them():
         layout.encode({"Mode": 1})
 
 
+def test_whole_byte_frames_packed_in_one_struct_call_refuse_what_cantools_refuses():
+    """The motor boards' frames take ``struct``'s fast path; out of range it must still be cantools' error."""
+    db = cantools.database.load_file(str(SHIPPED / "motorboard-example.dbc"))
+    aux = next(m for m in db.messages if {s.name for s in m.signals} >= {"Current", "Spring"})
+    command = next(m for m in db.messages if any(s.name == "DutyCycle" for s in m.signals))
+    good = {s.name: 0 for s in aux.signals} | {"Current": -32768, "Spring": 32767}
+    assert FrameLayout.of(aux).encode(good) == aux.encode(good, strict=False)
+    duty = {"DutyCycle": -4000.0, "Unused": 0.0}
+    assert FrameLayout.of(command).encode(duty) == command.encode(duty, strict=False)
+    for layout, message, values, error in (
+            (FrameLayout.of(aux), aux, {**good, "Current": 32768}, OverflowError),
+            (FrameLayout.of(aux), aux, {**good, "Spring": -32769}, OverflowError),
+            (FrameLayout.of(aux), aux, {**good, "Spring": math.nan}, ValueError)):
+        with pytest.raises(error):
+            message.encode(values, strict=False)
+        with pytest.raises(error):
+            layout.encode(values)
+
+
 def test_a_message_the_layout_cannot_compile_is_left_to_cantools():
     """A big-endian signal: no layout, and Protocol still codes it (through cantools)."""
     text = ('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: Host\n\nBO_ 16 Probe_M0: 2 Host\n'

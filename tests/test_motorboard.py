@@ -211,6 +211,78 @@ def test_a_silent_motor_is_trusted_for_exactly_stale_after_cycles_more_and_only_
         backend.close()
 
 
+def four_buses(status_hz: float) -> dict:
+    """The virtual arm's 11 boards reporting at ``status_hz``, three to a bus (two on can0): what 1 kHz needs."""
+    data = yaml.safe_load(SIM.read_text())
+    names = [m["name"] for m in data["muscles"]]
+    data["backend"]["options"]["motor_board"].update(status_hz=status_hz, max_bus_load=0.9)
+    data["backend"]["options"]["extra_buses"] = [names[3 * i:3 * i + 3]
+                                                 for i in range(3)]  # (sim-motor: the muscles of each)
+    return data
+
+
+class FakeTime:
+    """A clock and a sleep that only move when slept on (the loop's wait between cycles, off the wall)."""
+
+    def __init__(self) -> None:
+        self.now, self.sleeps = 0.0, 0
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+        self.sleeps += 1
+
+
+def steps_with_idle(loop, backend, n: int, idle: bool, unplug_after: int | None = None) -> list:
+    """``n`` cycles; with ``idle``, the wait between them that real time has (frames taken in meanwhile)."""
+    time_, measurements = FakeTime(), []
+    for i in range(n):
+        if i == unplug_after:
+            backend.emulator.unplugged.add(2)
+        measurements.append(loop.step().measurement)
+        if idle:
+            backend.idle(time_.now + loop.period_s, time_.clock, time_.sleep)
+    return measurements
+
+
+@pytest.mark.parametrize("period_s", [0.001, 0.01], ids=["1-kHz", "control-rate"])
+def test_frames_taken_in_between_cycles_change_nothing_the_cycle_reads(period_s):
+    """Real time waits between cycles and takes the boards' frames in meanwhile (boards at 1 kHz: 22 frames a
+    millisecond); the reads are bit for bit those without it, a silent motor goes stale on the same cycle,
+    whether the boards report at 1 kHz or at the control rate."""
+    runs = []
+    for idle in (False, True):
+        data = four_buses(1 / period_s)
+        data["backend"]["options"]["motors"]["status_period_s"] = period_s
+        config = parse_config(data)
+        loop, backend = run_lockstep(config, 0.5)
+        try:
+            runs.append(steps_with_idle(loop, backend, 30, idle, unplug_after=10))
+        finally:
+            backend.close()
+    for plain, waited in zip(*runs):
+        assert np.array_equal(plain.l, waited.l) and np.array_equal(plain.s, waited.s)
+        assert np.array_equal(plain.valid, waited.valid)
+    assert not runs[1][-1].valid[2] and runs[1][10].valid[2]
+
+
+def test_the_wait_between_cycles_takes_frames_in_once_a_status_period():
+    config = parse_config(four_buses(1000.0))
+    backend = create_backend(config)
+    try:
+        time_ = FakeTime()
+        backend.idle(config.period_s, time_.clock, time_.sleep)
+        assert time_.now == pytest.approx(config.period_s) and time_.sleeps == 10  # 10 ms in 1 ms steps
+        time_ = FakeTime()
+        backend.options.status_hz = None  # boards at the control rate: the wait is one sleep
+        backend.idle(config.period_s, time_.clock, time_.sleep)
+        assert time_.sleeps == 1
+    finally:
+        backend.close()
+
+
 # -- the guard, across processes: kill -9 of the daemon -------------------------------------------------------
 SECOND_BUS = ["biceps", "triceps", "biarticular"]
 

@@ -118,3 +118,42 @@ def test_a_server_that_is_not_socketcand_is_refused_saying_what_came(tmp_path):
         SocketcandBus("can0", port=listener.getsockname()[1])
     assert not link_failure(raised.value)
     listener.close()
+
+
+def test_the_boards_never_wait_for_a_client_that_stopped_reading_and_the_others_still_get_their_frames(served,
+                                                                                                         caplog):
+    """A client that does not read (a SIGSTOPped daemon, a hung tool) fills its socket (about 3 MB here); the boards' side sends
+    straight to every client's socket and must go on ticking: that client's frames beyond its backlog are
+    dropped whole (counted when it leaves), a client that reads gets every burst through to the last."""
+    import socket
+    import threading
+
+    server, _, client = served
+    boards = server.boards_bus()
+    stuck = socket.socket()
+    stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    stuck.connect(("127.0.0.1", server.address[1]))
+    for token, reply in ((b"< hi >", b"< open can0 >"), (b"< ok >", b"< rawmode >"), (b"< ok >", None)):
+        assert stuck.recv(64) == token
+        if reply:
+            stuck.sendall(reply)
+    got: list[can.Message] = []
+    reading = threading.Thread(target=lambda: got.extend(received(client, 5000 * 22 + 1, within_s=60.0)), daemon=True)
+    reading.start()
+    burst = [can.Message(arbitration_id=0x120 + k, is_extended_id=False, data=bytes([k] * 8)) for k in range(22)]
+    sending = threading.Thread(target=lambda: [boards.send_many(burst) or time.sleep(0.0005) for _ in range(5000)],
+                               daemon=True)
+    with caplog.at_level(logging.INFO, logger="sim_backend.socketcand"):
+        sending.start()
+        sending.join(timeout=60.0)
+        assert not sending.is_alive(), "the boards' side blocked on a client that does not read"
+        boards.send(can.Message(arbitration_id=0x7EE, is_extended_id=False, data=b"end"))
+        reading.join(timeout=60.0)
+        stuck.close()
+        deadline = time.monotonic() + 10.0
+        while not [r for r in caplog.records if "writes dropped" in r.getMessage()] and time.monotonic() < deadline:
+            time.sleep(0.05)
+    boards.shutdown()
+    assert got and got[-1].arbitration_id == 0x7EE
+    assert [m.arbitration_id for m in got[:22]] == [m.arbitration_id for m in burst]  # whole frames, in order
+    assert [r for r in caplog.records if "writes dropped: it did not read" in r.getMessage()], [r.getMessage() for r in caplog.records]

@@ -535,7 +535,7 @@ def two_process_sample_age(sim_config: str, run_config: str, seconds: float) -> 
     finally:
         sim.terminate()
         sim.communicate(timeout=30)
-    return health.get("sample_age_ms_p50_p99") or health.get("reaction_ms_p50_p99")
+    return health.get("command_age_ms_p50_p99") or health.get("reaction_ms_p50_p99")
 
 
 KHZ_SPLIT = [["shoulder_front", "shoulder_front_lat", "shoulder_lat"],  # + triceps, biarticular on can0
@@ -611,11 +611,14 @@ def kilohertz_split(seconds: float) -> dict:
         loop = ControlLoop(config, backend)
         loop.run(duration_s=2.0)
         backend.sample_ages.clear()
+        backend.command_ages.clear()
         sim_cpu, cpu, wall, steps = _cpu_of(sim.pid), time.process_time(), time.monotonic(), loop.stats.steps
         overruns = loop.stats.overruns
         loop.run(duration_s=seconds)
         wall, cpu = time.monotonic() - wall, time.process_time() - cpu
-        result = {"sample_age_ms_p50_p99": backend.health()["sample_age_ms_p50_p99"],
+        health = backend.health()
+        result = {"sample_age_ms_p50_p99": health["sample_age_ms_p50_p99"],
+                  "command_age_ms_p50_p99": health["command_age_ms_p50_p99"],
                   "daemon_ms_per_cycle": 1e3 * cpu / (loop.stats.steps - steps), "daemon_share": cpu / wall,
                   "sim_share": (_cpu_of(sim.pid) - sim_cpu) / wall, "overruns": loop.stats.overruns - overruns,
                   "state": loop.supervisor.state.value + (f" ({loop.supervisor.reason})" if
@@ -645,8 +648,8 @@ def _report_kilohertz(quick: bool) -> None:
         print(f"  lockstep, status every {1e3 * period:4.0f} ms: host {cost['host_ms_per_cycle']:5.2f} ms per cycle, "
               f"{cost['frames_per_cycle']:5.0f} frames per cycle, {cost['us_per_frame']:4.1f} us per frame")
     split = kilohertz_split(5.0 if quick else 20.0)
-    print(f"  real time, two processes over TCP: sample age p50/p99 {split['sample_age_ms_p50_p99']} ms   target p99 "
-          f"<= 1.5 ms;  daemon {split['daemon_ms_per_cycle']:.2f} ms CPU per cycle ({100 * split['daemon_share']:.0f} % "
+    print(f"  real time, two processes over TCP: sample age at the read p50/p99 {split['sample_age_ms_p50_p99']} ms   "
+          f"target p99 <= 1.5 ms; at the command {split['command_age_ms_p50_p99']} ms;  daemon {split['daemon_ms_per_cycle']:.2f} ms CPU per cycle ({100 * split['daemon_share']:.0f} % "
           f"of a core), myod sim {100 * split['sim_share']:.0f} %;  {split['overruns']} overruns, {split['state']}")
 
 

@@ -401,7 +401,7 @@ class ControlLoop:
                                     1000 * (now - deadline))
                     missed = int((now - deadline) / self.period_s) + 1
                     deadline += missed * self.period_s
-                self.sleep(max(0.0, deadline - self.clock()))
+                self.backend.idle(deadline, self.clock, self.sleep)
         self.stats.wall_s += self.clock() - start
         return self.stats
 
