@@ -56,6 +56,24 @@ class RepeatFilter(logging.Filter):
         return True
 
 
+class CurrentStderrHandler(logging.StreamHandler):
+    """Writes each record to whatever ``sys.stderr`` is at that moment. Under ``myod run``'s live status
+    (rich's ``Live``) that is its proxy, which prints the line above the display, where it stays in the
+    scrollback; a handler holding the terminal from before had its lines overwritten by the next refresh
+    (an operator never saw why the run went to SAFE_HOLD)."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):  # noqa: ANN201 - a text stream
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # noqa: ANN001 - StreamHandler sets it; the current one is used
+        pass
+
+
 def under_journal(environ: dict[str, str] | None = None) -> bool:
     """True when stderr goes to the journal (systemd sets JOURNAL_STREAM to its device:inode)."""
     env = os.environ if environ is None else environ
@@ -72,7 +90,7 @@ def under_journal(environ: dict[str, str] | None = None) -> bool:
 def setup(level: str = "info") -> None:
     global _listener
     flush()
-    handler = logging.StreamHandler(sys.stderr)
+    handler = CurrentStderrHandler()
     if under_journal():
         handler.setFormatter(JournalFormatter("%(name)s: %(message)s"))
     else:
