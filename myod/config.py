@@ -178,6 +178,9 @@ class FoxgloveConfig(_Section):
     host: str = Field(default="127.0.0.1", pattern=r"^[A-Za-z0-9.:-]+$", max_length=253,
                       description="address the server binds to; 0.0.0.0 lets other machines watch")
     port: int = Field(default=8765, ge=0, le=65535, description="its TCP port (0: any free port, logged)")
+    legacy_port: int | None = Field(default=None, ge=0, le=65535, description="a second port for clients that "
+                                    "offer only the protocol's older name foxglove.websocket.v1 (@foxglove/ws-protocol's "
+                                    "FoxgloveClient, older Lichtblick; docs/foxglove.md); null: none")
     scene_hz: float = Field(default=20.0, gt=0, le=100, description="rate of the 3D scene (links and tendons), "
                             "for eyes: live and in recordings")
     plot_hz: float = Field(default=50.0, gt=0, le=1000, description="rate of state and muscles on the live server, "

@@ -133,6 +133,52 @@ def test_the_live_server_names_its_key_when_its_port_is_taken():
         server.stop()
 
 
+def test_clients_that_offer_only_the_older_subprotocol_name_are_served_on_the_legacy_port():
+    """The SDK's server answers ``foxglove.websocket.v1`` (what @foxglove/ws-protocol's FoxgloveClient and older
+    Lichtblick offer) with HTTP 400; on ``foxglove.legacy_port`` the same client gets the server's info, its
+    channels and their messages byte for byte, with the subprotocol it asked for."""
+    import foxglove
+    from websockets.exceptions import InvalidStatus
+
+    context, server = start_server(FoxgloveConfig(port=0, legacy_port=0), "arm")
+    try:
+        with pytest.raises(InvalidStatus, match="400"):
+            connect(f"ws://127.0.0.1:{server.port}", subprotocols=["foxglove.websocket.v1"], open_timeout=10)
+        channel = foxglove.Channel("myod/arm/state", message_encoding="json", context=context)
+        with connect(f"ws://127.0.0.1:{server.legacy.port}", subprotocols=["foxglove.websocket.v1"],
+                     open_timeout=10) as ws:
+            assert ws.subprotocol == "foxglove.websocket.v1"
+            assert json.loads(ws.recv(timeout=10))["op"] == "serverInfo"
+            subscriptions = _subscribe(ws, {"myod/arm/state"})
+            payloads = []
+            deadline = time.monotonic() + 20
+            while not payloads and time.monotonic() < deadline:
+                channel.log(b'{"schema": "myod.state/1"}', log_time=123)
+                try:
+                    message = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(message, bytes) and message[0] == 1:
+                    subscription, log_time = struct.unpack_from("<IQ", message, 1)
+                    payloads.append((subscriptions[subscription]["topic"], log_time, message[13:]))
+        assert payloads[0] == ("myod/arm/state", 123, b'{"schema": "myod.state/1"}')
+        for offered in (["foxglove.sdk.v1"], ["foxglove.websocket.v1", "foxglove.sdk.v1"]):  # today's clients too
+            with connect(f"ws://127.0.0.1:{server.legacy.port}", subprotocols=offered, open_timeout=10) as ws:
+                assert ws.subprotocol == "foxglove.sdk.v1"
+                assert json.loads(ws.recv(timeout=10))["op"] == "serverInfo"
+    finally:
+        server.stop()
+
+
+def test_the_subprotocol_is_renamed_in_the_handshake_only():
+    from myod.interfaces.foxglove_legacy import NEW, OLD, renamed
+
+    request = (b"GET / HTTP/1.1\r\nHost: x\r\nSec-WebSocket-Protocol: foxglove.websocket.v1, other\r\n"
+               b"X-Note: foxglove.websocket.v1\r\n\r\n")
+    assert renamed(request, OLD, NEW) == request.replace(b"Protocol: foxglove.websocket.v1", b"Protocol: foxglove.sdk.v1")
+    assert renamed(b"sec-websocket-protocol: foxglove.websocket.v10\r\n\r\n", OLD, NEW).endswith(b"v10\r\n\r\n")
+
+
 def _subscribe(ws, wanted: set[str]) -> dict[int, dict]:
     """Waits for the server to advertise ``wanted`` topics; subscribes to them. {subscription: channel}."""
     channels: dict[str, dict] = {}

@@ -19,6 +19,7 @@ from myod.config import ConfigError, FoxgloveConfig
 from myod.control.observer import Cycle, Observer
 from myod.events import Event
 from myod.interfaces import messages
+from myod.interfaces.foxglove_legacy import LegacySubprotocolBridge
 from myod.interfaces.foxglove_messages import TOPICS
 from myod.interfaces.messages import MessageBuilder
 
@@ -27,8 +28,26 @@ _STATE_SCHEMA = foxglove.Schema(name=messages.STATE, encoding="jsonschema",
                                 data=json.dumps(messages.SCHEMAS[messages.STATE]).encode())
 
 
-def start_server(config: FoxgloveConfig, robot: str) -> tuple[foxglove.Context, foxglove.WebSocketServer]:
-    """The server on ``config.host:config.port``; a port in use is a config error naming the key."""
+class LiveServer:
+    """The SDK's server and, where ``foxglove.legacy_port`` asks for it, the port for clients that offer only
+    the protocol's older name (``myod.interfaces.foxglove_legacy``)."""
+
+    def __init__(self, sdk: foxglove.WebSocketServer, legacy: LegacySubprotocolBridge | None = None) -> None:
+        self.sdk, self.legacy = sdk, legacy
+
+    @property
+    def port(self) -> int:
+        return self.sdk.port
+
+    def stop(self) -> None:
+        if self.legacy is not None:
+            self.legacy.stop()
+        self.sdk.stop()
+
+
+def start_server(config: FoxgloveConfig, robot: str) -> tuple[foxglove.Context, LiveServer]:
+    """The server on ``config.host:config.port`` (and ``legacy_port``); a port in use is a config error
+    naming its key."""
     context = foxglove.Context()
     try:
         server = foxglove.start_server(name=f"myod {robot}", host=config.host, port=config.port, context=context)
@@ -37,15 +56,25 @@ def start_server(config: FoxgloveConfig, robot: str) -> tuple[foxglove.Context, 
                           "pick another with myod run --foxglove-port PORT") from None
     log.info("Foxglove: ws://%s:%d (open it in Foxglove: Open connection, Foxglove WebSocket)",
              config.host, server.port)
-    return context, server
+    if config.legacy_port is None:
+        return context, LiveServer(server)
+    upstream = ("127.0.0.1" if config.host in ("0.0.0.0", "::") else config.host, server.port)
+    try:
+        legacy = LegacySubprotocolBridge(config.host, config.legacy_port, upstream)
+    except OSError as exc:
+        server.stop()
+        raise ConfigError(f"foxglove.legacy_port: cannot listen on {config.host}:{config.legacy_port} ({exc}); "
+                          "pick another, or null for none") from None
+    log.info("Foxglove, for clients that offer only the subprotocol foxglove.websocket.v1: ws://%s:%d",
+             config.host, legacy.port)
+    return context, LiveServer(server, legacy)
 
 
 class FoxgloveLive(Observer):
     """Serves the loop's cycles and events; every topic is advertised from the start (the scene only
     where the backend has one), and built only while some client subscribes to it."""
 
-    def __init__(self, config, builder: MessageBuilder, context: foxglove.Context,
-                 server: foxglove.WebSocketServer) -> None:
+    def __init__(self, config, builder: MessageBuilder, context: foxglove.Context, server: LiveServer) -> None:
         self.builder, self.server = builder, server
         self.context = context  # the channels are advertised only while their context lives
         self.epoch_s = time.time()  # robot time 0 as wall-clock time, fixed again at the first cycle
