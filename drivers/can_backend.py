@@ -516,6 +516,18 @@ def not_ready_to_drive(config: Config) -> str | None:
             "wiring_file: wiring.yaml in the config")
 
 
+def missing_here(config: Config) -> list[str]:
+    """Each SocketCAN bus of the config that cannot be opened on this machine, and why."""
+    from drivers.transport import socketcan_problem
+
+    options: CanOptions = config.backend_options()  # type: ignore[assignment]
+    buses = [(options.interface, options.channel)] + [(b.interface or options.interface, b.channel)
+                                                     for b in options.extra_buses]
+    problems = [(channel, socketcan_problem(channel, options.bitrate)) for interface, channel in buses
+                if interface == "socketcan"]
+    return [f"backend.options: {channel}: {problem}" for channel, problem in problems if problem]
+
+
 def _alpha_for_pretension(config: Config) -> float:
     options: CanOptions = config.backend_options()  # type: ignore[assignment]
     if options.profile != "motor-board":
@@ -526,5 +538,5 @@ def _alpha_for_pretension(config: Config) -> float:
 
 
 ENTRY = BackendEntry(options=CanOptions, factory=_create, check=_check, drives_hardware=True,
-                     describe_bringup=describe_bringup, not_ready_to_drive=not_ready_to_drive,
+                     describe_bringup=describe_bringup, not_ready_to_drive=not_ready_to_drive, missing_here=missing_here,
                      alpha_for_pretension=_alpha_for_pretension)

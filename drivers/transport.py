@@ -14,6 +14,7 @@ import logging
 import socket
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Callable, Iterator
 
 import can
@@ -99,6 +100,25 @@ def wait_for_server(host: str, port: int, timeout_s: float) -> None:
         time.sleep(min(0.1, max(0.0, deadline - now)))
 
 
+def socketcan_problem(channel: str, bitrate: int = 1_000_000, net_devices: Path = Path("/sys/class/net")) -> str | None:
+    """Why ``channel`` cannot be opened as SocketCAN on this machine, in words that say what to do; None when
+    nothing stands in the way (the kernel has CAN, the interface exists and is up)."""
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except (AttributeError, OSError):
+        return ("this machine's kernel has no SocketCAN (no CAN address family): load it (sudo modprobe can_raw, "
+                "and your adapter's driver, e.g. gs_usb or peak_usb), or reach the boards over TCP "
+                "(backend.options.interface: socketcand)")
+    net = net_devices / channel
+    if not net.exists():
+        return (f"there is no network interface {channel} here (ip -details link show type can lists the CAN ones): "
+                f"plug the adapter in, or set backend.options.channel")
+    state = (net / "operstate").read_text().strip() if (net / "operstate").exists() else "unknown"
+    if state == "down":
+        return f"{channel} is down: sudo ip link set {channel} up type can bitrate {bitrate}"
+    return None
+
+
 def open_bus(interface: str, channel: str, bitrate: int, bus_kwargs: dict, wait_s: float) -> can.BusABC:
     """A python-can bus, or ConnectionError saying why not. A socketcand server is waited for (up to
     ``wait_s``): python-can's own client retries in a tight loop for 10 s, logging every attempt."""
@@ -114,7 +134,8 @@ def open_bus(interface: str, channel: str, bitrate: int, bus_kwargs: dict, wait_
             return SocketcandBus(channel, **kwargs)
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError) as exc:
-        raise ConnectionError(f"cannot open CAN interface {interface} {channel}: {exc}") from None
+        why = socketcan_problem(channel, bitrate) if interface == "socketcan" else None
+        raise ConnectionError(f"cannot open CAN interface {interface} {channel}: {why or exc}") from None
 
 
 class CanTransport:

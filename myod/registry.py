@@ -36,6 +36,8 @@ class BackendEntry:
     describe_bringup: Callable[[Config], str | None] = lambda config: None  # what start-up waits for
     # Why a closed loop (DEP, calibrate) must not drive this robot yet, and what to do first; None: it may.
     not_ready_to_drive: Callable[[Config], str | None] = lambda config: None
+    # What this machine lacks for the config (a CAN interface that is not there): myod check-config warns.
+    missing_here: Callable[[Config], list[str]] = lambda config: []
     # sensors.alpha for a pretension given in newtons (sensors.pretension_n), from the springs' force fits;
     # None: this backend knows no spring's force.
     alpha_for_pretension: Callable[[Config], float] | None = None

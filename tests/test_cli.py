@@ -138,3 +138,43 @@ def test_jog_never_pays_a_tendon_out_below_the_tension_floor():
 def test_jog_refuses_what_it_cannot_do():
     assert "not a connected muscle" in jog("bicep", "--to", "0.1").stderr
     assert "outside the calibrated range" in jog("biceps", "--to", "1.5").stderr
+
+
+def test_a_can_interface_this_machine_lacks_is_named_with_what_to_do(tmp_path, monkeypatch):
+    """Where SocketCAN cannot work the user is told why and what to do, not "[Errno 97] Address family not
+    supported": no CAN in the kernel, no such interface, an interface that is down; check-config warns alike."""
+    import socket
+
+    from drivers.transport import socketcan_problem
+
+    class Raw:  # a kernel with CAN: the socket opens
+        def __init__(self, *args) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+    have_can = hasattr(socket, "AF_CAN")
+    if have_can:
+        try:
+            socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        except OSError:
+            have_can = False
+    if not have_can:
+        assert "kernel has no SocketCAN" in socketcan_problem("can0")
+        assert "modprobe can_raw" in socketcan_problem("can0") and "socketcand" in socketcan_problem("can0")
+        proc = subprocess.run(MYOD + ["check-config", str(REPO / "configs" / "robot.yaml")], capture_output=True,
+                              text=True, timeout=60)
+        assert proc.returncode == 0 and "WARNING: not on this machine: backend.options: can0: this machine's kernel " \
+            "has no SocketCAN" in proc.stderr, proc.stderr
+    monkeypatch.setattr(socket, "socket", Raw)
+    for name in ("AF_CAN", "SOCK_RAW", "CAN_RAW"):
+        monkeypatch.setattr(socket, name, getattr(socket, name, 0), raising=False)
+    (tmp_path / "can1").mkdir()
+    (tmp_path / "can1" / "operstate").write_text("down\n")
+    (tmp_path / "can2").mkdir()
+    (tmp_path / "can2" / "operstate").write_text("up\n")
+    assert "there is no network interface can0 here" in socketcan_problem("can0", net_devices=tmp_path)
+    assert socketcan_problem("can1", 500_000, net_devices=tmp_path) == \
+        "can1 is down: sudo ip link set can1 up type can bitrate 500000"
+    assert socketcan_problem("can2", net_devices=tmp_path) is None

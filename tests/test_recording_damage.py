@@ -47,7 +47,7 @@ def test_64_corrupt_bytes_are_named_with_their_offset_and_read_past_only_when_as
     assert 0 < part < whole
     analyze = subprocess.run(MYOD + ["analyze", path, "--out", str(tmp_path / "a")], capture_output=True,
                              text=True, timeout=300)
-    assert analyze.returncode == 1 and "corrupt or truncated at byte" in analyze.stderr, analyze.stderr
+    assert analyze.returncode == 2 and "corrupt or truncated at byte" in analyze.stderr, analyze.stderr
     assert "Traceback" not in analyze.stderr
     partial = subprocess.run(MYOD + ["analyze", path, "--out", str(tmp_path / "b"), "--partial"],
                              capture_output=True, text=True, timeout=300)

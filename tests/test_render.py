@@ -59,3 +59,14 @@ def test_render_names_a_bad_size(tmp_path):
     proc = subprocess.run(MYOD + ["render", str(tmp_path / "x.mcap"), "--out", str(tmp_path / "x.mp4"),
                                   "--size", "641x480"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--size: 641x480: even numbers" in proc.stderr
+
+
+@pytest.mark.parametrize("command", ["render", "analyze"])
+def test_a_recording_that_is_not_there_is_one_line_and_exit_2(tmp_path, command):
+    """No traceback and no third-party chatter (PyOpenGL's INFO about its accelerator): the file, the reason."""
+    out = ["--out", str(tmp_path / ("x.mp4" if command == "render" else "report"))]
+    proc = subprocess.run(MYOD + [command, str(tmp_path / "missing.mcap"), *out], capture_output=True, text=True,
+                          timeout=120)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"myod {command}: ") and "missing.mcap" in lines[0] and "No such file" in lines[0]

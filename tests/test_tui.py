@@ -96,3 +96,22 @@ def test_the_write_key_without_a_config_file_says_how():
     app = MyodTui(connect="tcp/127.0.0.1:9")
     app.action_write_params()
     assert "start the TUI with --config FILE" in app.message
+
+
+def test_with_no_daemon_at_its_endpoint_the_tui_says_what_to_check_instead_of_waiting_for_ever(monkeypatch):
+    """Nothing answers at the endpoint: after NO_DAEMON_HINT_S the state line names the endpoint, myod run and
+    the flag; before that (a daemon may still be coming) it only waits."""
+    import myod.interfaces.tui.app as tui_app
+
+    monkeypatch.setattr(tui_app, "NO_DAEMON_HINT_S", 0.5)
+
+    async def run() -> tuple[str, str]:
+        app = MyodTui(connect="tcp/127.0.0.1:9")
+        async with app.run_test(size=(120, 40)) as pilot:
+            await pilot.pause(0.1)
+            early = str(app.query_one("#state").render())
+            await pilot.pause(1.0)
+            return early, str(app.query_one("#state").render())
+    early, late = asyncio.run(run())
+    assert "waiting for state" in early
+    assert "no daemon answers at tcp/127.0.0.1:9" in late and "myod run" in late and "--connect" in late

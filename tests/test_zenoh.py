@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import asyncio
 import json
+import subprocess
 import time
 
 import pytest
 
-from conftest import free_port, get, plain_session, start_daemon, stop, wait_for
+from conftest import MYOD, free_port, get, plain_session, start_daemon, stop, wait_for
 
 pytestmark = pytest.mark.realtime  # every test talks to a daemon running in real time
 
@@ -264,3 +265,19 @@ def test_params_save_writes_the_live_tuning_into_the_config_file(daemon, tmp_pat
     assert "dep.kappa = 0.55" in saved.stdout and "dep.tau = 30" in saved.stdout
     loaded = load_config(config)
     assert (loaded.dep.kappa, loaded.dep.tau) == (0.55, 30.0)
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("command", [["record", "out.mcap", "--duration", "1"], ["params", "save", "x.yaml"]])
+def test_a_client_command_with_no_daemon_ends_in_one_line_saying_what_to_check(tmp_path, command):
+    """No daemon at the endpoint: one line naming the key asked, myod run, the robot and the endpoint with
+    their flags; exit 1 (the robot did not answer), no traceback, no file written."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    done = subprocess.run(MYOD + command[:1] + ["--connect", endpoint] + command[1:], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path)
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1, done.stderr
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "is the daemon running (myod run), as robot arm (--robot)" in lines[0]
+    assert f"on {endpoint} (--connect)" in lines[0]
+    assert not list(tmp_path.iterdir())

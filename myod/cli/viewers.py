@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from myod.cli.common import log, signals
+from myod.cli.common import EXIT_CONFIG, EXIT_NO_ROBOT, log, signals
 
 
 def check_config(args: argparse.Namespace) -> int:
@@ -20,10 +20,13 @@ def check_config(args: argparse.Namespace) -> int:
         print(f"WARNING: {warning}", file=sys.stderr)
     from myod.registry import backend_entry
 
-    bringup = backend_entry(config.backend.name).describe_bringup(config)
-    not_ready = backend_entry(config.backend.name).not_ready_to_drive(config)
+    entry = backend_entry(config.backend.name)
+    bringup = entry.describe_bringup(config)
+    not_ready = entry.not_ready_to_drive(config)
     if not_ready:
         print(f"WARNING: myod run and myod calibrate will refuse this robot: {not_ready}", file=sys.stderr)
+    for missing in entry.missing_here(config):
+        print(f"WARNING: not on this machine: {missing}", file=sys.stderr)
     connected = sum(m.connected for m in config.muscles)
     if bringup:
         print(bringup)
@@ -49,7 +52,7 @@ def render(args: argparse.Namespace) -> int:
                               end_s=args.end, partial=args.partial)
     except (OSError, RecordingError) as exc:
         print(f"myod render: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_CONFIG  # what it was given cannot be read
     print(f"{args.out}: {frames} frames ({frames / args.fps:.1f} s at {args.fps} fps, {width}x{height}), "
           f"rendered in {time.monotonic() - started:.1f} s")
     return 0
@@ -65,7 +68,7 @@ def analyze(args: argparse.Namespace) -> int:
             names = load(args.file, partial=args.partial).muscles
         except (OSError, ValueError) as exc:
             print(f"myod analyze: {exc}", file=sys.stderr)
-            return 1
+            return EXIT_CONFIG
         wanted = [n.strip() for n in args.muscles.split(",")]
         unknown = [n for n in wanted if n not in names]
         if unknown:
@@ -76,7 +79,7 @@ def analyze(args: argparse.Namespace) -> int:
             summary = analyze(args.file, args.out, indices, show_progress=sys.stderr.isatty(), partial=args.partial)
     except (OSError, ValueError) as exc:
         print(f"myod analyze: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     print(json.dumps({k: v for k, v in summary.items() if k != "dominant_frequency_per_window_hz"}, indent=2))
     return 0
 
@@ -95,7 +98,7 @@ def record(args: argparse.Namespace) -> int:
             config_text = client.config_yaml(args.robot)
         except MyodError as exc:
             print(f"myod record: {exc}", file=sys.stderr)
-            return 1
+            return EXIT_NO_ROBOT
         recorder = Recorder(args.file, args.robot, config_text)
         for topic in ("state", "controller", "events", "ground_truth", "snapshot"):
             client.subscribe(args.robot, topic, lambda m, topic=topic: inbox.put((topic, m)))
@@ -134,7 +137,7 @@ def params(args: argparse.Namespace) -> int:
             values = {name: p["value"] for name, p in client.params(args.robot).items()}
         except MyodError as exc:
             print(f"myod params: {exc}", file=sys.stderr)
-            return 1
+            return EXIT_NO_ROBOT
     try:
         write_params(args.config, values)
     except ParamsFileError as exc:

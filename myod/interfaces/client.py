@@ -38,6 +38,7 @@ class MyodClient:
     def __init__(self, connect: str | list[str] = DEFAULT_ENDPOINT, *, config_file: str | None = None,
                  timeout_s: float = 2.0) -> None:
         self.timeout_s = timeout_s
+        self.connect = connect if isinstance(connect, str) else ", ".join(connect)
         self.session = zenoh.open(client_config(connect, config_file))
         self._subscriptions: list = []
 
@@ -89,14 +90,19 @@ class MyodClient:
             except (json.JSONDecodeError, AttributeError):
                 message = text
             raise MyodError(message)
-        raise MyodError(f"no answer from {key} within {self.timeout_s} s (is the daemon running?)")
+        raise MyodError(self._no_answer(key))
+
+    def _no_answer(self, key: str) -> str:
+        robot = key.split("/")[1]
+        return (f"no answer from {key} within {self.timeout_s:g} s: is the daemon running (myod run), as robot "
+                f"{robot} (--robot), on {self.connect} (--connect)?")
 
     def config_yaml(self, robot: str) -> str:
         """The daemon's effective config, as YAML."""
         for reply in self.session.get(f"myod/{robot}/config", timeout=self.timeout_s):
             if reply.ok is not None:
                 return reply.ok.payload.to_string()
-        raise MyodError(f"no config from myod/{robot}/config within {self.timeout_s} s")
+        raise MyodError(self._no_answer(f"myod/{robot}/config"))
 
     def params(self, robot: str) -> dict:
         """All tunable parameters: {name: {value, min, max, unit, description}}."""

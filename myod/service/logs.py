@@ -20,6 +20,9 @@ import time
 
 PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
 _listener: logging.handlers.QueueListener | None = None
+# Libraries whose INFO says nothing to an operator: PyOpenGL (under myod render) announces at every start that
+# its optional accelerator is not installed.
+QUIET_BELOW_WARNING = ("OpenGL",)
 
 
 class JournalFormatter(logging.Formatter):
@@ -101,6 +104,8 @@ def setup(level: str = "info") -> None:
     root = logging.getLogger()
     root.handlers[:] = [to_queue]
     root.setLevel(level.upper())
+    for name in QUIET_BELOW_WARNING:
+        logging.getLogger(name).setLevel(max(logging.WARNING, root.level))
     _listener = logging.handlers.QueueListener(records, handler)
     _listener.start()
 

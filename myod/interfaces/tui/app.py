@@ -8,6 +8,7 @@ last seconds of them, for the traces); a 20 Hz timer redraws from them. Requests
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from myod.interfaces.tui.render import (
 )
 
 JOG_STEP = 0.05  # l units per key press
+NO_DAEMON_HINT_S = 3.0  # no daemon alive this long: the state line says what to check
 _K, _T = params.BOUNDS["kappa"], params.BOUNDS["tau"]
 KEYS = (f"[b]+[/b]/[b]-[/b] kappa ±{_K.step:g}  [b]][/b]/[b]\\[[/b] ±{_K.coarse_step:g}  [b]T[/b]/[b]t[/b] tau "
         f"±{_T.coarse_step:g}  [b]k[/b]/[b]u[/b] type kappa/tau  [b]e[/b] E-STOP  [b]h[/b] hold  [b]r[/b] resume  "
@@ -80,6 +82,7 @@ class MyodTui(App):
         self._config_text = self._read_config()  # what w may overwrite: an edit made meanwhile is refused
         self.client: MyodClient | None = None
         self.alive: set[str] = set()
+        self._mounted_at = time.monotonic()
         self.state: dict | None = None
         self.controller: dict | None = None
         self.events: deque[dict] = deque()
@@ -105,6 +108,7 @@ class MyodTui(App):
 
     def on_mount(self) -> None:
         self.client = MyodClient(self.connect)
+        self._mounted_at = time.monotonic()
         self.client.watch_robots(self._on_alive)
         self.set_focus(None)
         self.set_interval(0.05, self.refresh_view)
@@ -143,7 +147,9 @@ class MyodTui(App):
         robot = self.robot or "-"
         self.query_one("#robots", Static).update(
             f"robots alive: {', '.join(alive) or 'none'}   showing: {robot}   ({self.connect})")
-        self.query_one("#state", Static).update(state_line(self.state, robot in self.alive))
+        nobody = not alive and time.monotonic() - self._mounted_at > NO_DAEMON_HINT_S
+        self.query_one("#state", Static).update(state_line(self.state, robot in self.alive,
+                                                           self.connect if nobody else None))
         if self.state is not None and self.state["state"] != "PAUSED":
             self._jog_goals.clear()
         narrow = self.size.width < WIDE_COLUMNS

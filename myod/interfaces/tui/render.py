@@ -113,10 +113,14 @@ def _scale_row(columns: int) -> list[Text]:
     return [Text("  ", style=f"on {_colour(f)}") for f in steps]
 
 
-def state_line(state: dict | None, alive: bool) -> Text:
-    """The safety state and why, robot time, kappa (yellow outside its recommended range), tau, counters."""
+def state_line(state: dict | None, alive: bool, nobody_at: str | None = None) -> Text:
+    """The safety state and why, robot time, kappa (yellow outside its recommended range), tau, counters.
+    ``nobody_at``: the endpoint, once no daemon has answered there for a while (what to check is said)."""
     from myod.control.params import outside_recommended
 
+    if not state and nobody_at is not None:
+        return Text(f"no daemon answers at {nobody_at}: is myod run running, and on this endpoint "
+                    "(myod tui --connect ENDPOINT; the daemon's zenoh.listen)?", style="bold yellow")
     if not state:
         return Text("waiting for state ...", style="dim")
     colour = {"RUNNING": "green", "PAUSED": "yellow"}.get(state["state"], "bold red")
