@@ -387,8 +387,11 @@ class CanBackend(Backend):
         self.counters[f"board_fault_{code}"] += 1
         if link is not None:
             link.state = proto.HOLD
-        log.error("board %s fault %d (muscle %d): holding at pretension until cleared", frame.node, code,
-                  int(frame.signals["Muscle"]))
+        muscle = int(frame.signals["Muscle"])
+        names = {m.id: m.name for m in self.config.muscles}
+        where = "the whole board" if muscle == 255 else names.get(muscle, f"muscle id {muscle}")
+        log.error("board %s fault %s (%s): holding at pretension until cleared (clear_fault: the TUI's c)", frame.node,
+                  proto.FAULT_NAMES.get(code, f"code {code}"), where)
 
 
 def _check(config: Config) -> None:

@@ -160,7 +160,9 @@ class ScanReport:
         return out
 
 
-def _transports(config: Config) -> tuple[list[CanTransport], object]:
+def _transports(config: Config, wait_s: float) -> tuple[list[CanTransport], object]:
+    """The config's buses, open; a socketcand server is waited for ``wait_s`` at most (scan: as long as it
+    was asked to listen, not the daemon's bring-up time)."""
     if config.backend.name != "can":
         raise ConfigError(f"backend.name: myod scan listens on a real bus (backend can), got {config.backend.name!r}; "
                           "for the virtual arm run `myod sim` and scan with its daemon-side config "
@@ -171,8 +173,8 @@ def _transports(config: Config) -> tuple[list[CanTransport], object]:
     transports = []
     try:
         for interface, channel, kwargs in buses:
-            transports.append(CanTransport(open_bus(interface, channel, options.bitrate, kwargs,
-                                                    options.bringup_timeout_s), channel_name=channel))
+            transports.append(CanTransport(open_bus(interface, channel, options.bitrate, kwargs, wait_s),
+                                           channel_name=channel))
     except BaseException:
         for transport in transports:
             transport.close()
@@ -184,7 +186,7 @@ def scan(config: Config, listen_s: float = 2.0, transports: list[CanTransport] |
     """Listen for ``listen_s`` (heartbeats come once a second: listen at least 1.2 s) and report.
     ``transports``: the config's buses already open (tests); closed at the end either way."""
     if transports is None:
-        transports, options = _transports(config)
+        transports, options = _transports(config, listen_s)
     else:
         options = config.backend_options()
     motor_board = options.profile == "motor-board"

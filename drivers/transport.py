@@ -93,7 +93,9 @@ def wait_for_server(host: str, port: int, timeout_s: float) -> None:
             reason = exc.strerror or str(exc)
         now = time.monotonic()
         if now >= deadline:
-            raise ConnectionError(f"no CAN server (socketcand) at {host}:{port} within {timeout_s:g} s: {reason}")
+            raise ConnectionError(f"no CAN server (socketcand) at {host}:{port} within {timeout_s:g} s: {reason}; "
+                                  "start it (myod sim --listen HOST:PORT for the virtual arm, socketcand where the "
+                                  "boards are) or set backend.options.bus_kwargs host and port")
         if now >= next_line:
             log.info("waiting for the CAN server (socketcand) at %s:%d: %s", host, port, reason)
             next_line = now + 1.0

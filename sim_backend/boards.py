@@ -206,7 +206,7 @@ class BoardEmulator:
         board.latched |= bit
         board.state = proto.HOLD
         if first:
-            log.info("board %d latched fault %d", board.index, code)
+            log.info("board %d latched fault %s", board.index, proto.FAULT_NAMES.get(code, code))
             self._send(board, self.protocol.encode("Fault", board.index, Code=code, Muscle=muscle, Detail=0))
 
     def _targets(self, position: np.ndarray, spring: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,8 +103,9 @@ def _camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
 
 
 def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, height: int = 480,
-           start_s: float | None = None, end_s: float | None = None, partial: bool = False) -> int:
-    """Writes the video; returns its number of frames."""
+           start_s: float | None = None, end_s: float | None = None, partial: bool = False,
+           progress: Callable[[int, int], None] | None = None) -> int:
+    """Writes the video; returns its number of frames. ``progress(done, total)`` after each frame."""
     if width % 2 or height % 2 or not 16 <= width <= 3840 or not 16 <= height <= 2160:
         raise ConfigError(f"--size: {width}x{height}: even numbers, 16x16 up to 3840x2160 (H.264 needs even sizes)")
     if not 1 <= fps <= 120:
@@ -130,7 +132,7 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
         stream.options = {"crf": "23", "preset": "veryfast"}
-        for t in times:
+        for done, t in enumerate(times, 1):
             pose = max(0, int(np.searchsorted(track.pose_time, t, side="right")) - 1)  # the last at or before t
             springs = max(0, int(np.searchsorted(track.spring_time, t, side="right")) - 1)
             data.qpos[:] = track.qpos[pose]
@@ -143,6 +145,8 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
             renderer.update_scene(data, camera)
             frame = av.VideoFrame.from_ndarray(renderer.render(), format="rgb24")
             container.mux(stream.encode(frame))
+            if progress is not None:
+                progress(done, len(times))
         container.mux(stream.encode())
     renderer.close()
     return len(times)

@@ -70,3 +70,18 @@ def test_a_recording_that_is_not_there_is_one_line_and_exit_2(tmp_path, command)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"myod {command}: ") and "missing.mcap" in lines[0] and "No such file" in lines[0]
+
+
+@pytest.mark.slow
+def test_render_reports_its_progress_frame_by_frame_to_the_end(tmp_path):
+    """myod render shows a progress bar (a log line every few seconds without a terminal) from this hook."""
+    from sim_backend.render import render
+
+    recording = tmp_path / "run.mcap"
+    run = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "1", "--no-zenoh",
+                                 "--record", str(recording)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    calls: list[tuple[int, int]] = []
+    frames = render(recording, tmp_path / "run.mp4", fps=10, width=64, height=48,
+                    progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, frames) for k in range(1, frames + 1)] and frames >= 10

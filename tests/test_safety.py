@@ -185,7 +185,8 @@ def test_overruns_fault_overruns_within_one_second_trip_safe_hold(direct_data, s
     if slow_every == 1:
         first_held = next(i for i, (state, _) in enumerate(seen) if state != "RUNNING")
         assert seen[first_held] == ("SAFE_HOLD", 20)  # tripped at the 20th overrun, not before or after
-        assert loop.supervisor.reason == "20 loop overruns within 1 s"
+        assert loop.supervisor.reason.startswith("20 loop overruns within 1 s: this machine cannot keep 100 Hz now; ")
+        assert "process.realtime_priority" in loop.supervisor.reason
         assert held_home(loop)
     else:
         assert {state for state, _ in seen} == {"RUNNING"}

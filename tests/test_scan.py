@@ -220,3 +220,24 @@ def test_scan_lists_the_boards_of_myods_own_protocol_and_their_muscles(default_d
     assert all(row["answered"] for row in report.rows), [r for r in report.rows if not r["answered"]]
     assert "state " in rows["board 0"]["details"] and "position " in rows["biceps"]["details"]
     assert report.missing == []
+
+
+@pytest.mark.realtime
+def test_scan_with_no_socketcand_server_waits_as_long_as_it_was_asked_to_listen_and_says_what_to_start(tmp_path):
+    """Nothing at the config's TCP address: scan waits its --listen time for the server, not the daemon's 30 s
+    bring-up, and its one line says what to start or set."""
+    import subprocess
+
+    from conftest import MYOD, free_port
+
+    data = yaml.safe_load((REPO / "configs" / "motorboard-tcp.yaml").read_text())
+    port = free_port()
+    data["backend"]["options"]["bus_kwargs"]["port"] = port
+    path = tmp_path / "scan.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = subprocess.run(MYOD + ["scan", "--config", str(path), "--listen", "1.5"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    said = [line for line in proc.stderr.splitlines() if "cannot reach the robot" in line]
+    assert said and f"no CAN server (socketcand) at 127.0.0.1:{port} within 1.5 s" in said[0], proc.stderr
+    assert "myod sim --listen HOST:PORT" in said[0] and "backend.options.bus_kwargs" in said[0]

@@ -59,7 +59,7 @@ def test_every_action_in_every_state(state, action):
 
 
 def test_a_refused_resume_from_a_hold_says_to_clear_it_first():
-    with pytest.raises(CommandRejected, match="a tendon slack; clear_fault first"):
+    with pytest.raises(CommandRejected, match=r"resume: clear_fault first \(state SAFE_HOLD: a tendon slack\)"):
         supervisor_in(State.SAFE_HOLD).command("resume", 1.0)
     with pytest.raises(CommandRejected) as info:
         supervisor_in(State.RUNNING).command("resume", 1.0)

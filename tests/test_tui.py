@@ -115,3 +115,21 @@ def test_with_no_daemon_at_its_endpoint_the_tui_says_what_to_check_instead_of_wa
     early, late = asyncio.run(run())
     assert "waiting for state" in early
     assert "no daemon answers at tcp/127.0.0.1:9" in late and "myod run" in late and "--connect" in late
+
+
+def test_a_refusal_says_the_next_step_first_and_in_the_tuis_own_keys():
+    """r in SAFE_HOLD: the daemon's answer starts with the next step (a long reason is cut at 80 columns),
+    and the TUI names its key beside each command the answer names."""
+    from myod.events import EventLog
+    from myod.interfaces.tui.app import with_keys
+    from myod.safety.supervisor import CommandRejected, Supervisor
+
+    supervisor = Supervisor(EventLog())
+    supervisor.start(0.0)
+    supervisor.trip("20 loop overruns within 1 s: this machine cannot keep the rate", 1.0)
+    try:
+        supervisor.command("resume", 2.0)
+    except CommandRejected as exc:
+        refused = f"resume refused: {with_keys(str(exc))}"
+    assert refused.startswith("resume refused: resume (r): clear_fault (c) first (state SAFE_HOLD: 20 loop")
+    assert with_keys("clear_fault (c) first") == "clear_fault (c) first"  # never twice

@@ -205,9 +205,10 @@ def probe(cycles: OpenLoop, config: Config, muscles: list[str], limits_of, m_per
     """Each of ``muscles`` pushed both ways and brought back, one after the other; what each showed.
     ``limits_of(name)``: its ProbeLimits."""
     found: dict[str, Wiring] = {}
-    for name in muscles:
+    for i, name in enumerate(muscles):
         if cycles.should_stop():
             break
+        report(f"{name} ({i + 1} of {len(muscles)}): pushing it both ways ...")  # a line every few seconds
         k, limits = config.muscle_names.index(name), limits_of(name)
         pushes = []
         for sign in (+1, -1):

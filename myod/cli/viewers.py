@@ -9,6 +9,8 @@ import time
 
 from myod.cli.common import EXIT_CONFIG, EXIT_NO_ROBOT, log, signals
 
+PROGRESS_EVERY_S = 5.0  # a long step's progress, when stderr is no terminal
+
 
 def check_config(args: argparse.Namespace) -> int:
     """For ExecStartPre: everything load_config checks (keys, types, bounds, the backend's options and
@@ -47,9 +49,20 @@ def render(args: argparse.Namespace) -> int:
 
     from myod.interfaces.record import RecordingError
 
+    from rich.progress import Progress
+
     try:
-        frames = render_video(args.file, args.out, fps=args.fps, width=width, height=height, start_s=args.start,
-                              end_s=args.end, partial=args.partial)
+        with Progress(disable=not sys.stderr.isatty()) as bar:
+            task = bar.add_task(f"rendering {args.out}", total=None)
+            said = [time.monotonic()]
+
+            def progress(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+                if not sys.stderr.isatty() and time.monotonic() - said[0] >= PROGRESS_EVERY_S:
+                    said[0] = time.monotonic()
+                    log.info("rendered %d of %d frames", done, total)
+            frames = render_video(args.file, args.out, fps=args.fps, width=width, height=height, start_s=args.start,
+                                  end_s=args.end, partial=args.partial, progress=progress)
     except (OSError, RecordingError) as exc:
         print(f"myod render: {exc}", file=sys.stderr)
         return EXIT_CONFIG  # what it was given cannot be read

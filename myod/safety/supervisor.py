@@ -96,8 +96,9 @@ class Supervisor:
             return "paused: controller frozen, set points held"
         if action == "resume":
             if state != State.PAUSED:
-                hint = f": {self.reason}; clear_fault first" if self.ramping_home else ""
-                raise CommandRejected(f"resume: only from PAUSED (state {state.value}{hint})")
+                if self.ramping_home:  # the next step first: a long reason is cut at a screen's edge
+                    raise CommandRejected(f"resume: clear_fault first (state {state.value}: {self.reason})")
+                raise CommandRejected(f"resume: only from PAUSED (state {state.value})")
             self._enter(State.RUNNING, "operator resume", now)
             return "running"
         if action == "clear_fault":

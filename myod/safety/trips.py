@@ -73,4 +73,6 @@ class LoopTrips:
         """One overrun at ``now`` (the loop's clock): ``overruns_fault`` of them within one second trip SAFE_HOLD."""
         self._overruns = [t for t in self._overruns if t >= now - 1.0] + [now]
         if len(self._overruns) == self.config.safety.overruns_fault:
-            self.supervisor.trip(f"{len(self._overruns)} loop overruns within 1 s", robot_time_s)
+            self.supervisor.trip(f"{len(self._overruns)} loop overruns within 1 s: this machine cannot keep "
+                                 f"{self.config.rate_hz:g} Hz now; stop other load, lower rate_hz, or set "
+                                 "process.realtime_priority (docs/running-on-the-robot.md)", robot_time_s)

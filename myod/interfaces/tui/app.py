@@ -7,6 +7,7 @@ last seconds of them, for the traces); a 20 Hz timer redraws from them. Requests
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections import deque
@@ -30,6 +31,14 @@ _K, _T = params.BOUNDS["kappa"], params.BOUNDS["tau"]
 KEYS = (f"[b]+[/b]/[b]-[/b] kappa ±{_K.step:g}  [b]][/b]/[b]\\[[/b] ±{_K.coarse_step:g}  [b]T[/b]/[b]t[/b] tau "
         f"±{_T.coarse_step:g}  [b]k[/b]/[b]u[/b] type kappa/tau  [b]e[/b] E-STOP  [b]h[/b] hold  [b]r[/b] resume  "
         "[b]c[/b] clear fault  [b]n[/b]/[b]N[/b] muscle  [b]j[/b]/[b]J[/b] jog  [b]w[/b] write params  [b]q[/b] quit")
+
+
+COMMAND_KEYS = {"clear_fault": "c", "resume": "r", "hold": "h", "estop": "e"}  # as bound below
+
+
+def with_keys(text: str) -> str:
+    """The daemon's words with this TUI's key beside each command they name ("clear_fault (c)")."""
+    return re.sub(r"\b(clear_fault|resume|hold|estop)\b(?! \()", lambda m: f"{m[1]} ({COMMAND_KEYS[m[1]]})", text)
 
 
 class MyodTui(App):
@@ -177,7 +186,7 @@ class MyodTui(App):
                 call()
                 self.message = f"[green]{describe}: ok[/green]" + (f"  [yellow]{note}[/yellow]" if note else "")
             except (MyodError, ValueError) as exc:  # refused by the daemon, or a file not written (unchanged)
-                self.message = f"[bold red]{describe} refused: {exc}[/bold red]"
+                self.message = f"[bold red]{describe} refused: {with_keys(str(exc))}[/bold red]"
 
         if self.robot is None:
             self.message = "[red]no robot to talk to yet[/red]"
