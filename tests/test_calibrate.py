@@ -122,7 +122,7 @@ def test_calibrate_finds_the_true_zero_and_range_and_the_arm_then_runs_60_s(tmp_
     assert "--ranges guided" not in proc.stdout  # springs soft enough for the alone rule: no such hint
 
     calibrated = write(tmp_path / "calibrated.yaml", using_file(wrong, "arm.cal.yaml"))
-    run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--lockstep"],
+    run = subprocess.run(MYOD + ["run", "--config", str(calibrated), "--duration", "60", "--lockstep", "--no-zenoh"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     figures = summary_of(run.stdout)
@@ -161,7 +161,7 @@ def test_guided_calibration_finds_the_travel_the_myoarm_geometry_gives_and_the_a
     calibrated = using_file(wrong, "arm.cal.yaml")
     calibrated["backend"]["options"].pop("guide")
     run = subprocess.run(MYOD + ["run", "--config", str(write(tmp_path / "calibrated.yaml", calibrated)),
-                                 "--duration", "60", "--lockstep"], capture_output=True, text=True, timeout=600)
+                                 "--duration", "60", "--lockstep", "--no-zenoh"], capture_output=True, text=True, timeout=600)
     figures = summary_of(run.stdout)
     assert figures["dislocations"] == "0"
     assert figures["state"] == "SAFE_HOLD (shutdown)", run.stderr[-3000:]  # no trip in the 60 s

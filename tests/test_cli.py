@@ -18,7 +18,7 @@ MYOD = [sys.executable, "-m", "myod.cli"]
 
 
 def test_lockstep_run_prints_a_summary():
-    proc = subprocess.run(MYOD + ["run", "--duration", "20", "--lockstep", "--seed", "3"],
+    proc = subprocess.run(MYOD + ["run", "--duration", "20", "--lockstep", "--seed", "3", "--no-zenoh"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     figures = summary_of(proc.stdout)
@@ -64,7 +64,7 @@ def test_real_time_run_logs_each_second_and_stops_cleanly_on_signal(sig):
 
 
 def test_backend_override_runs_the_direct_simulator_and_rejects_unknown_names():
-    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--duration", "2", "--lockstep"],
+    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--duration", "2", "--lockstep", "--no-zenoh"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "backend" not in summary_of(proc.stdout)  # no CAN driver health: the arm was called directly
