@@ -11,6 +11,7 @@ NaN and infinity are refused, duplicate YAML keys and alias bombs are refused (`
 from __future__ import annotations
 
 import difflib
+import logging
 import re
 import reprlib
 import typing
@@ -23,6 +24,7 @@ from myod.control import params
 from myod.shipped import SHIPPED
 from myod.yaml_safe import YamlError, load_yaml
 
+log = logging.getLogger(__name__)
 DEFAULT_CONFIG = SHIPPED / "sim.yaml"
 MAX_QUOTED = 60  # characters of a bad value quoted in an error message
 
@@ -368,9 +370,33 @@ def set_dotted(data: dict, dotted: str, value: Any) -> None:
     and tests that vary one key of a shipped config)."""
     *parents, last = dotted.split(".")
     node = data
-    for key in parents:
+    for i, key in enumerate(parents):
         node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{dotted}: {'.'.join(parents[:i + 1])} is a value, not a section")
     node[last] = value
+
+
+_DOTTED = re.compile(r"[A-Za-z_][\w-]*(\.[A-Za-z_][\w-]*)*")
+
+
+def apply_settings(data: dict, settings: typing.Sequence[str]) -> None:
+    """``KEY=VALUE`` settings (``myod run --set dep.kappa=0.3``) into a config's YAML document, each VALUE read
+    as YAML (a number, a word, null, [a, list]); a list is replaced whole. The config's own checks then
+    judge the result, naming the key."""
+    for setting in settings:
+        key, sep, value = setting.partition("=")
+        if not sep or not _DOTTED.fullmatch(key.strip()):
+            raise ConfigError(f"--set {setting!r}: expected KEY=VALUE with a dotted key, e.g. --set dep.kappa=0.3")
+        key = key.strip()
+        try:
+            parsed = load_yaml(value) if value.strip() else None
+        except YamlError as exc:
+            raise ConfigError(f"--set {key}: {value!r} is not a YAML value ({exc})") from None
+        try:
+            set_dotted(data, key, parsed)
+        except ConfigError as exc:
+            raise ConfigError(f"--set {exc}") from None
 
 
 def parse_config(data: Any, source: str = "config") -> Config:
@@ -454,11 +480,18 @@ def parse_yaml(raw: bytes | str, source: str) -> Any:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-def load_config(path: str | Path | None = None, *, calibration_may_be_missing: bool = False) -> Config:
-    """``calibration_may_be_missing``: a ``calibration_file`` not written yet is no error (myod calibrate)."""
+def load_config(path: str | Path | None = None, *, calibration_may_be_missing: bool = False,
+                settings: typing.Sequence[str] = ()) -> Config:
+    """``calibration_may_be_missing``: a ``calibration_file`` not written yet is no error (myod calibrate).
+    ``settings``: KEY=VALUE changes to the file's document before it is judged (``apply_settings``)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    data = with_wiring_file(with_calibration_file(read_yaml_file(path), path, calibration_may_be_missing), path)
-    return parse_config(data, str(path))
+    data = read_yaml_file(path)
+    if settings:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping of keys at the top level")
+        apply_settings(data, settings)
+    data = with_wiring_file(with_calibration_file(data, path, calibration_may_be_missing), path)
+    return parse_config(data, str(path) + (" with --set" if settings else ""))
 
 
 class CalibrationFile(ConfigModel):
@@ -493,7 +526,9 @@ def _file_name(data: dict, key: str) -> str:
 
 
 def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = False) -> Any:
-    """The config document with each muscle's calibration taken from its ``calibration_file``.
+    """The config document with each muscle's calibration taken from its ``calibration_file``; the file's
+    measured entry wins over an inline one (the shipped robot configs carry first guesses), and the log
+    says which muscles it overrode.
 
     A separate file, not the config rewritten: a machine-written file never touches the user's comments
     and layout, and one arm's calibration can be kept, compared and re-made on its own."""
@@ -509,10 +544,11 @@ def with_calibration_file(data: Any, config_path: Path, may_be_missing: bool = F
     named = {m.get("name"): k for k, m in enumerate(muscles) if isinstance(m, dict)}
     problems = [f"calibration_file: {path} calibrates {name!r}, which is not a muscle of this config"
                 for name in found if name not in named]
-    problems += [f"muscles[{named[name]}].calibration: also in calibration_file {path}; keep one of the two"
-                 for name in found if name in named and "calibration" in muscles[named[name]]]
     if problems:
         raise ConfigError("\n".join(problems))
+    overridden = [name for name in found if "calibration" in muscles[named[name]]]
+    if overridden:
+        log.info("calibration_file %s overrides the inline calibration of %s", path, ", ".join(overridden))
     data = dict(data)
     data["muscles"] = [m | {"calibration": found[m["name"]].model_dump()}
                        if isinstance(m, dict) and m.get("name") in found else m for m in muscles]

@@ -178,3 +178,24 @@ def test_a_can_interface_this_machine_lacks_is_named_with_what_to_do(tmp_path, m
     assert socketcan_problem("can1", 500_000, net_devices=tmp_path) == \
         "can1 is down: sudo ip link set can1 up type can bitrate 500000"
     assert socketcan_problem("can2", net_devices=tmp_path) is None
+
+
+def test_run_set_changes_keys_for_one_run_checked_as_the_config_is(tmp_path):
+    """The gentle first run of docs/hardware.md with no hand edit: --set dep.kappa=0.05; the run's recorded
+    config carries it; a key that is not there, a value out of bounds or no '=' is refused naming it, exit 2."""
+    from myod.interfaces.record import read_attachments
+
+    recording = tmp_path / "gentle.mcap"
+    proc = subprocess.run(MYOD + ["run", "--lockstep", "--duration", "0.5", "--no-zenoh", "--set", "dep.kappa=0.05",
+                                  "--set", "safety.hold_ramp_s=0.5", "--record", str(recording)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    recorded = yaml.safe_load(read_attachments(str(recording))["config.yaml"])
+    assert recorded["dep"]["kappa"] == 0.05 and recorded["safety"]["hold_ramp_s"] == 0.5
+    for setting, said in (("dep.kapa=0.05", "dep.kapa: unknown key (did you mean 'kappa'?)"),
+                          ("dep.kappa=-1", "dep.kappa: Input should be greater than or equal to 0.001"),
+                          ("dep.kappa", "--set 'dep.kappa': expected KEY=VALUE"),
+                          ("dep.kappa.x=1", "--set dep.kappa.x: dep.kappa is a value, not a section")):
+        proc = subprocess.run(MYOD + ["run", "--lockstep", "--duration", "0.5", "--no-zenoh", "--set", setting],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and said in proc.stderr and "Traceback" not in proc.stderr, (setting, proc.stderr)

@@ -220,15 +220,28 @@ def test_a_calibration_file_calibrates_the_muscles_it_names(tmp_path, default_da
     assert by_name["triceps"].calibration is None
 
 
+def test_the_calibration_file_wins_over_an_inline_first_guess_and_says_so(tmp_path, default_data, caplog):
+    """The shipped robot configs carry first guesses inline; after myod calibrate, setting calibration_file
+    (in the file, or --set calibration_file=...) is all it takes: the measured entry is used, and logged."""
+    import logging
+
+    write_yaml(tmp_path / "arm.cal.yaml", {"muscles": {"biceps": GOOD}})
+    data = {**default_data, "calibration_file": "arm.cal.yaml"}
+    data["muscles"][8]["calibration"] = {**GOOD, "length_max_m": 0.011}
+    with caplog.at_level(logging.INFO, logger="myod.config"):
+        config = load_config(write_yaml(tmp_path / "arm.yaml", data))
+    assert config.muscles[8].calibration.length_max_m == GOOD["length_max_m"]
+    assert "overrides the inline calibration of biceps" in caplog.text
+
+
 @pytest.mark.parametrize("calibration, inline, expected", [
     ({"muscles": {"bicep": GOOD}}, False, "calibrates 'bicep', which is not a muscle of this config"),
-    ({"muscles": {"biceps": GOOD}}, True, "muscles[8].calibration: also in calibration_file"),
     ({"muscles": {"biceps": {**GOOD, "length_max_m": -0.02}}}, False,
      "arm.cal.yaml: muscles.biceps: length_min_m must be smaller than length_max_m"),
     ({"muscles": {"biceps": {**GOOD, "spring_max_m": "0.05"}}}, False, "arm.cal.yaml: muscles.biceps.spring_max_m"),
     ({"muscle": {}}, False, "arm.cal.yaml: muscle: unknown key"),
     (None, False, "arm.cal.yaml: cannot read calibration file"),
-], ids=["unknown-muscle", "also-inline", "inverted", "string-number", "unknown-key", "missing"])
+], ids=["unknown-muscle", "inverted", "string-number", "unknown-key", "missing"])
 def test_a_bad_calibration_file_is_refused_naming_file_and_key(tmp_path, default_data, capsys, calibration, inline,
                                                               expected):
     if calibration is not None:

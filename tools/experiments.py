@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from myod.analysis import analyze, measures  # noqa: E402
-from myod.config import set_dotted  # noqa: E402
+from myod.config import apply_settings  # noqa: E402
 from sim_backend.scenarios import Bottle, Pendulum, StringLength, load_scenario, scenario_names  # noqa: E402
 
 WINDOW_S = 15.0  # the windows before and after a scheduled change
@@ -400,9 +400,7 @@ def with_settings(settings: list[str], out: Path, base: Path | None = None) -> P
     if not settings and base is None:
         return None
     data = yaml.safe_load((base or REPO / "configs" / "sim.yaml").read_text())
-    for setting in settings:
-        key, _, value = setting.partition("=")
-        set_dotted(data, key, yaml.safe_load(value))
+    apply_settings(data, settings)
     path = out / "config.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

@@ -63,6 +63,9 @@ def _add_run(sub, default_config) -> None:
     run.add_argument("--lockstep", action="store_true",
                      help="simulation only: advance exactly one period per cycle, as fast as possible")
     run.add_argument("--seed", type=int, help="override the config's seed")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="change one config key for this run (repeatable; VALUE as in YAML), e.g. --set dep.kappa=0.3 "
+                          "--set safety.hold_ramp_s=3; checked as the config is")
     run.add_argument("--backend", metavar="NAME",
                      help="override backend.name, e.g. sim: the virtual arm without the CAN path (fastest lockstep)")
     run.add_argument("--scenario", metavar="NAME",

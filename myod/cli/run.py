@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_config(args: argparse.Namespace):
     """The effective config of ``myod run``: file or recording, then the command line's overrides."""
     from myod.registry import backend_entry
-    from myod.config import ConfigError, load_config, parse_config, parse_yaml
+    from myod.config import ConfigError, apply_settings, load_config, parse_config, parse_yaml
 
     snapshot = None
     if args.resume:
@@ -53,13 +53,16 @@ def _run_config(args: argparse.Namespace):
         if args.config is None:
             if recorded is None:
                 raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
-            config = parse_config(parse_yaml(recorded, args.resume), f"{args.resume} (config.yaml)")
+            data = parse_yaml(recorded, args.resume)
+            if isinstance(data, dict):
+                apply_settings(data, args.set)
+            config = parse_config(data, f"{args.resume} (config.yaml)")
         else:
-            config = load_config(args.config)
+            config = load_config(args.config, settings=args.set)
     elif args.at is not None or args.controller_only or args.partial:
         raise ConfigError("--at, --controller-only and --partial: only with --resume")
     else:
-        config = load_config(args.config)
+        config = load_config(args.config, settings=args.set)
     if args.seed is not None:
         config = parse_config(dict(config.model_dump(), seed=args.seed), "--seed")
     if args.backend is not None:
