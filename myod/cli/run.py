@@ -36,29 +36,34 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
+def _resumed_config(args: argparse.Namespace):
+    """``--resume``: the snapshot, and the config given or else the recording's own (with ``--set``)."""
+    from myod.config import ConfigError, apply_settings, load_config, parse_config, parse_yaml
+    from myod.interfaces.record import read_attachments, read_snapshot
+
+    try:
+        snapshot = read_snapshot(args.resume, args.at, args.partial)
+        recorded = read_attachments(args.resume, args.partial).get("config.yaml")
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--resume: {exc}") from None
+    if args.config is not None:
+        return load_config(args.config, settings=args.set), snapshot
+    if recorded is None:
+        raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
+    data = parse_yaml(recorded, args.resume)
+    if isinstance(data, dict):
+        apply_settings(data, args.set)
+    return parse_config(data, f"{args.resume} (config.yaml)"), snapshot
+
+
 def _run_config(args: argparse.Namespace):
     """The effective config of ``myod run``: file or recording, then the command line's overrides."""
     from myod.registry import backend_entry
-    from myod.config import ConfigError, apply_settings, load_config, parse_config, parse_yaml
+    from myod.config import ConfigError, load_config, parse_config
 
     snapshot = None
     if args.resume:
-        from myod.interfaces.record import read_attachments, read_snapshot
-
-        try:
-            snapshot = read_snapshot(args.resume, args.at, args.partial)
-            recorded = read_attachments(args.resume, args.partial).get("config.yaml")
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"--resume: {exc}") from None
-        if args.config is None:
-            if recorded is None:
-                raise ConfigError(f"--resume: {args.resume} holds no config; give --config")
-            data = parse_yaml(recorded, args.resume)
-            if isinstance(data, dict):
-                apply_settings(data, args.set)
-            config = parse_config(data, f"{args.resume} (config.yaml)")
-        else:
-            config = load_config(args.config, settings=args.set)
+        config, snapshot = _resumed_config(args)
     elif args.at is not None or args.controller_only or args.partial:
         raise ConfigError("--at, --controller-only and --partial: only with --resume")
     else:
