@@ -22,7 +22,17 @@ sensors:
 def test_the_values_change_and_every_comment_stays():
     new = with_params(CONFIG, {"kappa": 0.55, "tau": 100.0})
     assert new == CONFIG.replace("  kappa: 0.4     #", "  kappa: 0.55    #").replace("  tau: 40        #",
-                                                                                   "  tau: 100.0     #")
+                                                                                   "  tau: 100       #")
+
+
+def test_only_what_was_tuned_is_rewritten_and_in_the_files_own_notation():
+    """The TUI's w and myod params save send every parameter: the ones nobody touched stay as written
+    (1.0e-3 stays 1.0e-3, not 0.001), an integer tau stays an integer."""
+    text = "dep:\n  r: 1.0e-3   # learning rate\n  tau: 40\n  kappa: 0.4\n"
+    assert with_params(text, {"r": 0.001, "tau": 40.0, "kappa": 0.5}) == \
+        "dep:\n  r: 1.0e-3   # learning rate\n  tau: 40\n  kappa: 0.5\n"
+    assert with_params(text, {"tau": 60.0}) == text.replace("tau: 40", "tau: 60")
+    assert with_params(text, {"r": 0.002}) == text.replace("r: 1.0e-3   #", "r: 0.002    #")
 
 
 def test_a_missing_key_is_added_to_the_section_and_a_missing_section_made():

@@ -133,3 +133,14 @@ def test_a_refusal_says_the_next_step_first_and_in_the_tuis_own_keys():
         refused = f"resume refused: {with_keys(str(exc))}"
     assert refused.startswith("resume refused: resume (r): clear_fault (c) first (state SAFE_HOLD: 20 loop")
     assert with_keys("clear_fault (c) first") == "clear_fault (c) first"  # never twice
+
+
+def test_a_small_tension_still_shows_on_its_side_of_the_bar_and_zero_shows_none():
+    """|s| below 0.1 used to draw the same bar as 0: a tendon a little below pretension looked exactly at it."""
+    from myod.interfaces.tui.render import bar
+
+    centre = (12 - 1) // 2
+    zero, above, below = (bar(v, -1.0, 1.0, 12).plain for v in (0.0, 0.05, -0.05))
+    assert zero.count("█") == 0 and zero[centre] == "│"
+    assert above != zero and above[centre + 1] == "█" and "█" not in above[:centre]
+    assert below != zero and below[centre - 1] == "█" and "█" not in below[centre + 1:]

@@ -1,8 +1,8 @@
 """Tuning written back: the live parameters into a config file's ``dep:`` section, the file's comments,
 order and layout kept (as ``ros2 param dump`` or moteus' ``conf write`` keep a robot's tuning).
 
-Only the values change: each ``dep.<name>:`` line keeps its indentation and trailing comment; a name
-the section lacks is added at its end. The result is read back and checked before the file is replaced
+Only the values that changed change: each ``dep.<name>:`` line keeps its indentation and trailing comment,
+a value that is what the file says stays as the file wrote it; a name the section lacks is added at its end. The result is read back and checked before the file is replaced
 (atomically), so a file this cannot edit safely is refused and left as it was.
 """
 
@@ -44,9 +44,12 @@ def with_params(text: str, values: dict[str, float]) -> str:
         if found:
             i = found[0]
             m = pattern.match(lines[i].rstrip("\n"))
+            written = _value_of(m.group(2))
+            if written is not None and float(written) == float(value):
+                continue  # untouched: the file's own notation stays (1.0e-3, an integer tau)
             comment = (m.group(3) or "").lstrip(" \t")
             width = len(m.group(2)) + len(m.group(3) or "") - len(comment)  # where the comment began
-            number = _number(value)
+            number = _number(value, integer=isinstance(written, int))
             lines[i] = m.group(1) + (number.ljust(max(width, len(number) + 1)) + comment if comment else number) + "\n"
         else:
             at = (keys[-1] + 1) if keys else start + 1
@@ -56,8 +59,20 @@ def with_params(text: str, values: dict[str, float]) -> str:
     return "".join(lines)
 
 
-def _number(value: float) -> str:
-    return repr(float(value)) if not float(value).is_integer() else f"{float(value):.1f}"
+def _value_of(text: str) -> float | int | None:
+    """The number a value's text says in YAML (None for anything else)."""
+    try:
+        value = load_yaml(text) if text.strip() else None
+    except ValueError:
+        return None
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _number(value: float, integer: bool = False) -> str:
+    """``value`` as YAML: as an integer where the file wrote one there and it still is one."""
+    if float(value).is_integer():
+        return str(int(value)) if integer else f"{float(value):.1f}"
+    return repr(float(value))
 
 
 def write_params(path: str | Path, values: dict[str, float], *, read_before: str | None = None) -> str:

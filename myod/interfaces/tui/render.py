@@ -34,9 +34,13 @@ def bar(value: float | None, low: float, high: float, width: int = BAR_WIDTH) ->
     """A centred bar: the filled part from the middle of [low, high] to value."""
     if value is None:
         return Text("·" * width, style="dim")
-    span = high - low
-    pos = int(round((min(max(value, low), high) - low) / span * (width - 1)))
     mid = (width - 1) // 2
+    half = min(mid, width - 1 - mid)  # cells each side of the middle one
+    fraction = min(max((value - (low + high) / 2) / ((high - low) / 2), -1.0), 1.0)
+    steps = int(round(fraction * half))
+    if steps == 0 and abs(fraction) > 0.02:  # small but not nothing: one cell on its side
+        steps = 1 if fraction > 0 else -1
+    pos = mid + steps
     cells = ["─"] * width
     a, b = sorted((mid, pos))
     for i in range(a, b + 1):
