@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import os
 import signal
 import subprocess
 
@@ -284,3 +285,23 @@ def test_calibrate_refuses_what_it_cannot_do(tmp_path):
     assert "--travel: 0.002 to 0.2 m" in calibrate("--travel", "1", "--stand-until", "9").stderr
     assert "standard input is closed" in calibrate().stderr  # nobody to answer, no --stand-until
     assert not (tmp_path / "c.yaml").exists()
+
+
+@pytest.mark.slow
+def test_a_reach_that_ended_at_the_travel_limit_is_flagged_and_one_that_did_not_is_not(tmp_path):
+    """Known answer: the biceps pays out about 6 mm to the release level, and shortened alone it reaches the
+    travel before the tension limit; its half range is the 6 mm. With --travel 0.002 the paying out stops
+    at the travel limit and the row says so; with the default travel (20 mm) the paying out ends at the
+    tension it sought, and the shortening cut at 20 mm sets nothing: nothing flagged."""
+    truth = known_answer(yaml.safe_load((REPO / "configs" / "sim.yaml").read_text()))["biceps"]
+    assert 0.002 < truth["reach_out_m"] < truth["reach_in_m"] and truth["reach_out_m"] < TRAVEL_M
+    said = {}
+    for travel in ("0.002", str(TRAVEL_M)):
+        proc = subprocess.run(MYOD + ["calibrate", "--config", str(REPO / "configs" / "sim.yaml"), "--muscles", "biceps",
+                                      "--travel", travel, "--write", str(tmp_path / f"{travel}.cal.yaml"),
+                                      "--stand-until", str(STAND_S), "--lockstep"], capture_output=True, text=True,
+                              timeout=600, env={**os.environ, "COLUMNS": "250"})
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        said[travel] = proc.stdout
+    assert "travel limit" in said["0.002"]  # (the table wraps the note's words)
+    assert "travel limit" not in said[str(TRAVEL_M)]

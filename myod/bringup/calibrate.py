@@ -280,6 +280,7 @@ class Calibrator:
             result.reach_out_m = max(0.0, out.result_m - zero)
             result.reach_in_m = max(0.0, zero - inward.result_m)
             self._note_floor(result)
+            self._note_travel(result, out.at_bound, inward.at_bound)
             self.report(f"{self.names[k]:>20}: pays out {1000 * result.reach_out_m:6.2f} mm to the release level"
                         f"{' (travel)' if out.at_bound else ''}, shortens {1000 * result.reach_in_m:6.2f} mm "
                         f"{'(travel)' if inward.at_bound else 'to the tension limit'}")
@@ -308,12 +309,22 @@ class Calibrator:
             result.reach_out_m = float(np.clip(follow.most_m[k] - result.zero_m, 0.0, travel))
             result.reach_in_m = float(np.clip(result.zero_m - follow.least_m[k], 0.0, travel))
             self._note_floor(result)
+            self._note_travel(result, result.reach_out_m >= travel - 1e-9, result.reach_in_m >= travel - 1e-9)
             self.report(f"{self.names[k]:>20}: went {1000 * result.reach_out_m:6.2f} mm longer and "
                         f"{1000 * result.reach_in_m:6.2f} mm shorter than its zero")
         return None
 
     def _floored(self, result: MuscleResult) -> bool:
         return min(result.reach_out_m, result.reach_in_m) < self.limits.min_half_range_m
+
+    def _note_travel(self, result: MuscleResult, out: bool, inward: bool) -> None:
+        """The shorter reach, which sets the half range, ended at the travel limit, not at the tension it
+        sought: the range may be wider. (A longer reach cut by the travel changes nothing.)"""
+        limited = out if result.reach_out_m <= result.reach_in_m else inward
+        ways = " and ".join(way for way, hit in (("paying out", out), ("shortening", inward)) if hit)
+        if limited:
+            result.notes.append(f"{ways} stopped at the travel limit ({1000 * self.limits.travel_m:g} mm), not at the "
+                                "tension sought: its range may be wider (a longer --travel)")
 
     def _note_floor(self, result: MuscleResult) -> None:
         if self._floored(result):

@@ -293,7 +293,7 @@ def _write_wiring(args, config, found: dict) -> None:  # noqa: ANN001
                       lambda e: ", ".join(f"{key}: {value}" for key, value in e.items()))
     print(f"wrote {target} ({len(found)} motors probed now, {len(entries)} in the file)")
     _say_how_to_use(args.config, "wiring_file", config.wiring_file, target,
-                    "the muscles from motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks")
+                    "and remove the muscles from motor_board.direction, encoder_sign, spring_sign, spring_offset_ticks")
 
 
 def _write_per_muscle(target, tool: str, config_path: str, header: list[str], config, entries: dict,  # noqa: ANN001
@@ -311,14 +311,14 @@ def _write_per_muscle(target, tool: str, config_path: str, header: list[str], co
     read_back(target)
 
 
-def _say_how_to_use(config_path: str, key: str, configured: str | None, target, remove: str) -> None:  # noqa: ANN001
+def _say_how_to_use(config_path: str, key: str, configured: str | None, target, then: str) -> None:  # noqa: ANN001
     """The line that tells how to point the config at the file just written, unless it already is."""
     from pathlib import Path
 
     path = Path(config_path)
     if configured is None or (path.parent / configured).resolve() != target.resolve():
         print(f"to use it, add to {path}:  {key}: {os.path.relpath(target.resolve(), path.parent.resolve())}"
-              f"  (and remove {remove})")
+              f"  ({then})")
 
 
 def calibrate(args: argparse.Namespace) -> int:
@@ -462,7 +462,7 @@ def _write_calibration(path: str, config, found: dict, calibrator, args) -> None
                                 f"spring_max_m: {e['spring_max_m']}")
     print(f"wrote {target} ({len(found)} muscles calibrated now, {len(entries)} in the file)")
     _say_how_to_use(args.config, "calibration_file", config.calibration_file, target,
-                    "the muscles' own calibration: entries")
+                    "its entries take the place of the muscles' own calibration: entries")
 
 
 def scan(args: argparse.Namespace) -> int:
