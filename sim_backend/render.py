@@ -94,12 +94,46 @@ def _arm(config: Config) -> VirtualArm:
     return VirtualArm(disconnected=[m.name for m in config.muscles if not m.connected], scenario=scenario, **parts)
 
 
-def _camera(model: mujoco.MjModel) -> mujoco.MjvCamera:
-    """From the front and a little to the side, a little above the shoulder, the whole arm in view."""
+FILL = 0.75  # of the frame's height: the arm's whole reach over the recording, with a margin
+MARGIN_M = 0.08
+
+
+def _camera(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray) -> mujoco.MjvCamera:
+    """From the front and a little to the side, aimed at the middle of everywhere the arm's links went in
+    the recording (every pose's kinematics), as close as lets that span fill FILL of the frame's height."""
+    seen = []
+    for pose in qpos[::max(1, len(qpos) // 200)]:
+        data.qpos[:] = pose
+        mujoco.mj_kinematics(model, data)
+        seen.append(data.xpos[1:].copy())  # every body but the world
+    points = np.concatenate(seen)
+    low, high = points.min(axis=0) - MARGIN_M, points.max(axis=0) + MARGIN_M
+    span = float(max(high[2] - low[2], np.linalg.norm(high[:2] - low[:2])))
     camera = mujoco.MjvCamera()
-    camera.lookat[:] = (0.0, 0.0, 0.9)
-    camera.distance, camera.azimuth, camera.elevation = 1.5, 150.0, -10.0
+    camera.lookat[:] = 0.5 * (low + high)
+    camera.distance = span / FILL / (2 * np.tan(np.radians(model.vis.global_.fovy) / 2))
+    camera.azimuth, camera.elevation = 150.0, -10.0
     return camera
+
+
+LEGEND = (("slack", -1.0), ("pretension", 0.0), ("full scale", 1.0))  # s as a multiple of its side's span
+
+
+def annotated(pixels: np.ndarray, t: float, alpha: float) -> np.ndarray:
+    """The frame with the robot time at the top left and the tendons' colour scale at the bottom."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(pixels)
+    draw = ImageDraw.Draw(image)
+    draw.text((6, 4), f"t {t:7.2f} s", fill=(230, 230, 230))
+    x, y = 6, image.height - 14
+    for label, side in LEGEND:
+        s = side * (alpha if side < 0 else 1.0 - alpha)
+        colour = tuple(int(255 * c) for c in tension_rgba(s, alpha)[:3])
+        draw.rectangle((x, y + 2, x + 8, y + 10), fill=colour)
+        draw.text((x + 12, y), label, fill=(230, 230, 230))
+        x += 18 + int(draw.textlength(label))
+    return np.asarray(image)
 
 
 def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, height: int = 480,
@@ -127,7 +161,7 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
     # Software OpenGL: a 1024 px shadow map and 2x multisampling halve the time of MuJoCo's defaults (4096, 4x).
     model.vis.quality.shadowsize, model.vis.quality.offsamples = 1024, 2
     renderer = mujoco.Renderer(model, height, width)
-    camera = _camera(model)
+    camera = _camera(model, data, track.qpos)
     with av.open(str(out), "w") as container:
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
@@ -143,7 +177,7 @@ def render(path: str | Path, out: str | Path, fps: int = 30, width: int = 640, h
                 for k, tendon in enumerate(tendons):
                     model.tendon_rgba[tendon] = tension_rgba(track.s[springs, k], alpha)
             renderer.update_scene(data, camera)
-            frame = av.VideoFrame.from_ndarray(renderer.render(), format="rgb24")
+            frame = av.VideoFrame.from_ndarray(annotated(renderer.render(), t, alpha), format="rgb24")
             container.mux(stream.encode(frame))
             if progress is not None:
                 progress(done, len(times))

@@ -39,8 +39,13 @@ def test_render_writes_a_playable_video_of_a_10_s_recording(tmp_path):
     assert frames[0].shape == (240, 320, 3)
     assert np.abs(frames[0].astype(int) - frames[len(frames) // 2]).mean() > 0.05  # the arm moved
     for frame in (frames[0], frames[-1]):
-        r, g, b = (frame[..., i].astype(int) for i in range(3))
+        scene = frame[:-16]  # above the legend, whose middle square is the same green
+        r, g, b = (scene[..., i].astype(int) for i in range(3))
         assert ((g > 120) & (g > r + 60) & (g > b + 60)).sum() > 20  # tendons near pretension: green
+    first = frames[0].astype(int)
+    assert (first[2:14, 4:70].min(axis=2) > 150).sum() > 20  # the robot time, written at the top left
+    square = first[-12:-4, 6:14].mean(axis=(0, 1))  # the legend's first square: slack is blue
+    assert square[2] > 150 and square[0] < 100
 
 
 def test_render_refuses_a_recording_without_a_pose(tmp_path):
