@@ -236,3 +236,34 @@ def test_a_foxglove_client_receives_the_live_scene_and_state():
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
+
+
+def test_the_live_log_panel_gets_info_and_above_and_the_recording_every_event():
+    """A tendon hovering at the release level logs DEBUG release_blocked lines: 81 % of the live log once."""
+    import logging
+
+    from myod.config import load_config
+    from myod.control.loop import ControlLoop
+    from myod.events import Event
+    from myod.interfaces.foxglove_live import FoxgloveLive
+    from myod.interfaces.messages import MessageBuilder
+    from myod.registry import create_backend
+
+    config = load_config(settings=["backend.name=sim", "foxglove.port=0"])
+    backend = create_backend(config)
+    context, server = start_server(config.foxglove, config.robot)
+    try:
+        live = FoxgloveLive(config, MessageBuilder(ControlLoop(config, backend)), context, server)
+        sent = []
+
+        class Sink:
+            def log(self, payload, log_time) -> None:
+                sent.append(payload)
+        topic = next(t for t in live._channels if t.endswith("log"))
+        live._channels[topic] = Sink()
+        for level in (logging.DEBUG, logging.INFO, logging.WARNING, logging.ERROR):
+            live.on_event(Event(1.0, "release_blocked" if level == logging.DEBUG else "state", "x", level=level))
+        assert len(sent) == 3
+    finally:
+        server.stop()
+        backend.close()

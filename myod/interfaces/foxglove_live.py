@@ -113,6 +113,10 @@ class FoxgloveLive(Observer):
                 self._channels[topic].log(payload, log_time=ns)
 
     def on_event(self, event: Event) -> None:
+        """INFO and above: the log panel is for people (a tendon hovering at the release level made 81 % of it
+        DEBUG "release_blocked" lines); the recording keeps every event."""
+        if event.level < logging.INFO:
+            return
         ns = self._ns(event.time)
         topic, payload = self.builder.foxglove.log(event, ns)
         self._channels[topic].log(payload, log_time=ns)
