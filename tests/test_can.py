@@ -423,15 +423,20 @@ def test_the_reflex_may_shorten_beyond_the_calibrated_range_through_the_boards(r
     assert emulator.boards[0].setpoint_m[0] * 1000.0 == pytest.approx(expected_mm, abs=0.01)
 
 
-def test_a_board_fault_frame_is_acted_on_at_once(rig):
+def test_a_board_fault_frame_is_acted_on_at_once(rig, caplog):
     """A board that latches a fault says so in a Fault frame: the driver reports the board as held from
-    that frame on, not a heartbeat (up to a second) later."""
+    that frame on, not a heartbeat (up to a second) later, and logs the fault by its DBC name."""
+    import logging
+
     loop, backend, emulator = rig
     run(loop, 0.5)
     board = emulator.boards[1]
     emulator._latch(board, proto.FAULT_HOST_TIMEOUT, proto.LATCHED_HOST_TIMEOUT)  # as its firmware would
-    backend.read()
+    with caplog.at_level(logging.ERROR, logger="drivers.can_backend"):
+        backend.read()
     assert backend.health()["counters"]["board_fault_1"] == 1
+    assert "board 1 fault HOST_TIMEOUT (the whole board): holding at pretension until cleared (clear_fault: " \
+        "the TUI's c)" in caplog.text
     assert any(fault.startswith("board 1 HOLD") for fault in backend.faults()), backend.faults()
     loop.step()
     assert loop.supervisor.state.value == "SAFE_HOLD" and "board 1" in loop.supervisor.reason

@@ -219,6 +219,8 @@ def test_check_wiring_writes_what_it_measured_and_the_written_config_runs_as_a_r
                                    "--stand-until", "25", "--muscles", "biceps,triceps,shoulder_lat", "--write",
                                    str(tmp_path / "wiring.yaml")], capture_output=True, text=True, timeout=300)
     assert check.returncode == 0, check.stdout + check.stderr[-2000:]
+    assert [line for line in check.stdout.splitlines() if "pushing it both ways" in line] == [
+        f"{name} ({i} of 3): pushing it both ways ..." for i, name in enumerate(["biceps", "triceps", "shoulder_lat"], 1)]
     written = yaml.safe_load((tmp_path / "wiring.yaml").read_text())["muscles"]
     assert written == {"biceps": RIGHT | {"direction": -1, "encoder_sign": -1},
                        "triceps": RIGHT | {"encoder_sign": -1},
