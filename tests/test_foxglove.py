@@ -201,19 +201,25 @@ def _decoder(channel: dict):
 
 
 @pytest.mark.realtime
-def test_a_foxglove_client_receives_the_live_scene_and_state():
-    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--foxglove-port", "0"],
+@pytest.mark.parametrize("subprotocols", [["foxglove.sdk.v1", "foxglove.websocket.v1"], ["foxglove.websocket.v1"]],
+                         ids=["today's-name", "older-name-on-the-legacy-port"])
+def test_a_foxglove_client_receives_the_live_scene_and_state(subprotocols):
+    """As Foxglove's app connects today, and as a client that offers only the protocol's older name
+    (@foxglove/ws-protocol's FoxgloveClient as it ships) connects to foxglove.legacy_port."""
+    legacy = subprotocols == ["foxglove.websocket.v1"]
+    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--foxglove-port", "0"]
+                            + (["--set", "foxglove.legacy_port=0"] if legacy else []),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         port = None
+        wanted = r"foxglove\.websocket\.v1: ws://127\.0\.0\.1:(\d+)" if legacy else r"Foxglove: ws://127\.0\.0\.1:(\d+)"
         for line in proc.stderr:  # the port it got is logged
-            found = re.search(r"Foxglove: ws://127\.0\.0\.1:(\d+)", line)
+            found = re.search(wanted, line)
             if found:
                 port = int(found[1])
                 break
         assert port is not None, "the daemon never said where Foxglove is served"
-        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
-                     open_timeout=10) as ws:
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=subprotocols, open_timeout=10) as ws:
             subscriptions = _subscribe(ws, {"myod/arm/scene", "myod/arm/state", "myod/arm/tf"})
             by_topic: dict[str, list] = {}
             deadline = time.monotonic() + 30
