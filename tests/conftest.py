@@ -6,6 +6,7 @@ import codecs
 import copy
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -78,6 +79,14 @@ TIMING_TRIPS = ("loop overruns within 1 s", "the loop was frozen for")
 # at the emulated driver's limit (duty saturated on late samples), a motor that went silent.
 SLOW_MOTION_TRIPS = ("(over-current)", "sends no status", "moves against its duty")  # ... or late frames
 # show a motor still running the other way after its duty reversed
+
+
+def third_party_warnings(stderr: str) -> list[str]:
+    """Log lines at WARNING or above from a logger that is not myod's own (python-can, zenoh, PyOpenGL ...)."""
+    own = ("myod", "drivers", "sim_backend")
+    return [line for line in stderr.splitlines()
+            if re.search(r" (WARNING|ERROR|CRITICAL) ", line) and not re.search(rf" (WARNING|ERROR|CRITICAL) "
+                                                                                 rf"({'|'.join(own)})[.:]", line)]
 
 
 def tripped_by_load(text: str, *, boards_in_another_process: bool = False) -> bool:

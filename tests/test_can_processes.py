@@ -15,7 +15,8 @@ import can
 import pytest
 import yaml
 
-from conftest import REPO, Output, free_port, not_about_timing, summary_of, tripped_by_load, wait_for_port
+from conftest import (REPO, Output, free_port, not_about_timing, summary_of, third_party_warnings, tripped_by_load,
+                      wait_for_port)
 
 MYOD = [sys.executable, "-m", "myod.cli"]
 DBC = str(REPO / "configs" / "myoarm.dbc")
@@ -95,8 +96,8 @@ def test_daemon_and_simulator_as_two_processes_over_tcp(tmp_path):
         # measures the sample age), that the path keeps working is the behaviour.
         counters = yaml.safe_load(figures["backend"].replace("'", '"'))["counters"]
         assert counters.get("stale_cycles", 0) <= 0.2 * int(figures["steps"]), counters
-        # python-can's socketcand client warns on every TCP segment that splits a frame: rate limited.
-        assert run.stderr.count("incomplete message") <= 3, run.stderr.count("incomplete message")
+        # (python-can's socketcand client warned on every TCP segment that split a frame: myod's own does not.)
+        assert third_party_warnings(run.stderr) == [], third_party_warnings(run.stderr)[:5]
         sim.send_signal(signal.SIGTERM)
         out, err = sim.communicate(timeout=30)
     finally:
@@ -244,6 +245,7 @@ def test_scan_lists_what_answers_flags_the_unplugged_and_strangers(tmp_path, sim
     assert "ok" in rows["biceps"].split() and "NO ANSWER" not in rows["biceps"]
     assert "unknown ID 0x7e5" in proc.stdout
     assert "missing:" in proc.stderr and silent_row in proc.stderr
+    assert third_party_warnings(proc.stderr) == [], proc.stderr[-2000:]
 
 
 def wiring_check(tmp_path, sim_config: str, run_config: str, mistakes, *args: str) -> subprocess.CompletedProcess:
@@ -266,6 +268,7 @@ def swap_ids(config) -> None:
 def test_check_wiring_passes_a_right_config_and_names_swapped_ids(tmp_path):
     right = wiring_check(tmp_path, "sim.yaml", "sim-tcp.yaml", lambda config: None)
     assert right.returncode == 0 and "wiring ok" in right.stdout, right.stdout + right.stderr[-2000:]
+    assert third_party_warnings(right.stderr) == [], right.stderr[-2000:]  # no third-party chatter on a healthy link
     wrong = wiring_check(tmp_path, "sim.yaml", "sim-tcp.yaml", swap_ids)
     assert wrong.returncode == 1, wrong.stderr[-2000:]
     assert "biceps and triceps look swapped" in wrong.stdout

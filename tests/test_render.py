@@ -3,6 +3,7 @@ tension; a recording without a pose is refused with the reason. (How long it tak
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -79,14 +80,17 @@ def test_a_recording_that_is_not_there_is_one_line_and_exit_2(tmp_path, command)
 
 @pytest.mark.slow
 def test_render_reports_its_progress_frame_by_frame_to_the_end(tmp_path):
-    """myod render shows a progress bar (a log line every few seconds without a terminal) from this hook."""
-    from sim_backend.render import render
-
+    """myod render shows a progress bar (a log line every few seconds without a terminal) from this hook.
+    (In a process of its own: MuJoCo's OpenGL back end is chosen when it is first imported.)"""
     recording = tmp_path / "run.mcap"
     run = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "1", "--no-zenoh",
                                  "--record", str(recording)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
-    calls: list[tuple[int, int]] = []
-    frames = render(recording, tmp_path / "run.mp4", fps=10, width=64, height=48,
-                    progress=lambda done, total: calls.append((done, total)))
-    assert calls == [(k, frames) for k in range(1, frames + 1)] and frames >= 10
+    script = ("import json, sys\nfrom sim_backend.render import render\ncalls = []\n"
+              "frames = render(sys.argv[1], sys.argv[2], fps=10, width=64, height=48, "
+              "progress=lambda done, total: calls.append([done, total]))\nprint(json.dumps([frames, calls]))")
+    proc = subprocess.run([sys.executable, "-c", script, str(recording), str(tmp_path / "run.mp4")],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    frames, calls = json.loads(proc.stdout.splitlines()[-1])
+    assert calls == [[k, frames] for k in range(1, frames + 1)] and frames >= 10
