@@ -218,6 +218,14 @@ class BackendConfig(_Section):
     options: dict[str, Any] = Field(default_factory=dict, description="validated by the chosen backend")
 
 
+class NudgeConfig(_Section):
+    """A meta-controller's signal superimposed on the controller's output over Zenoh (docs/zenoh-api.md,
+    ``nudge``): its bounds, live-tunable as the parameters nudge_max and nudge_rate."""
+
+    max: float = tunable("nudge_max", 0.3, "largest superimposed signal per muscle (|y|); more is clipped")
+    rate_per_s: float = tunable("nudge_rate", 2.0, "fastest change of the superimposed signal, per second")
+
+
 class Config(_Section):
     robot: str = Field(default="arm", pattern=r"^[A-Za-z0-9_-]+$", max_length=64,
                        description="the robot's name (letters, digits, _ and -): its Zenoh keys are myod/<robot>/...")
@@ -229,6 +237,7 @@ class Config(_Section):
     safety: SafetyConfig = SafetyConfig()
     zenoh: ZenohConfig = ZenohConfig()
     foxglove: FoxgloveConfig = FoxgloveConfig()
+    nudge: NudgeConfig = NudgeConfig()
     process: ProcessConfig = ProcessConfig()
     calibration_file: str | None = Field(default=None, description="the muscles' calibration as written by myod "
                                          "calibrate, a path relative to this config")

@@ -8,19 +8,22 @@ import pytest
 from conftest import make_config
 from myod.control import params
 from myod.registry import create_backend
-from myod.config import ConfigError, DEPConfig
+from myod.config import ConfigError
 from myod.control.loop import ControlLoop
 
 
 @pytest.mark.parametrize("name", sorted(params.BOUNDS))
 def test_the_config_takes_its_bounds_from_the_table(name, default_data):
-    bound = params.BOUNDS[name]
-    field = DEPConfig.model_fields[name]
+    from myod.config import Config
+
+    bound, key = params.BOUNDS[name], params.CONFIG_KEYS[name]
+    section, field_name = key.split(".")
+    field = Config.model_fields[section].annotation.model_fields[field_name]
     limits = {type(m).__name__: getattr(m, type(m).__name__.lower(), None) for m in field.metadata}
     assert (limits["Ge"], limits["Le"]) == (bound.low, bound.high)
-    make_config(default_data, **{f"dep.{name}": bound.high})  # the limit itself is fine
-    with pytest.raises(ConfigError, match=f"dep.{name}: Input should be less than or equal to {bound.high:g}"):
-        make_config(default_data, **{f"dep.{name}": bound.high * 2 if bound.high > 0 else 2.0})
+    make_config(default_data, **{key: bound.high})  # the limit itself is fine
+    with pytest.raises(ConfigError, match=f"{key}: Input should be less than or equal to {bound.high:g}"):
+        make_config(default_data, **{key: bound.high * 2 if bound.high > 0 else 2.0})
 
 
 def test_a_snapshot_beyond_the_table_is_refused_and_changes_nothing(direct_data):
@@ -58,7 +61,7 @@ def test_steps_and_the_recommended_range_come_from_the_table():
     assert params.outside_recommended("kappa", 0.4) is None
     assert params.outside_recommended("kappa", 7.0) == "kappa 7 is outside the recommended 0.1 .. 1"
     assert params.outside_recommended("tau", 5000.0) is None  # no recommendation for tau
-    described = params.describe({"kappa": 0.4, "tau": 40.0, "bias": 0.0, "r": 1e-3})
+    described = params.describe({"kappa": 0.4, "tau": 40.0, "bias": 0.0, "r": 1e-3, "nudge_max": 0.3, "nudge_rate": 2.0})
     assert described["kappa"]["step"] == 0.01 and described["kappa"]["recommended"] == [0.1, 1.0]
 
 

@@ -21,6 +21,7 @@ from myod.config import Config
 from myod.control import params
 from myod.control.dep import DEP
 from myod.control.jog import JOG_SPEED_PER_S, jog_request
+from myod.control.nudge import Nudge, NudgeError, parse_request
 from myod.control.observer import Cycle, Observer, WatchdogFlags, stop_all
 from myod.control.requests import RequestQueue
 from myod.events import Event, EventLog
@@ -143,6 +144,9 @@ class ControlLoop:
         # While PAUSED, set points an operator jogs towards ({muscle index: l}); cleared on leaving PAUSED.
         self._jog_goals: dict[int, float] = {}
         self._jog_step = JOG_SPEED_PER_S * self.period_s
+        # A meta-controller's signal superimposed on y while RUNNING (myod.control.nudge), and its bounds.
+        self.nudge = Nudge(len(self._connected_idx), self.period_s)
+        self.nudge_max, self.nudge_rate = config.nudge.max, config.nudge.rate_per_s
         self.observers: list[Observer] = []
         self._last_cycle_start: float | None = None  # monotonic, real-time runs: the freeze check
         self._begun = False  # backend.begin() called (the first run)
@@ -188,9 +192,21 @@ class ControlLoop:
             return future
         return self.requests.submit("jog", {name: goal})
 
+    def submit_nudge(self, request: object) -> Future:
+        """From any thread: a signal to superimpose on y (``myod.control.nudge``), checked now (CommandRejected,
+        nothing queued), taken at the start of a coming cycle while RUNNING; the future holds the reply."""
+        try:
+            parsed = parse_request(request, [self.config.muscle_names[i] for i in self._connected_idx])
+        except NudgeError as exc:
+            future: Future = Future()
+            future.set_exception(CommandRejected(f"nudge: {exc}"))
+            return future
+        return self.requests.submit("nudge", {"request": parsed})
+
     def params(self) -> dict[str, float]:
         dep = self.controller
-        return {"kappa": dep.kappa, "tau": dep.tau, "bias": float(dep.bias[0]), "r": dep.r}
+        return {"kappa": dep.kappa, "tau": dep.tau, "bias": float(dep.bias[0]), "r": dep.r,
+                "nudge_max": self.nudge_max, "nudge_rate": self.nudge_rate}
 
     def apply_params(self, changes: dict[str, float]) -> dict[str, float]:
         """Apply validated values atomically (all or none) between two cycles; returns the new set."""
@@ -204,6 +220,8 @@ class ControlLoop:
             dep.set_bias(checked["bias"])
         if "r" in checked:
             dep.r = checked["r"]
+        self.nudge_max = checked.get("nudge_max", self.nudge_max)
+        self.nudge_rate = checked.get("nudge_rate", self.nudge_rate)
         text = ", ".join(f"{k} = {v:g}" for k, v in checked.items())
         self.events.add(Event(self.stats.robot_time_s, "params", f"parameters changed: {text}"))
         return self.params()
@@ -245,8 +263,37 @@ class ControlLoop:
                 self._answer(group.futures, lambda: self.apply_params(group.params))
             elif group.action == "jog":
                 self._answer(group.futures, lambda: self._jog(group.params))
+            elif group.action == "nudge":
+                self._answer(group.futures, lambda: self._nudge(group.params["request"]))
             else:
                 self._answer(group.futures, lambda: self._carry_out(group.action))
+
+    def _nudge(self, request) -> str:  # noqa: ANN001 - a NudgeRequest
+        state, now = self.supervisor.state, self.stats.robot_time_s
+        if self.supervisor.stopping or state is not State.RUNNING or self.source is not None:
+            raise CommandRejected(f"nudge: only while RUNNING with the controller driving (state {state.value}"
+                                  f"{', shutting down' if self.supervisor.stopping else ''})")
+        if not self.nudge.active:
+            self.events.add(Event(now, "nudge", f"a superimposed signal begins (lease {request.lease_s:g} s, at most "
+                                                f"{self.nudge_max:g}, {self.nudge_rate:g}/s)"))
+        self.nudge.set(request, now)
+        names = [self.config.muscle_names[i] for i in self._connected_idx]
+        clipped = [n for n, v in zip(names, np.abs(request.rows).max(axis=0)) if v > self.nudge_max]
+        return (f"superimposed for {request.lease_s:g} s" + (f" as a pattern of {len(request.rows)} rows" if
+                request.dt_s else "") + (f"; clipped to +-{self.nudge_max:g}: {', '.join(clipped)}" if clipped else ""))
+
+    def _with_nudge(self, y: np.ndarray | None, now: float) -> np.ndarray | None:
+        """y plus the superimposed signal; not RUNNING with the controller driving (y None), it ends at once."""
+        if not self.nudge.active:
+            return y
+        if y is None or self.source is not None:
+            self.nudge.clear()
+            self.events.add(Event(now, "nudge_end", "the superimposed signal ends: not running"))
+            return y
+        value = self.nudge.step(now, self.nudge_max, self.nudge_rate)
+        if not self.nudge.active:
+            self.events.add(Event(now, "nudge_end", "the superimposed signal has decayed to zero (its lease ran out)"))
+        return y + value
 
     def _jog(self, goals: dict[str, float]) -> str:
         state = self.supervisor.state
@@ -284,7 +331,7 @@ class ControlLoop:
         self.trips.backend(self.backend.faults(), now, self.stats.steps)
         y = self._control(measurement)
         self.stats.controlled_steps += y is not None
-        command, trips = self.watchdog.filter(self._target(y), measurement)
+        command, trips = self.watchdog.filter(self._target(self._with_nudge(y, now)), measurement)
         for reason in trips:
             self.supervisor.trip(reason, now)
         self.backend.write(command)
@@ -322,7 +369,8 @@ class ControlLoop:
         wd, sup, stats = self.watchdog, self.supervisor, self.stats
         flags = WatchdogFlags(wd.reflex.copy(), wd.release_blocked.copy(), wd.over_tension.copy())
         return Cycle(self.first_index + stats.steps - 1, measurement, y, command, sup.state.value, sup.reason,
-                     sup.controlling, self.params(), flags, wd.reflex_count, stats.overruns, stats.invalid_cycles)
+                     sup.controlling, self.params(), flags, wd.reflex_count, stats.overruns, stats.invalid_cycles,
+                     self.nudge.value.copy() if self.nudge.active else None)
 
     # -- snapshots: myod run --resume ----------------------------------------------------------------
     def snapshot(self, cycle: Cycle) -> dict:

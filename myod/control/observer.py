@@ -44,6 +44,7 @@ class Cycle:
     reflexes: int  # reflexes since the start
     overruns: int
     invalid_cycles: int
+    nudge: np.ndarray | None = None  # the signal superimposed on y (connected muscles); None when there is none
 
 
 class Observer:

@@ -29,7 +29,15 @@ BOUNDS: dict[str, Bound] = {
     "tau": Bound(1.0, 100_000.0, "steps", "history time scale of C", 1.0, 10.0),
     "bias": Bound(-1.0, 1.0, "", "bias h of the motor output", 0.01, 0.1),
     "r": Bound(1e-12, 1.0, "", "regularisation of 1/|xdot|^2", 1e-4, 1e-3),
+    # A meta-controller's signal superimposed on y over Zenoh (myod.control.nudge): its bounds.
+    "nudge_max": Bound(0.0, 1.0, "", "largest superimposed signal per muscle (|y|); more is clipped", 0.05, 0.1),
+    "nudge_rate": Bound(0.01, 100.0, "1/s", "fastest change of the superimposed signal", 0.1, 1.0),
 }
+
+
+# Where each parameter lives in a config file (its starting value; myod params save writes the dep: ones).
+CONFIG_KEYS = {"kappa": "dep.kappa", "tau": "dep.tau", "bias": "dep.bias", "r": "dep.r", "nudge_max": "nudge.max",
+               "nudge_rate": "nudge.rate_per_s"}
 
 
 def stepped(name: str, value: float, steps: int, coarse: bool = False) -> float:

@@ -112,6 +112,15 @@ class MyodClient:
         """Apply all values together from the next cycle, or none (MyodError says which and why)."""
         return self._get(f"myod/{robot}/params", json.dumps(values))["params"]
 
+    def nudge(self, robot: str, y: list[float] | dict[str, float] | None = None, *, lease_s: float = 0.5,
+              pattern: list[list[float]] | None = None, dt_s: float = 0.02) -> dict:
+        """Superimpose ``y`` (a value per connected muscle, or {muscle: value}) on the controller's output for
+        ``lease_s``, or a ``pattern`` of rows ``dt_s`` apart; send again within the lease to keep it. Clipped
+        to the daemon's nudge_max, at most nudge_rate per second; MyodError if refused (not RUNNING,
+        read-only, a bad request)."""
+        request = {"lease_s": lease_s, **({"y": y} if pattern is None else {"pattern": {"dt": dt_s, "y": pattern}})}
+        return self._get(f"myod/{robot}/nudge", json.dumps(request))
+
     def command(self, robot: str, action: str) -> dict:
         """estop, hold, resume, reset or clear_fault; MyodError if refused."""
         return self._get(f"myod/{robot}/cmd", json.dumps({"action": action}))

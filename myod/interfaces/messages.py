@@ -21,6 +21,7 @@ from myod.interfaces.foxglove_messages import FoxgloveMessages
 
 STATE, CONTROLLER, EVENT, GROUND_TRUTH = "myod.state/1", "myod.controller/1", "myod.event/1", "myod.ground_truth/1"
 SNAPSHOT = "myod.snapshot/1"
+NUDGE = "myod.nudge/1"
 SNAPSHOT_PERIOD_S = 1.0  # how often recordings and subscribers get what myod run --resume needs
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -30,7 +31,11 @@ SCHEMAS: dict[str, dict] = {
                            "stamp": {"type": "number"}, "state": {"type": "string"}, "reason": {"type": "string"},
                            "muscles": {"type": "array", "items": {"type": "string"}},
                            "x": _NUMBERS, "y": _NUMBERS, "l": _NUMBERS, "s": _NUMBERS, "setpoint": _NUMBERS,
-                           "tension_n": _NUMBERS, "kappa": {"type": "number"}, "tau": {"type": "number"}, "flags": {"type": "object"}}},
+                           "tension_n": _NUMBERS, "nudge": _NUMBERS, "kappa": {"type": "number"}, "tau": {"type": "number"},
+                           "flags": {"type": "object"}}},
+    NUDGE: {"type": "object", "required": ["schema", "time", "muscles", "nudge"],
+            "properties": {"schema": {"const": NUDGE}, "time": {"type": "number"},
+                           "muscles": {"type": "array", "items": {"type": "string"}}, "nudge": _NUMBERS}},
     CONTROLLER: {"type": "object", "required": ["schema", "time", "muscles", "C", "eigenvalues"],
                  "properties": {"schema": {"const": CONTROLLER}, "time": {"type": "number"},
                                 "C": {"type": "array", "items": _NUMBERS},
@@ -178,8 +183,24 @@ class MessageBuilder:
             "flags": {"valid": m.valid.tolist(), "reflex": flags.reflex.tolist(),
                       "release_blocked": flags.release_blocked.tolist(), "over_tension": flags.over_tension.tolist()},
             "reflexes": cycle.reflexes,
-            **self._tension(m.s),
+            **self._tension(m.s), **self._nudge(cycle),
         })
+
+    def nudge(self, cycle: Cycle) -> bytes | None:
+        """The recording's own ``nudge`` channel: the superimposed signal of this cycle, None when there is none."""
+        fields = self._nudge(cycle)
+        if not fields:
+            return None
+        return _dumps({"schema": NUDGE, "time": round(cycle.measurement.time, 6), "muscles": self.muscles, **fields})
+
+    def _nudge(self, cycle: Cycle) -> dict:
+        """``nudge``: the signal a meta-controller superimposed on y this cycle (0 for the muscles not
+        connected), only while there is one: what analyses tell apart from what DEP generated."""
+        if cycle.nudge is None:
+            return {}
+        nudge = np.zeros(len(self.muscles))
+        nudge[self.connected] = cycle.nudge
+        return {"nudge": np.round(nudge, 5).tolist()}
 
     def _tension(self, s: np.ndarray) -> dict:
         """``tension_n`` (N, 0.1 N; null where a spring has no force fit) for a backend that knows them."""

@@ -15,9 +15,12 @@ import stat
 import tempfile
 from pathlib import Path
 
+from myod.control import params
 from myod.yaml_safe import load_yaml
 
 SECTION = "dep"
+# The live parameters kept in dep: (the bounds of the superimposed signal, nudge_max and nudge_rate, are not DEP's).
+DEP_PARAMS = tuple(name for name, key in params.CONFIG_KEYS.items() if key.startswith(f"{SECTION}."))
 
 
 class ParamsFileError(ValueError):
@@ -97,7 +100,7 @@ def write_params(path: str | Path, values: dict[str, float], *, read_before: str
         raise ParamsFileError(f"{path}: changed on disk since it was read; not overwritten")
     if not mode & 0o222:
         raise ParamsFileError(f"{path}: is read-only (mode {mode:04o}); not written")
-    new = with_params(text, values)
+    new = with_params(text, {name: value for name, value in values.items() if name in DEP_PARAMS})
     try:
         written = (load_yaml(new) or {}).get(SECTION) or {}
     except (ValueError, AttributeError) as exc:

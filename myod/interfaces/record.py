@@ -253,6 +253,9 @@ class LoopRecorder(Observer):
         truth = self.builder.ground_truth(cycle)
         if truth is not None:
             self.recorder.write("ground_truth", self._m.GROUND_TRUTH, truth, t)
+        nudge = self.builder.nudge(cycle)
+        if nudge is not None:  # imposed motion, on a channel of its own (analyses tell it from DEP's)
+            self.recorder.write("nudge", self._m.NUDGE, nudge, t)
         if self.builder.controller_due(cycle):
             self.recorder.write("controller", self._m.CONTROLLER, self.builder.controller(cycle), t)
         if self.builder.snapshot_due(cycle):

@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 PARAMS_SCHEMA = "myod.control.params/1"
 CMD_SCHEMA = "myod.cmd_reply/1"
+NUDGE_SCHEMA = "myod.nudge_reply/1"
 ERROR_SCHEMA = "myod.error/1"
 MAX_PAYLOAD_BYTES = 64 * 1024  # a params or cmd request is a few dozen bytes
 
@@ -172,6 +173,7 @@ class ZenohInterface(Observer):
             self._config = self.session.declare_queryable(f"{self.prefix}/config", self._on_config)
             self._params = self.session.declare_queryable(f"{self.prefix}/params", self._on_params)
             self._cmd = self.session.declare_queryable(f"{self.prefix}/cmd", self._on_cmd)
+            self._nudge = self.session.declare_queryable(f"{self.prefix}/nudge", self._on_nudge)
             self._alive = self.session.liveliness().declare_token(f"{self.prefix}/alive")
         except BaseException:
             self.session.close()
@@ -239,6 +241,18 @@ class ZenohInterface(Observer):
             future = self.loop.submit(request["action"])
         return self._reply_when_done(query, future, lambda message: {
             "schema": CMD_SCHEMA, "ok": True, "message": message, "state": self.loop.supervisor.state.value})
+
+    @always_answers
+    def _on_nudge(self, query: zenoh.Query) -> None:
+        """A signal superimposed on y while RUNNING (``myod.control.nudge``), renewed by the client within its
+        lease; refused on a read-only daemon."""
+        request = request_json(query)
+        if self.config.zenoh.read_only:
+            query.reply_err(error_payload("nudge is refused on this daemon (zenoh.read_only)"))
+            return
+        future = self.loop.submit_nudge(request)
+        return self._reply_when_done(query, future, lambda message: {
+            "schema": NUDGE_SCHEMA, "ok": True, "message": message, "state": self.loop.supervisor.state.value})
 
     def _reply_when_done(self, query: zenoh.Query, future: Future, body) -> object:
         """Answer when the loop has carried the request out. The answer is sent from a thread of its own:
