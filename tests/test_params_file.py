@@ -147,3 +147,12 @@ def test_a_directory_that_refuses_the_temporary_file_leaves_everything_as_it_was
             write_params(path, {"kappa": 0.5})
     assert path.read_text() == CONFIG and _no_temporaries(tmp_path)
     assert real_fsync is os.fsync
+
+
+def test_the_bounds_of_a_superimposed_signal_are_not_written_into_dep(tmp_path):
+    """The daemon reports nudge_max and nudge_rate with DEP's parameters; they start from the config's nudge:
+    section and are not DEP's: myod params save and the TUI's w leave them out."""
+    path = tmp_path / "arm.yaml"
+    path.write_text(CONFIG)
+    new = write_params(path, {"kappa": 0.5, "tau": 40.0, "nudge_max": 0.2, "nudge_rate": 3.0})
+    assert new == CONFIG.replace("  kappa: 0.4     #", "  kappa: 0.5     #") and "nudge" not in new

@@ -143,7 +143,7 @@ def params(args: argparse.Namespace) -> int:
     """myod params save: the daemon's live parameters into its config file."""
     from myod.config import ConfigError
     from myod.interfaces.client import MyodClient, MyodError
-    from myod.interfaces.params_file import ParamsFileError, write_params
+    from myod.interfaces.params_file import ParamsFileError, dep_values, write_params
 
     with MyodClient(args.connect) as client:
         try:
@@ -155,5 +155,5 @@ def params(args: argparse.Namespace) -> int:
         write_params(args.config, values)
     except ParamsFileError as exc:
         raise ConfigError(str(exc)) from None
-    print(f"{args.config}: " + ", ".join(f"dep.{name} = {value:g}" for name, value in values.items()))
+    print(f"{args.config}: " + ", ".join(f"dep.{name} = {value:g}" for name, value in dep_values(values).items()))
     return 0

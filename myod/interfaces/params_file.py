@@ -78,6 +78,11 @@ def _number(value: float, integer: bool = False) -> str:
     return repr(float(value))
 
 
+def dep_values(values: dict[str, float]) -> dict[str, float]:
+    """The live parameters that are written into ``dep:`` (of all the daemon reports)."""
+    return {name: value for name, value in values.items() if name in DEP_PARAMS}
+
+
 def write_params(path: str | Path, values: dict[str, float], *, read_before: str | None = None) -> str:
     """Write ``values`` into the config at ``path``; returns the new text. ParamsFileError (one line, the
     file unchanged, no temporary file left) when it cannot be done safely:
@@ -100,7 +105,8 @@ def write_params(path: str | Path, values: dict[str, float], *, read_before: str
         raise ParamsFileError(f"{path}: changed on disk since it was read; not overwritten")
     if not mode & 0o222:
         raise ParamsFileError(f"{path}: is read-only (mode {mode:04o}); not written")
-    new = with_params(text, {name: value for name, value in values.items() if name in DEP_PARAMS})
+    values = dep_values(values)
+    new = with_params(text, values)
     try:
         written = (load_yaml(new) or {}).get(SECTION) or {}
     except (ValueError, AttributeError) as exc:
