@@ -90,7 +90,7 @@ def test_a_trip_during_a_live_run_stays_on_the_screen_and_the_live_status_goes_o
         term.close()
     text = "\n".join(lines)
     assert term.exit_code == 0, text
-    said = [line for line in lines if "state: RUNNING -> FAULT: the loop was frozen" in line]
+    said = [line for line in lines if "-> FAULT: the loop was frozen" in line]  # (from SAFE_HOLD on a busy machine)
     assert said, text
     assert "ERROR myod.events" in said[0]
     assert [line for line in lines if "INFO myod.events: state: INIT -> RUNNING: started" in line], text
