@@ -32,6 +32,7 @@ from myod.backend import Backend, Command, Measurement
 from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
+from myod.numeric import p50_p99_ms
 
 log = logging.getLogger(__name__)
 
@@ -292,10 +293,8 @@ class CanBackend(Backend):
         self._time += period_s
 
     def health(self) -> dict:
-        reaction = np.array(self.reaction_times) * 1e3
         return {
-            "reaction_ms_p50_p99": [round(float(np.percentile(reaction, q)), 3) for q in (50, 99)]
-            if len(reaction) else None,
+            "reaction_ms_p50_p99": p50_p99_ms(self.reaction_times),
             "counters": {reason: int(n) for reason, n in self.counters.items()},
             "bus_off": self.transport.bus_off,
             "boards": {b.index: {"state": proto.STATE_NAMES.get(b.state, b.state), "latched": b.latched,

@@ -32,6 +32,7 @@ from drivers.transport import CanTransport, Waiting
 from myod.backend import Backend, Command, Measurement
 from myod.calibration import Calibration
 from myod.config import WIRING_TABLES, Config, ConfigError, ConfigModel
+from myod.numeric import p50_p99_ms
 
 log = logging.getLogger(__name__)
 
@@ -620,8 +621,8 @@ class MotorBoardBackend(Backend):
         return {
             "profile": "motor-board",
             "status_hz_measured": None if self.status_hz_measured is None else round(self.status_hz_measured, 1),
-            "sample_age_ms_p50_p99": _p50_p99_ms(self.sample_ages),
-            "command_age_ms_p50_p99": _p50_p99_ms(self.command_ages),
+            "sample_age_ms_p50_p99": p50_p99_ms(self.sample_ages),
+            "command_age_ms_p50_p99": p50_p99_ms(self.command_ages),
             "duty_saturation_fraction": round(self._saturated_cycles / max(1, self._cycles_written), 4),
             "tracking_error_mm_rms_max": [round(float(np.sqrt(np.mean(errors ** 2))), 3),
                                           round(float(errors.max()), 3)] if errors.size else None,
@@ -722,7 +723,3 @@ class MotorBoardBackend(Backend):
             log.warning("motor commands from another sender on %s (%s)", bus, what)
             seen = set()
         self._foreign[bus] = (self._cycle, seen | {what})
-
-
-def _p50_p99_ms(seconds: deque[float]) -> list[float] | None:
-    return [round(1e3 * float(np.percentile(seconds, q)), 3) for q in (50, 99)] if seconds else None
