@@ -195,12 +195,16 @@ class MessageBuilder:
 
     def _nudge(self, cycle: Cycle) -> dict:
         """``nudge``: the signal a meta-controller superimposed on y this cycle (0 for the muscles not
-        connected), only while there is one: what analyses tell apart from what DEP generated."""
+        connected), only while there is one: what analyses tell apart from what DEP generated. Built once a
+        cycle, for the state and the recording's own channel."""
         if cycle.nudge is None:
             return {}
-        nudge = np.zeros(len(self.muscles))
-        nudge[self.connected] = cycle.nudge
-        return {"nudge": np.round(nudge, 5).tolist()}
+
+        def build() -> dict:
+            nudge = np.zeros(len(self.muscles))
+            nudge[self.connected] = cycle.nudge
+            return {"nudge": np.round(nudge, 5).tolist()}
+        return self._once("nudge", cycle.index, build)
 
     def _tension(self, s: np.ndarray) -> dict:
         """``tension_n`` (N, 0.1 N; null where a spring has no force fit) for a backend that knows them."""
