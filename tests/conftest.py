@@ -194,12 +194,14 @@ class VirtualClock:
 
     def __init__(self, start_s: float = 1000.0) -> None:
         self.now = start_s
+        self.sleeps = 0
 
     def __call__(self) -> float:
         return self.now
 
     def sleep(self, seconds: float) -> None:
         self.now += max(0.0, seconds)
+        self.sleeps += 1
 
 
 def wait_for(predicate, timeout=20.0, step=0.05) -> bool:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import MYOD, REPO, free_port, summary_of, wait_for_port
+from conftest import MYOD, REPO, VirtualClock, free_port, summary_of, wait_for_port
 from drivers.motorboard import MotorBoardOptions, motor_board_dbc, motor_ids, profile_protocol
 from drivers.protocol import FrameError
 from myod.registry import create_backend
@@ -221,29 +221,15 @@ def four_buses(status_hz: float) -> dict:
     return data
 
 
-class FakeTime:
-    """A clock and a sleep that only move when slept on (the loop's wait between cycles, off the wall)."""
-
-    def __init__(self) -> None:
-        self.now, self.sleeps = 0.0, 0
-
-    def clock(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += seconds
-        self.sleeps += 1
-
-
 def steps_with_idle(loop, backend, n: int, idle: bool, unplug_after: int | None = None) -> list:
     """``n`` cycles; with ``idle``, the wait between them that real time has (frames taken in meanwhile)."""
-    time_, measurements = FakeTime(), []
+    clock, measurements = VirtualClock(0.0), []
     for i in range(n):
         if i == unplug_after:
             backend.emulator.unplugged.add(2)
         measurements.append(loop.step().measurement)
         if idle:
-            backend.idle(time_.now + loop.period_s, time_.clock, time_.sleep)
+            backend.idle(clock.now + loop.period_s, clock, clock.sleep)
     return measurements
 
 
@@ -272,13 +258,13 @@ def test_the_wait_between_cycles_takes_frames_in_once_a_status_period():
     config = parse_config(four_buses(1000.0))
     backend = create_backend(config)
     try:
-        time_ = FakeTime()
-        backend.idle(config.period_s, time_.clock, time_.sleep)
-        assert time_.now == pytest.approx(config.period_s) and time_.sleeps == 10  # 10 ms in 1 ms steps
-        time_ = FakeTime()
+        clock = VirtualClock(0.0)
+        backend.idle(config.period_s, clock, clock.sleep)
+        assert clock.now == pytest.approx(config.period_s) and clock.sleeps == 10  # 10 ms in 1 ms steps
+        clock = VirtualClock(0.0)
         backend.options.status_hz = None  # boards at the control rate: the wait is one sleep
-        backend.idle(config.period_s, time_.clock, time_.sleep)
-        assert time_.sleeps == 1
+        backend.idle(config.period_s, clock, clock.sleep)
+        assert clock.sleeps == 1
     finally:
         backend.close()
 
