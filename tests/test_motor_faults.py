@@ -586,3 +586,38 @@ def test_myod_sim_refuses_a_fault_it_cannot_inject(tmp_path):
         proc = subprocess.run(MYOD + ["sim", "--listen", "127.0.0.1:0", "--duration", "0.1"] + args,
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and message in proc.stderr, (args, proc.stderr)
+
+
+def _latch_and_duty(kind: str, idle: bool, seconds: float = FAULT_AT_S + 3.0) -> tuple[int | None, list[float]]:
+    """Cycle by cycle on the virtual arm, the biceps faulty from FAULT_AT_S: (the cycle its motor was latched,
+    the duty sent to it every cycle). ``idle``: between cycles the wait a real-time run has, in which the
+    frames are taken in (``MotorBoardBackend.idle``), on a virtual clock."""
+    config = load_config(SIM)
+    backend = create_backend(config)
+    loop = ControlLoop(config, backend)
+    k, clock = config.muscle_names.index("biceps"), VirtualClock(0.0)
+    backend.emulator.injected.append(InjectedFault(k, kind, FAULT_AT_S, FAULT_FOR_S))
+    latched_at, duties = None, []
+    try:
+        for cycle in range(round(seconds / loop.period_s)):
+            loop.step()
+            if latched_at is None and backend.latches.latched[k]:
+                latched_at = cycle
+            duties.append(float(backend.duty[k]))
+            if idle:
+                backend.idle(clock.now + loop.period_s, clock, clock.sleep)
+    finally:
+        backend.close()
+    return latched_at, duties
+
+
+@pytest.mark.parametrize("kind", InjectedFault.KINDS)
+def test_with_frames_taken_in_between_cycles_a_bad_motor_gets_duty_0_in_the_cycle_it_is_latched_and_keeps_it(kind):
+    """Real time takes the boards' frames in while it waits between cycles: each kind of bad data latches the
+    motor on the very cycle it does without that wait (the lockstep counterfactual), the duty sent to it
+    that cycle is already 0, and it stays 0 for the rest of the run, through the trip to SAFE_HOLD."""
+    plain_at, _ = _latch_and_duty(kind, idle=False)
+    latched_at, duties = _latch_and_duty(kind, idle=True)
+    assert latched_at is not None and latched_at == plain_at
+    assert any(d != 0.0 for d in duties[:latched_at])  # it was being driven before
+    assert all(d == 0.0 for d in duties[latched_at:])
