@@ -735,3 +735,24 @@ def test_an_id_of_exactly_11_bits_is_accepted_and_one_more_refused():
     data["backend"]["options"]["motor_board"]["command_base"] = 0x7FF - 9  # ... at 0x800
     with pytest.raises(ConfigError, match="beyond 11 bits"):
         parse_config(data)
+
+
+def test_sample_ages_have_a_known_answer_the_time_a_frame_waited():
+    """The status frames of a cycle left the emulated boards at the end of the last cycle (advance); held back
+    50 ms before the next read, the newest is at least that old at the read, and older still at the command;
+    with no new frame in a cycle nothing is counted (an age is never made up)."""
+    config = load_config(SIM)
+    loop, backend = run_lockstep(config, 0.5)
+    try:
+        backend.sample_ages.clear()
+        backend.command_ages.clear()
+        time.sleep(0.05)
+        loop.step()
+        assert len(backend.sample_ages) == len(backend.command_ages) == 1
+        assert backend.sample_ages[0] >= 0.05 and backend.command_ages[0] >= backend.sample_ages[0]
+        backend.emulator.unplugged.update(range(len(config.muscles)))
+        loop.step()  # (the frames of the cycle before)
+        loop.step()
+        assert len(backend.sample_ages) == 2
+    finally:
+        backend.close()
