@@ -127,6 +127,7 @@ class ControlLoop:
         self.controller = controller or make_controller(config)
         self.connected = np.array([m.connected for m in config.muscles])
         self._connected_idx = np.flatnonzero(self.connected)
+        self._connected_names = [config.muscle_names[i] for i in self._connected_idx]
         self.events = EventLog()
         self.watchdog = Watchdog(config, self.events)
         self.supervisor = Supervisor(self.events, trips_enabled=config.safety.enabled)
@@ -183,9 +184,8 @@ class ControlLoop:
     def submit_jog(self, muscle: object, to: object) -> Future:
         """From any thread: while PAUSED, move one muscle's set point towards ``to`` (l) at
         JOG_SPEED_PER_S, through the watchdog; checked now (CommandRejected, nothing queued)."""
-        connected = [self.config.muscle_names[i] for i in self._connected_idx]
         try:
-            name, goal = jog_request(muscle, to, connected)
+            name, goal = jog_request(muscle, to, self._connected_names)
         except ValueError as exc:
             future: Future = Future()
             future.set_exception(CommandRejected(str(exc)))
@@ -196,7 +196,7 @@ class ControlLoop:
         """From any thread: a signal to superimpose on y (``myod.control.nudge``), checked now (CommandRejected,
         nothing queued), taken at the start of a coming cycle while RUNNING; the future holds the reply."""
         try:
-            parsed = parse_request(request, [self.config.muscle_names[i] for i in self._connected_idx])
+            parsed = parse_request(request, self._connected_names)
         except NudgeError as exc:
             future: Future = Future()
             future.set_exception(CommandRejected(f"nudge: {exc}"))
@@ -277,8 +277,7 @@ class ControlLoop:
             self.events.add(Event(now, "nudge", f"a superimposed signal begins (lease {request.lease_s:g} s, at most "
                                                 f"{self.nudge_max:g}, {self.nudge_rate:g}/s)"))
         self.nudge.set(request, now)
-        names = [self.config.muscle_names[i] for i in self._connected_idx]
-        clipped = [n for n, v in zip(names, np.abs(request.rows).max(axis=0)) if v > self.nudge_max]
+        clipped = [n for n, v in zip(self._connected_names, np.abs(request.rows).max(axis=0)) if v > self.nudge_max]
         return (f"superimposed for {request.lease_s:g} s" + (f" as a pattern of {len(request.rows)} rows" if
                 request.dt_s else "") + (f"; clipped to +-{self.nudge_max:g}: {', '.join(clipped)}" if clipped else ""))
 
