@@ -23,7 +23,7 @@ import pytest
 
 # myod commands that never look at the wall clock (everything else talks to a robot in real time,
 # unless it runs with --lockstep).
-WITHOUT_WALL_CLOCK = {"check-config", "analyze", "dbc", "render", "--help", "--version"}
+WITHOUT_WALL_CLOCK = {"check-config", "analyze", "dbc", "render", "explore", "--help", "--version"}  # explore: lockstep only
 FAST_CPU_S = 20.0
 
 

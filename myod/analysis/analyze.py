@@ -343,7 +343,7 @@ def _plot_matrix(fig, ax, rec: Recording, k: int) -> None:
     fig.colorbar(image, ax=ax, shrink=0.8)
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -353,7 +353,7 @@ def _pyplot():
 
 
 def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list[Path]:
-    plt = _pyplot()
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     muscles = muscles or list(range(min(3, len(rec.muscles))))
     written = []
@@ -401,7 +401,7 @@ def figures(rec: Recording, out: Path, muscles: list[int] | None = None) -> list
 def overview(rec: Recording, path: Path, title: str, muscle: int = 0) -> Path:
     """One compact figure of a run (docs/experiments.md): a muscle's x and y, the dominant frequency,
     the eigenvalues' imaginary parts, and the orbit from above (lines thinned to 20 Hz: small files)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig = plt.figure(figsize=(11, 6))
     grid = fig.add_gridspec(3, 3)
     every = max(1, round(rec.rate_hz / 20))

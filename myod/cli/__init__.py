@@ -23,7 +23,7 @@ COMMANDS = {
     "record": ("viewers", "record"), "tui": ("viewers", "tui"), "guard": ("robot", "guard"), "jog": ("robot", "jog"),
     "check-wiring": ("robot", "check_wiring"), "calibrate": ("robot", "calibrate"), "scan": ("robot", "scan"),
     "dbc": ("robot", "dbc"), "sim": ("sim", "sim"), "params": ("viewers", "params"),
-    "render": ("viewers", "render"),
+    "render": ("viewers", "render"), "explore": ("explore", "explore"),
 }
 
 
@@ -52,6 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_viewers(sub)
     _add_robot_tools(sub, DEFAULT_CONFIG)
     _add_sim(sub, DEFAULT_CONFIG)
+    _add_explore(sub)
     return parser
 
 
@@ -217,6 +218,25 @@ def _add_sim(sub, default_config) -> None:
     sim.add_argument("--fault", action="append", default=[], metavar="MUSCLE:KIND@START+DURATION",
                      help="motor boards: inject a fault START s after the host's first command, for DURATION s; KIND one of silent, encoder_jump, "
                           "omega_inf, encoder_frozen, stalled (the summary reports what the board did meanwhile)")
+
+
+def _add_explore(sub) -> None:
+    """myod explore: the map of what kappa and tau make the virtual arm do."""
+    explore = sub.add_parser("explore", help="sweep kappa (and tau) on the virtual arm in lockstep over seeds: what "
+                             "the arm does at each, and kappa_c, where it starts moving by itself (a figure, a JSON table)")
+    explore.add_argument("--config", help="a simulator config (default: the shipped virtual arm's)")
+    explore.add_argument("--backend", metavar="NAME", help="override backend.name, e.g. sim (the fastest)")
+    explore.add_argument("--scenario", metavar="NAME", help="a scenario (load, post, hand) in every run")
+    explore.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="as myod run's --set")
+    explore.add_argument("--kappa", default="0.01:0.1:0.01,0.15:0.6:0.05", metavar="START:STOP:STEP|A,B,..",
+                         help="the kappas (default: %(default)s)")
+    explore.add_argument("--tau", default="40", metavar="START:STOP:STEP|A,B,..", help="the taus, in steps "
+                         "(default: %(default)s)")
+    explore.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 at every point (default: %(default)s)")
+    explore.add_argument("--duration", type=float, default=40.0, metavar="SECONDS",
+                         help="robot time of each run; its second half is measured (default: %(default)s)")
+    explore.add_argument("--jobs", type=int, metavar="N", help="runs at a time (default: one per core)")
+    explore.add_argument("--out", required=True, metavar="DIR", help="writes explore.json and explore.png here")
 
 
 def main(argv: list[str] | None = None) -> int:
