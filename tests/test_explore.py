@@ -60,7 +60,7 @@ def test_the_onset_is_found_where_the_synthetic_loops_critical_gain_is(critical)
 def test_the_onset_lies_where_the_amplitude_crosses_four_times_the_floor_in_log_steps():
     # floor 0.001, threshold 0.004: halfway (in log) between 0.002 at 3 and 0.008 at 4
     assert explore.critical_gain([5, 1, 2, 3, 4], [0.1, 0.001, 0.0012, 0.002, 0.008]) == pytest.approx(3.5)
-    assert explore.critical_gain([1, 2, 3], [0.01, 0.01, 0.5], floor=0.01) == pytest.approx(2.0)
+    assert explore.critical_gain([1, 2, 3], [0.01, 0.01, 0.5], floor=0.01) == pytest.approx(2 + math.log(4) / math.log(50))
 
 
 def test_no_onset_in_a_sweep_that_never_moves_or_always_moves():
