@@ -90,6 +90,9 @@ class DEPConfig(_Section):
     periodicity: Periodicity = Periodicity()
     soft_start_s: float = Field(default=3.0, ge=0, le=60, description="output gain ramps 0 -> 1 over this long "
                                 "after a start or reset (0: off, the paper's controller)")
+    kappa_c: float | None = Field(default=None, gt=0, le=10, description="the critical gain measured for this robot "
+                                  "(myod explore, myod run --find-kappa): the TUI shows kappa against it; the "
+                                  "controller does not use it")
 
 
 class Sensors(_Section):

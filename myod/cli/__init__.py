@@ -87,6 +87,11 @@ def _add_run(sub, default_config) -> None:
                      help="serve Foxglove live over WebSocket (foxglove: in the config; docs/foxglove.md)")
     run.add_argument("--foxglove-port", type=int, metavar="PORT", help="its port (default foxglove.port, 8765)")
     run.add_argument("--record", metavar="FILE.mcap", help="record state, controller, events and ground truth")
+    run.add_argument("--find-kappa", nargs="?", const="0.01:0.6:0.01", metavar="FROM:TO:STEP",
+                     help="raise kappa in stairs (default 0.01:0.6:0.01) until the arm first moves by itself, report "
+                          "kappa_c and stop; aborted (kappa back to FROM) by any trip, hold or E-stop (docs/explore.md)")
+    run.add_argument("--find-kappa-dwell", type=float, default=10.0, metavar="SECONDS",
+                     help="with --find-kappa: how long each stair lasts (default: %(default)s)")
     run.add_argument("--can-log", metavar="FILE",
                      help="CAN backends: log all bus traffic (.log is read by cantools decode; .asc, .blf)")
 

@@ -7,7 +7,7 @@ import logging
 import signal
 
 log = logging.getLogger("myod")
-EXIT_OK, EXIT_NO_ROBOT, EXIT_CONFIG, EXIT_LINK_LOST, EXIT_NEVER_DROVE = 0, 1, 2, 3, 4
+EXIT_OK, EXIT_NO_ROBOT, EXIT_CONFIG, EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_NO_KAPPA_C = 0, 1, 2, 3, 4, 5
 
 
 class Interrupted(KeyboardInterrupt):

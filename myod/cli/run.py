@@ -7,7 +7,7 @@ import argparse
 import time
 
 from myod.cli.common import (
-    EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_OK, log, print_summary, require_ready_to_drive, signals, start_robot,
+    EXIT_LINK_LOST, EXIT_NEVER_DROVE, EXIT_NO_KAPPA_C, EXIT_OK, log, print_summary, require_ready_to_drive, signals, start_robot,
     summary_figures, with_backend_name,
 )
 
@@ -31,9 +31,32 @@ def run(args: argparse.Namespace) -> int:
         if foxglove is not None:
             foxglove[1].stop()
         raise
-    code, tracker = _drive(loop, config, session, args, foxglove)
-    print_summary(summary_figures(loop, tracker))
+    ramp = None if args.find_kappa is None else _ramp(loop, args)
+    code, tracker = _drive(loop, config, session, args, foxglove, ramp)
+    figures = summary_figures(loop, tracker)
+    if ramp is not None:
+        figures["find_kappa"] = {"kappa_c": ramp.kappa_c, "outcome": ramp.outcome or "not finished",
+                                 "stairs": [[k, round(a, 5)] for k, a in zip(ramp.kappas, ramp.amplitudes)]}
+    print_summary(figures)
+    if ramp is not None and code == EXIT_OK:
+        return _ramp_result(ramp, args)
     return code
+
+
+def _ramp(loop, args):
+    from myod.control.kappa_ramp import KappaRamp, RampPlan
+
+    return KappaRamp(loop, RampPlan.parse(args.find_kappa, args.find_kappa_dwell))
+
+
+def _ramp_result(ramp, args) -> int:
+    """What --find-kappa found, and where to keep it; exit EXIT_NO_KAPPA_C without a kappa_c."""
+    if ramp.kappa_c is None:
+        log.error("find-kappa: %s", ramp.outcome or "the run ended before the ramp did (raise --duration)")
+        return EXIT_NO_KAPPA_C
+    where = args.config or "the config"
+    log.info("find-kappa: %s; keep it for the TUI: dep.kappa_c: %.3g in %s", ramp.outcome, ramp.kappa_c, where)
+    return EXIT_OK
 
 
 def _resumed_config(args: argparse.Namespace):
@@ -92,9 +115,16 @@ def _run_config(args: argparse.Namespace):
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
         options = dict(config.backend.options, can_log=args.can_log)
         config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
+    if args.find_kappa is not None:
+        from myod.control.kappa_ramp import RampPlan
+
+        try:
+            RampPlan.parse(args.find_kappa, args.find_kappa_dwell)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     if args.duration is not None and not 0 < args.duration <= 1e7:
         raise ConfigError(f"--duration: must be > 0 and at most 1e7 s (got {args.duration})")
-    if args.lockstep and args.duration is None:
+    if args.lockstep and args.duration is None and args.find_kappa is None:
         if scenario is None:
             raise ConfigError("--lockstep: needs --duration (a lockstep run goes as fast as it can)")
         args.duration = scenario.duration_s
@@ -208,7 +238,7 @@ def observers(loop, config, session, args, foxglove=None):
     return tracker, add
 
 
-def _drive(loop, config, session, args, foxglove=None):
+def _drive(loop, config, session, args, foxglove=None, ramp=None):
     """Run the loop until stopped, ramp to the safe posture, close everything. Returns the exit code."""
     from rich.console import Console
     from rich.live import Live
@@ -231,7 +261,9 @@ def _drive(loop, config, session, args, foxglove=None):
         def run_and_stop(live) -> None:  # noqa: ANN001
             add_observer(_Reporter(config, tracker, notifier, args, live))
             notifier.ready(f"RUNNING on {config.backend.name} at {config.rate_hz:g} Hz")
-            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=lambda: signals.stop)
+            stop = (lambda: signals.stop) if ramp is None else (lambda: signals.stop or ramp.done)
+            loop.run(duration_s=args.duration, lockstep=args.lockstep, should_stop=stop,
+                     on_cycle=None if ramp is None else ramp.on_cycle)
             notifier.stopping()
             if loop.link_lost:
                 log.error("stopping: %s", loop.link_lost)

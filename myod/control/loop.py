@@ -148,6 +148,7 @@ class ControlLoop:
         # A meta-controller's signal superimposed on y while RUNNING (myod.control.nudge), and its bounds.
         self.nudge = Nudge(len(self._connected_idx), self.period_s)
         self.nudge_max, self.nudge_rate = config.nudge.max, config.nudge.rate_per_s
+        self.kappa_c = config.dep.kappa_c  # where self-excitation starts, when measured (for display)
         self.observers: list[Observer] = []
         self._last_cycle_start: float | None = None  # monotonic, real-time runs: the freeze check
         self._begun = False  # backend.begin() called (the first run)
