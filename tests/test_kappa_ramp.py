@@ -140,3 +140,24 @@ def test_find_kappa_without_an_onset_in_its_range_exits_5_with_kappa_back_at_its
 def test_a_bad_ramp_is_a_config_error_before_anything_is_armed(args, says):
     proc = _find(*args)
     assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+
+
+def test_the_state_message_carries_kappa_c_from_the_config_and_from_a_ramp(default_data):
+    import json as json_module
+
+    from myod.interfaces.messages import MessageBuilder
+
+    config = make_config(default_data, **{"backend.name": "sim", "dep.kappa_c": 0.07})
+    loop = ControlLoop(config, create_backend(config))
+    try:
+        builder = MessageBuilder(loop)
+        assert json_module.loads(builder.state(loop.step()))["kappa_c"] == 0.07
+        loop.kappa_c = 0.066  # as a ramp's result sets it
+        assert json_module.loads(builder.state(loop.step()))["kappa_c"] == 0.066
+    finally:
+        loop.backend.close()
+    plain = _loop(default_data)
+    try:
+        assert json_module.loads(MessageBuilder(plain).state(plain.step()))["kappa_c"] is None
+    finally:
+        plain.backend.close()

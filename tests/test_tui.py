@@ -33,12 +33,12 @@ def view_messages(x_of_t, seconds: float = 12.0, rate_hz: float = 20.0) -> list[
                  s=[0.2 * float(np.sin(t))] * N) for t in times]
 
 
-def screen_text(size: tuple[int, int], history: list[dict] | None = None) -> str:
+def screen_text(size: tuple[int, int], history: list[dict] | None = None, state: dict | None = None) -> str:
     """What is on the screen at ``size``, as text (the screenshot's characters, clipped as shown)."""
     async def run() -> str:
         app = MyodTui(connect="tcp/127.0.0.1:9")  # nothing there: the picture comes from the messages set here
         async with app.run_test(size=size) as pilot:
-            app.robot, app.state, app.controller = "arm", STATE, CONTROLLER
+            app.robot, app.state, app.controller = "arm", state or STATE, CONTROLLER
             app.history.extend(history or [])
             app.alive.add("arm")
             await pilot.pause(0.3)
@@ -90,6 +90,15 @@ def test_kappa_outside_its_recommended_range_is_marked():
         return next((str(span.style) for span in line.spans if line.plain[span.start:span.end].startswith("kappa")),
                     "")  # no span: plain text
     assert kappa_style(7.0) == "bold yellow" and kappa_style(0.4) == ""
+
+
+def test_kappa_is_shown_against_kappa_c_when_the_daemon_knows_one():
+    text = screen_text((80, 24), state=dict(STATE, kappa=0.4, kappa_c=0.066))
+    assert "kappa 0.4 (6.1x kappa_c 0.066)" in text and "tau 40" in text and "RUNNING" in text
+    assert "kappa_c" not in screen_text((80, 24))  # none known: nothing said
+    below = state_line(dict(STATE, kappa=0.05, kappa_c=0.066), alive=True)
+    assert "(0.76x kappa_c 0.066)" in below.plain
+    assert any(str(span.style) == "cyan" for span in below.spans if "kappa_c" in below.plain[span.start:span.end])
 
 
 def test_the_write_key_without_a_config_file_says_how():

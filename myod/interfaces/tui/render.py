@@ -130,11 +130,22 @@ def state_line(state: dict | None, alive: bool, nobody_at: str | None = None) ->
     colour = {"RUNNING": "green", "PAUSED": "yellow"}.get(state["state"], "bold red")
     kappa_style = "bold yellow" if outside_recommended("kappa", state["kappa"]) else ""
     text = Text.assemble((f"{state['state']}", colour), f"  {state['reason']}  ", f"t {state['time']:.2f} s  ",
-                         (f"kappa {state['kappa']:.4g}", kappa_style), f"  tau {state['tau']:.4g}  ",
+                         (f"kappa {state['kappa']:.4g}", kappa_style), _against_kappa_c(state),
+                         f"  tau {state['tau']:.4g}  ",
                          f"reflexes {state['reflexes']}  overruns {state['overruns']}")
     if not alive:
         text.append("   (daemon gone: showing its last state)", style="bold red")
     return text
+
+
+def _against_kappa_c(state: dict) -> Text:
+    """Where kappa sits against the critical gain, when the daemon knows one (dep.kappa_c, --find-kappa):
+    below it the arm stays still (cyan)."""
+    kappa_c = state.get("kappa_c")
+    if not kappa_c:
+        return Text("")
+    ratio = state["kappa"] / kappa_c
+    return Text(f" ({ratio:.2g}x kappa_c {kappa_c:.2g})", style="cyan" if ratio < 1 else "")
 
 
 def sparkline(values: np.ndarray, low: float, high: float, width: int) -> Text:
