@@ -3,6 +3,7 @@ stopped (a hold, an E-stop, an operator's own kappa, no onset in its range)."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 from dataclasses import replace
@@ -13,6 +14,7 @@ import pytest
 from conftest import MYOD, make_config, summary_of
 from myod.control.kappa_ramp import KappaRamp, RampPlan
 from myod.control.loop import ControlLoop
+from myod.interfaces.messages import MessageBuilder
 from myod.registry import create_backend
 
 
@@ -143,21 +145,17 @@ def test_a_bad_ramp_is_a_config_error_before_anything_is_armed(args, says):
 
 
 def test_the_state_message_carries_kappa_c_from_the_config_and_from_a_ramp(default_data):
-    import json as json_module
-
-    from myod.interfaces.messages import MessageBuilder
-
     config = make_config(default_data, **{"backend.name": "sim", "dep.kappa_c": 0.07})
     loop = ControlLoop(config, create_backend(config))
     try:
         builder = MessageBuilder(loop)
-        assert json_module.loads(builder.state(loop.step()))["kappa_c"] == 0.07
+        assert json.loads(builder.state(loop.step()))["kappa_c"] == 0.07
         loop.kappa_c = 0.066  # as a ramp's result sets it
-        assert json_module.loads(builder.state(loop.step()))["kappa_c"] == 0.066
+        assert json.loads(builder.state(loop.step()))["kappa_c"] == 0.066
     finally:
         loop.backend.close()
     plain = _loop(default_data)
     try:
-        assert json_module.loads(MessageBuilder(plain).state(plain.step()))["kappa_c"] is None
+        assert json.loads(MessageBuilder(plain).state(plain.step()))["kappa_c"] is None
     finally:
         plain.backend.close()
