@@ -14,7 +14,7 @@ backend:
     initial_tilt_deg: 2.0      # random (seeded) start tilt of the shoulder
 
 dep:
-  kappa: 0.4     # loop gain; the free arm stays still below ~0.1 and moves from ~0.2
+  kappa: 0.4     # loop gain; the free arm moves by itself from kappa_c = 0.066 (myod explore: docs/explore.md)
   tau: 40        # history time scale of C in control steps (0.4 s at 100 Hz)
   theta: 1       # time lag of the learning rule, control steps
   r: 1.0e-3      # regularisation of 1/|xdot|^2

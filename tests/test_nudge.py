@@ -126,6 +126,7 @@ def test_a_nudge_is_refused_unless_running_and_ends_at_once_on_a_hold(default_da
 def test_a_recording_keeps_the_imposed_signal_on_its_own_channel(default_data, tmp_path):
     """Analyses tell imposed motion from DEP's: the state carries ``nudge`` while there is one, and the
     recording has a ``myod/arm/nudge`` channel with exactly the nudged cycles."""
+    from myod.analysis import analyze
     from myod.interfaces.record import LoopRecorder, read_messages
 
     config, loop = _still_arm(default_data)
@@ -148,6 +149,10 @@ def test_a_recording_keeps_the_imposed_signal_on_its_own_channel(default_data, t
     assert [m["time"] for m in nudges] == [m["time"] for m in states if "nudge" in m]
     assert 0.5 < nudges[0]["time"] < 0.6 and 1.0 < nudges[-1]["time"] <= 1.0 + 0.2 + 0.05 + 0.02
     assert max(m["nudge"][triceps] for m in nudges) == pytest.approx(0.1)
+    rec = analyze.load(path)  # what an analysis sees: which cycles were imposed on
+    assert list(rec.t[rec.nudged]) == [m["time"] for m in nudges]
+    later = rec.between(1.5, 2.0)
+    assert len(later.nudged) == len(later.t) and not later.nudged.any()
 
 
 @pytest.mark.realtime

@@ -44,6 +44,8 @@ class Recording:
     config: dict = field(default_factory=dict)
     truth: list[dict] = field(default_factory=list, repr=False)  # the ground-truth messages as recorded
     lbar: list[np.ndarray] = field(default_factory=list)  # complex, of the learnt C (L-bar); older files: none
+    # Per state message: a meta-controller's signal was superimposed on y that cycle (imposed, not self-made).
+    nudged: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     def truth_series(self, key: str) -> tuple[np.ndarray, np.ndarray]:
         """(times, values) of one ground-truth field, e.g. weight_position_m; empty when not recorded."""
@@ -61,7 +63,8 @@ class Recording:
                          [s for s, k in zip(self.states, keep) if k], self.controller_t[ck],
                          [c for c, k in zip(self.C, ck) if k], [e for e, k in zip(self.eigenvalues, ck) if k],
                          self.tip_t[tk], self.tip[tk], self.dislocations, self.config,
-                         [m for m in self.truth if t0 <= m["time"] < t1], [e for e, k in zip(self.lbar, ck) if k])
+                         [m for m in self.truth if t0 <= m["time"] < t1], [e for e, k in zip(self.lbar, ck) if k],
+                         self.nudged[keep] if len(self.nudged) == len(self.t) else self.nudged)
 
     @property
     def rate_hz(self) -> float:
@@ -133,7 +136,8 @@ def load(path: str | Path, progress=None, partial: bool = False) -> Recording:
         tip=np.array([m["tip_position_m"] for m in truth]) if truth else np.zeros((0, 3)),
         dislocations=truth[-1].get("dislocations") if truth else None, config=config, truth=truth,
         lbar=[np.array([complex(re, im) for re, im in m["lbar_eigenvalues"]]) for m in controller
-              if "lbar_eigenvalues" in m])
+              if "lbar_eigenvalues" in m],
+        nudged=np.array([m.get("nudge") is not None for m in states], bool))
 
 
 FIGURE_STEP_S = 0.5  # the figures' curves slide their windows this far: enough points to read a curve

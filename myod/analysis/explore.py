@@ -161,7 +161,7 @@ def figure(report: dict, path) -> None:  # noqa: ANN001 - a Path
     about = f"{report.get('backend')}, {report.get('scenario') or 'free arm'}, {report.get('duration_s'):g} s a run"
     fig.suptitle(f"myod explore: {about}, second half measured")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=75)
     plt.close(fig)
 
 

@@ -1,7 +1,8 @@
 """``myod``: the command line. ``myod run`` drives the robot (by default the virtual arm) with DEP.
 
 Exit codes of ``myod run``: 0 stopped as asked (a signal, the end of ``--duration``); 1 the robot did not
-answer at start-up; 2 a configuration error (nothing was armed); 3 the robot link was lost mid-run.
+answer at start-up; 2 a configuration error (nothing was armed); 3 the robot link was lost mid-run; 4 it never
+drove the robot; 5 ``--find-kappa`` found no kappa_c.
 
 Only a few standard modules are imported here at first: the signal handlers are in place before the
 heavy imports (numpy, mujoco, zenoh), so a Ctrl-C at any moment after the interpreter has loaded this

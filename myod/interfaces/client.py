@@ -113,11 +113,11 @@ class MyodClient:
         return self._get(f"myod/{robot}/params", json.dumps(values))["params"]
 
     def nudge(self, robot: str, y: list[float] | dict[str, float] | None = None, *, lease_s: float = 0.5,
-              pattern: list[list[float]] | None = None, dt_s: float = 0.02) -> dict:
+              pattern: list[list[float] | dict[str, float]] | None = None, dt_s: float = 0.02) -> dict:
         """Superimpose ``y`` (a value per connected muscle, or {muscle: value}) on the controller's output for
-        ``lease_s``, or a ``pattern`` of rows ``dt_s`` apart; send again within the lease to keep it. Clipped
-        to the daemon's nudge_max, at most nudge_rate per second; MyodError if refused (not RUNNING,
-        read-only, a bad request)."""
+        ``lease_s``, or a ``pattern`` of rows ``dt_s`` apart (each row like ``y``); send again within the
+        lease to keep it. Clipped to the daemon's nudge_max, at most nudge_rate per second; MyodError if
+        refused (not RUNNING, read-only, a bad request)."""
         request = {"lease_s": lease_s, **({"y": y} if pattern is None else {"pattern": {"dt": dt_s, "y": pattern}})}
         return self._get(f"myod/{robot}/nudge", json.dumps(request))
 
