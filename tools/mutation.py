@@ -18,7 +18,7 @@ change at a time (a flipped comparison, a changed constant, a removed call) and 
 execute the changed function. A mutant no test fails on ("survived") is a bug CI would not catch.
 
 The scope is the code a robot's safety depends on, function by function: the watchdog, the supervisor,
-the loop's safety paths, the DEP update, live-parameter validation, jog, the CAN driver's checks, the
+the loop's safety paths, the DEP update, live-parameter validation, jog, --find-kappa's ramp, the CAN driver's checks, the
 motor-board profile and its guard, and the emulated boards' own safety (hold, timeouts, E-stop).
 Everything else in those files (status reports, bring-up messages, bus-load arithmetic) is left out.
 docs/testing.md has the score, the runtime and why each survivor is harmless.
@@ -51,6 +51,7 @@ SCOPE: dict[str, list[str]] = {
                   "ControlLoop._check_link", "ControlLoop._record", "ControlLoop.restore", "ControlLoop._target",
                   "ControlLoop.shutdown", "ControlLoop._check_frozen"],
     "myod.control.requests": ["RequestQueue.refuse_waiting"],
+    "myod.control.kappa_ramp": ["KappaRamp.__init__", "KappaRamp.on_cycle", "KappaRamp._end_stair", "KappaRamp._abort"],
     "myod.control.snapshot": ["_Checker.number", "_Checker.vector", "_Checker.finite_tree", "check_snapshot",
                               "_check_controller", "_check_watchdog"],
     "myod.safety.trips": ["ramp_home", "LoopTrips.__init__", "LoopTrips.valid", "LoopTrips.invalid",
@@ -94,6 +95,7 @@ OWN_TESTS: dict[str, list[str]] = {
     "myod.control.dep": ["test_dep"],
     "myod.control.params": ["test_params", "test_config", "test_loop"],
     "myod.control.jog": ["test_requests"],
+    "myod.control.kappa_ramp": ["test_kappa_ramp"],
     "drivers.can_backend": ["test_can"],
     "drivers.protocol": ["test_can", "test_codec"],
     "drivers.transport": ["test_can", "test_motorboard"],
