@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 import subprocess
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -159,3 +160,31 @@ def test_the_state_message_carries_kappa_c_from_the_config_and_from_a_ramp(defau
         assert json.loads(MessageBuilder(plain).state(plain.step()))["kappa_c"] is None
     finally:
         plain.backend.close()
+
+
+@pytest.mark.realtime
+def test_an_estop_from_a_zenoh_client_aborts_a_real_daemons_ramp(tmp_path):
+    """A real daemon climbing in real time; a real client presses E-stop on the second stair: the ramp
+    ends there, kappa goes back to FROM, and the run ends with exit 5 (no kappa_c), never having climbed on."""
+    from conftest import free_port, start_daemon, wait_alive
+    from myod.interfaces.client import MyodClient
+
+    port = free_port()
+    proc = start_daemon(tmp_path, port, {"backend": {"name": "sim"}},
+                        args=("--find-kappa", "0.01:0.3:0.01", "--find-kappa-dwell", "2"))
+    try:
+        with MyodClient(f"tcp/127.0.0.1:{port}") as client:
+            assert wait_alive(client.session), "daemon did not come up"
+            deadline = time.monotonic() + 60
+            while client.params("arm")["kappa"]["value"] < 0.02 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            client.command("arm", "estop")
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 5, err[-2000:]
+    assert "find-kappa aborted: the loop left RUNNING (ESTOP" in err and "kappa back to 0.01" in err
+    stairs = re.search(r"'stairs': (\[.*?\]\])", out)
+    assert stairs and max(k for k, _ in json.loads(stairs.group(1))) <= 0.02
+    assert "kappa = 0.03" not in err  # it never climbed past the stair it was on
