@@ -110,6 +110,10 @@ def test_explore_maps_a_small_sweep_into_a_table_and_a_figure(tmp_path):
     (["--kappa", "20"], "--kappa: kappa"),
     (["--tau", "0"], "--tau: tau"),
     (["--seeds", "0"], "--seeds"),
+    (["--jobs", "-1"], "--jobs"),
+    (["--kappa", "0.01:10:1e-12"], "more than 2000 values"),
+    (["--kappa", "0.01:0.5:0.001", "--tau", "1:100:1"], "runs: more than 2000"),
+    (["--duration", "nan"], "--duration"),
     (["--backend", "can"], "backend.options.motor_half_range_m: unknown key"),
     (["--config", str(REPO / "configs" / "motorboard-robot.yaml")], "real time only"),
     (["--set", "dep.kapa=0.1"], "did you mean"),
@@ -135,3 +139,18 @@ def test_explore_finds_the_same_kappa_c_in_every_seed_and_the_motion_changes_cha
     above = [r["modes"] for r in report["rows"] if r["kappa"] > kappa_c + 0.01]
     assert min(below) > 3 and max(above) < 3
     assert all(r["dislocations"] == 0 and r["trips"] == 0 for r in report["rows"])
+
+
+@pytest.mark.realtime
+def test_ctrl_c_stops_a_sweep_soon_and_writes_nothing(tmp_path):
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "myod.cli", "explore", "--backend", "sim", "--out", str(tmp_path),
+                             "--seeds", "3", "--duration", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(6)  # the pool is up and working
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)  # the runs under way finish (30 s of lockstep each), no new one
+    assert proc.returncode == 0 and "stopped by SIGINT after" in err and "nothing written" in err, err[-2000:]
+    assert not (tmp_path / "explore.json").exists()

@@ -11,12 +11,12 @@ import argparse
 import json
 import logging
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
 
-from myod.cli.common import EXIT_OK, log, with_backend_name
+from myod.cli.common import EXIT_OK, log, signals, with_backend_name
 
 MAX_POINTS = 2000  # runs in one sweep: a typo in a range must not start a week of work
 
@@ -65,6 +65,8 @@ def grid(text: str, name: str) -> list[float]:
             start, stop, step = (float(v) for v in part.split(":"))
             if not step > 0 or not stop >= start:
                 raise ValueError(f"{part!r}: START:STOP:STEP needs STEP > 0 and STOP >= START")
+            if (stop - start) / step + 1 > MAX_POINTS:  # before the array is made
+                raise ValueError(f"{part!r}: more than {MAX_POINTS} values")
             values += list(np.round(np.arange(start, stop + step / 2, step), 10))
     except ValueError as exc:
         raise ConfigError(f"--{name} {text!r}: {exc} (e.g. 0.01:0.1:0.01,0.15:0.6:0.05 or 40,100)") from None
@@ -98,18 +100,26 @@ def _base_config(args: argparse.Namespace):
     return config
 
 
-def _sweep(data: dict, jobs: list[tuple[float, float, int]], duration_s: float, workers: int) -> list[dict]:
+def _sweep(data: dict, jobs: list[tuple[float, float, int]], duration_s: float, workers: int) -> list[dict] | None:
+    """Every job's row, or None when a stop signal came (the runs under way finish, no new one starts)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    rows = []
+    rows: list[dict] = []
     with ProcessPoolExecutor(workers, initializer=_quiet_worker) as pool, \
             Progress(TextColumn("explore"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                      transient=True) as progress:
         task = progress.add_task("runs", total=len(jobs))
-        futures = [pool.submit(run_point, data, kappa, tau, seed, duration_s) for kappa, tau, seed in jobs]
-        for future in as_completed(futures):
-            rows.append(future.result())
-            progress.advance(task)
+        pending = {pool.submit(run_point, data, kappa, tau, seed, duration_s) for kappa, tau, seed in jobs}
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            for future in done:
+                rows.append(future.result())
+                progress.advance(task)
+            if signals.stop:
+                pool.shutdown(wait=True, cancel_futures=True)
+                log.warning("explore: stopped by %s after %d of %d runs; nothing written", signals.signal_name,
+                            len(rows), len(jobs))
+                return None
     return sorted(rows, key=lambda r: (r["tau"], r["seed"], r["kappa"]))
 
 
@@ -124,8 +134,8 @@ def explore(args: argparse.Namespace) -> int:
 
     args.kappas, args.taus = grid(args.kappa, "kappa"), grid(args.tau, "tau")
     config = _base_config(args)
-    if not 0 < args.duration <= 3600 or args.seeds < 1:
-        raise ConfigError("--duration: more than 0 and at most 3600 s; --seeds: at least 1")
+    if not 0 < args.duration <= 3600 or args.seeds < 1 or (args.jobs is not None and args.jobs < 1):
+        raise ConfigError("--duration: more than 0 and at most 3600 s; --seeds and --jobs: at least 1")
     jobs = [(k, t, s) for t in args.taus for s in range(args.seeds) for k in args.kappas]
     if len(jobs) > MAX_POINTS:
         raise ConfigError(f"{len(jobs)} runs: more than {MAX_POINTS}; sweep fewer kappas, taus or seeds")
@@ -135,6 +145,8 @@ def explore(args: argparse.Namespace) -> int:
     log.info("exploring %s: %d kappas x %d taus x %d seeds, %g s each, %d at a time", config.backend.name,
              len(args.kappas), len(args.taus), args.seeds, args.duration, workers)
     rows = _sweep(config.model_dump(), jobs, args.duration, workers)
+    if rows is None:
+        return EXIT_OK
     report = summarise(rows, duration_s=args.duration, backend=config.backend.name, scenario=args.scenario)
     (out / "explore.json").write_text(json.dumps(report, indent=1) + "\n")
     figure(report, out / "explore.png")
