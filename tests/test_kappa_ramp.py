@@ -136,6 +136,11 @@ def test_find_kappa_without_an_onset_in_its_range_exits_5_with_kappa_back_at_its
     assert "no self-excitation up to kappa 0.03" in proc.stderr and "kappa back to 0.01" in proc.stderr
 
 
+def test_a_run_that_ends_before_its_ramp_says_so_and_exits_5():
+    proc = _find("--find-kappa", "--duration", "20")
+    assert proc.returncode == 5 and "the run ended before the ramp did (raise --duration)" in proc.stderr
+
+
 @pytest.mark.parametrize("args, says", [
     (["--find-kappa", "0.3:0.1:0.01"], "--find-kappa '0.3:0.1:0.01'"),
     (["--find-kappa", "--find-kappa-dwell", "0"], "--find-kappa-dwell"),

@@ -52,7 +52,9 @@ def _ramp(loop, args):
 def _ramp_result(ramp, args) -> int:
     """What --find-kappa found, and where to keep it; exit EXIT_NO_KAPPA_C without a kappa_c."""
     if ramp.kappa_c is None:
-        log.error("find-kappa: %s", ramp.outcome or "the run ended before the ramp did (raise --duration)")
+        unfinished = f"stopped by {signals.signal_name} before an onset" if signals.stop else \
+            "the run ended before the ramp did (raise --duration)"
+        log.error("find-kappa: %s", ramp.outcome or unfinished)
         return EXIT_NO_KAPPA_C
     where = args.config or "the config"
     log.info("find-kappa: %s; keep it for the TUI: dep.kappa_c: %.3g in %s", ramp.outcome, ramp.kappa_c, where)
