@@ -193,3 +193,23 @@ def test_an_estop_from_a_zenoh_client_aborts_a_real_daemons_ramp(tmp_path):
     stairs = re.search(r"'stairs': (\[.*?\]\])", out)
     assert stairs and max(k for k, _ in json.loads(stairs.group(1))) <= 0.02
     assert "kappa = 0.03" not in err  # it never climbed past the stair it was on
+
+
+def test_myod_runs_live_status_shows_kappa_against_kappa_c_when_known(default_data):
+    from rich.console import Console
+
+    from myod.interfaces.status import StatusTracker, status_table
+
+    def shown(**changes) -> str:
+        config = make_config(default_data, **{"backend.name": "sim", **changes})
+        loop = ControlLoop(config, create_backend(config))
+        try:
+            tracker = StatusTracker(loop, loop.backend, MessageBuilder(loop))
+            tracker.on_cycle(loop.step())
+            console = Console(record=True, width=100)
+            console.print(status_table(tracker.snapshot(), config.robot, config.backend.name))
+            return console.export_text()
+        finally:
+            loop.backend.close()
+    assert "0.4 / 40   (6.1x kappa_c 0.066)" in shown(**{"dep.kappa_c": 0.066})
+    assert "kappa_c" not in shown()

@@ -35,6 +35,7 @@ class StatusFigures:
     reason: str
     reflexes: int
     dislocations: int | None
+    kappa_c: float | None = None  # where the arm starts moving by itself, when known (docs/explore.md)
 
 
 class StatusTracker(Observer):
@@ -78,7 +79,7 @@ class StatusTracker(Observer):
             invalid_cycles=stats.invalid_cycles, kappa=dep.kappa, tau=dep.tau, mean_abs_y=self._y_abs,
             spring_min=float(s.min()), spring_max=float(s.max()), slack_fraction=stats.slack_fraction,
             state=self.loop.supervisor.state.value, reason=self.loop.supervisor.reason,
-            reflexes=self.loop.watchdog.reflex_count, dislocations=self.dislocations)
+            reflexes=self.loop.watchdog.reflex_count, dislocations=self.dislocations, kappa_c=self.loop.kappa_c)
 
     @property
     def tip_std_m(self) -> float | None:
@@ -96,7 +97,8 @@ def status_table(snap: StatusFigures, robot: str, backend: str) -> Table:
     table.add_row("state", f"[{colour}]{snap.state}[/{colour}]  {snap.reason}")
     table.add_row("time", f"{snap.robot_time_s:9.2f} s   {snap.steps} steps")
     table.add_row("rate", f"{snap.rate_hz:7.1f} Hz   overruns {snap.overruns}   invalid {snap.invalid_cycles}")
-    table.add_row("kappa / tau", f"{snap.kappa:.3g} / {snap.tau:.3g}")
+    against = f"   ({snap.kappa / snap.kappa_c:.2g}x kappa_c {snap.kappa_c:.2g})" if snap.kappa_c else ""
+    table.add_row("kappa / tau", f"{snap.kappa:.3g} / {snap.tau:.3g}{against}")
     table.add_row("mean |y|", f"{snap.mean_abs_y:.3f}")
     table.add_row("spring s", f"{snap.spring_min:+.3f} .. {snap.spring_max:+.3f}   slack {100 * snap.slack_fraction:.1f} %")
     dislocations = "" if snap.dislocations is None else f"   dislocations {snap.dislocations}"
