@@ -74,9 +74,17 @@ def share_near(signal: np.ndarray, rate_hz: float, frequency_hz: float, band: fl
     return band_share(*power_spectrum(signal, rate_hz), frequency_hz, band)
 
 
+def _centred(x: np.ndarray) -> np.ndarray:
+    """Each sensor less its mean, missing readings (NaN) as 0; a sensor with no reading at all is 0."""
+    x = np.asarray(x, float)
+    finite = np.isfinite(x)
+    mean = np.where(finite, x, 0.0).sum(axis=0) / np.maximum(finite.sum(axis=0), 1)
+    return np.where(finite, x - mean, 0.0)
+
+
 def principal_signal(x: np.ndarray) -> np.ndarray:
     """The sensors' first principal component: one signal that carries the common motion."""
-    x = np.nan_to_num(x - np.nanmean(x, axis=0))
+    x = _centred(x)
     if not np.any(x):
         return x[:, 0]
     _, _, vt = np.linalg.svd(x, full_matrices=False)
@@ -85,7 +93,7 @@ def principal_signal(x: np.ndarray) -> np.ndarray:
 
 def principal_direction(x: np.ndarray) -> np.ndarray:
     """The unit direction (in sensor space) of the sensors' largest motion."""
-    x = np.nan_to_num(x - np.nanmean(x, axis=0))
+    x = _centred(x)
     return np.linalg.svd(x, full_matrices=False)[2][0]
 
 
