@@ -103,6 +103,24 @@ def test_a_hold_or_an_estop_aborts_the_ramp_and_puts_kappa_back(default_data, ac
         loop.backend.close()
 
 
+def test_a_sensor_without_a_valid_reading_aborts_the_ramp_and_puts_kappa_back(default_data):
+    """The onset is judged on every sensor: one without data (a board gone quiet, a latched motor) is no
+    reason to climb on blind, whatever the loop's own rules do with that motor."""
+    loop = _loop(default_data)
+    biceps = loop.config.muscle_names.index("biceps")
+    try:
+        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
+        _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.03)
+        cycle = loop.step()
+        valid = cycle.measurement.valid.copy()
+        valid[biceps] = False
+        ramp.on_cycle(replace(cycle, measurement=replace(cycle.measurement, valid=valid)))
+        assert ramp.done and ramp.outcome == "aborted: no valid reading from biceps: the onset is judged on every sensor"
+        assert loop.controller.kappa == 0.01
+    finally:
+        loop.backend.close()
+
+
 def test_an_operators_kappa_stops_the_ramp_and_is_kept(default_data):
     loop = _loop(default_data)
     try:

@@ -4,9 +4,10 @@ itself; kappa_c reported by the rule ``myod explore`` uses on the virtual arm (d
 The ramp is a staircase, not a slope: each stair holds kappa for ``dwell_s`` and measures the sensors'
 spread over its second half, so each stair is a small settled run like a point of explore's sweep, and
 the same ``critical_gain`` judges them. It changes kappa only through ``ControlLoop.apply_params`` (the
-tunables' bounds, an event each stair), on the loop's own thread, and only while RUNNING: anything else
-(a trip, a hold, an E-stop, a pause) aborts it and puts kappa back where it started, as does someone
-else changing kappa meanwhile (theirs is kept). It ends at the first stair that moves by itself after
+tunables' bounds, an event each stair), on the loop's own thread, and only while RUNNING with a valid
+reading from every connected sensor: anything else (a trip, a hold, an E-stop, a pause, a sensor without
+data) aborts it and puts kappa back where it started, as does someone else changing kappa meanwhile
+(theirs is kept). It ends at the first stair that moves by itself after
 another one that did (two in a row: one burst is not an onset), or at the top of its range.
 """
 
@@ -61,6 +62,7 @@ class KappaRamp:
         self._x: list[np.ndarray] = []
         self._settle = round(loop.config.dep.soft_start_s / loop.period_s)  # DEP's soft start first
         self._started = False  # the loop has been RUNNING since the ramp began
+        self._names = {m.name for m in loop.config.muscles if m.connected}
         self._set_kappa(plan.start)  # before the first cycle: never a cycle at the config's kappa
 
     @property
@@ -78,6 +80,10 @@ class KappaRamp:
             self._abort(f"the loop left RUNNING ({cycle.state}: {cycle.reason})", restore=True)
         elif cycle.params["kappa"] != self._set:
             self._abort(f"kappa was changed to {cycle.params['kappa']:g} by someone else", restore=False)
+        elif not cycle.measurement.valid[self.loop.connected].all():
+            bad = [name for name, ok in zip(self.loop.config.muscle_names, cycle.measurement.valid)
+                   if not ok and name in self._names]
+            self._abort(f"no valid reading from {', '.join(bad)}: the onset is judged on every sensor", restore=True)
         elif self._settle > 0:
             self._settle -= 1
         else:
