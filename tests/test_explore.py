@@ -82,6 +82,16 @@ def test_the_calm_range_ends_before_the_first_kappa_where_a_seed_trips_or_goes_s
     assert explore.calm_range(rows, None) is None
 
 
+def test_a_run_that_tripped_is_left_out_of_kappa_c():
+    """Held at pretension, a tripped run's second half is still: counted, it would read as an arm that
+    stopped moving by itself and put the onset after it."""
+    amplitudes = {0.1: 0.001, 0.2: 0.001, 0.3: 0.05, 0.4: 0.06, 0.5: 0.001, 0.6: 0.07}
+    rows = [_row(k, amplitude=a, trips=int(k == 0.5)) for k, a in amplitudes.items()]
+    (entry,) = explore.summarise(rows)["by_tau"]
+    assert 0.2 < entry["kappa_c"] < 0.3
+    assert entry["calm_range"] == (0.3, 0.4)  # ... but the trip ends the calm range
+
+
 def test_seeds_spread_is_their_range_over_their_mean():
     assert explore.spread([0.09, 0.1, 0.11]) == pytest.approx(0.2)
 

@@ -113,15 +113,17 @@ def calm_range(rows: list[dict], kappa_c: float | None, slack_limit: float = CAL
 
 
 def summarise(rows: list[dict], **about: object) -> dict:
-    """The sweep's JSON table: every run's row, and per tau kappa_c per seed, their mean and spread,
-    and the calm range."""
+    """The sweep's JSON table: every run's row, and per tau kappa_c per seed (runs that tripped left out),
+    their mean and spread, and the calm range."""
     by_tau = []
     for tau in sorted({row["tau"] for row in rows}):
         at_tau = [row for row in rows if row["tau"] == tau]
         per_seed = []
         for seed in sorted({row["seed"] for row in at_tau}):
-            runs = [row for row in at_tau if row["seed"] == seed]
-            per_seed.append(critical_gain([r["kappa"] for r in runs], [r["amplitude"] for r in runs]))
+            # a run that tripped is left out: its second half measures the hold, not what the arm did
+            runs = [row for row in at_tau if row["seed"] == seed and not row["trips"]]
+            per_seed.append(critical_gain([r["kappa"] for r in runs], [r["amplitude"] for r in runs])
+                            if len(runs) >= 2 else None)
         found = [v for v in per_seed if v is not None]
         kappa_c = float(np.mean(found)) if found else None
         by_tau.append({"tau": tau, "kappa_c": kappa_c, "kappa_c_per_seed": per_seed,
