@@ -39,6 +39,7 @@ SETTINGS = ["dep.kappa=0.14", "dep.tau=200", "dep.periodicity.enabled=true", "de
 PAIR = ("shoulder_front", "shoulder_back")  # pushed in antiphase: a forward-back swing
 OWN_FROM_S, OWN_TO_S = 2.0, 6.0  # after the release: the rhythm the arm carries by itself
 RENEW_S, LEASE_S, ROW_S = 0.25, 0.5, 0.02  # the client renews a 0.6 s pattern every 0.25 s
+STALE_S = 5.0  # no state for this long: the daemon is gone
 
 
 def free_port() -> int:
@@ -70,11 +71,13 @@ def conduct(client: MyodClient, robot: str, args: argparse.Namespace) -> int:
     """Superimpose the rhythm from robot time ``--on`` to ``--off`` (the daemon's clock, followed by the
     state messages), renewing a short pattern every RENEW_S; then stop sending (the lease lets it decay).
     Returns the number of requests the daemon took."""
-    latest = {"time": 0.0}
-    client.subscribe_state(robot, lambda state: latest.update(time=state["time"]))
+    latest = {"time": 0.0, "at": time.monotonic()}
+    client.subscribe_state(robot, lambda state: latest.update(time=state["time"], at=time.monotonic()))
     taken = 0
     rows_ahead = round((RENEW_S + 0.35) / ROW_S)
     while latest["time"] < args.off:
+        if time.monotonic() - latest["at"] > STALE_S:
+            raise MyodError(f"no state from {robot} for {STALE_S:g} s: the daemon stopped")
         t = latest["time"]
         if t >= args.on:
             rows = []
