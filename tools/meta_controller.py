@@ -170,7 +170,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for seed in range(args.seeds):
         print(f"seed {seed}: nudged run and control, {args.duration:g} s in real time ...", flush=True)
-        rows.append(run_seed(seed, args.out, args))
+        try:
+            rows.append(run_seed(seed, args.out, args))
+        except (MyodError, RuntimeError) as exc:
+            print(f"meta_controller: seed {seed}: {exc}", file=sys.stderr)
+            return 1
     (args.out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
     text = table(rows, args)
     print(text)
