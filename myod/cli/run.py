@@ -44,9 +44,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _ramp(loop, args):
-    from myod.control.kappa_ramp import KappaRamp, RampPlan
+    from myod.control.kappa_ramp import KappaRamp
 
-    return KappaRamp(loop, RampPlan.parse(args.find_kappa, args.find_kappa_dwell))
+    return KappaRamp(loop, args.ramp_plan)  # parsed with the config, before anything was armed
 
 
 def _ramp_result(ramp, args) -> int:
@@ -121,7 +121,7 @@ def _run_config(args: argparse.Namespace):
         from myod.control.kappa_ramp import RampPlan
 
         try:
-            RampPlan.parse(args.find_kappa, args.find_kappa_dwell)
+            args.ramp_plan = RampPlan.parse(args.find_kappa, args.find_kappa_dwell)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
     if args.duration is not None and not 0 < args.duration <= 1e7:
