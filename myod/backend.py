@@ -84,6 +84,39 @@ class Observation:
     def release(self) -> None:
         """Read for the last time: whatever it holds may be reused."""
 
+    def pack(self) -> np.ndarray:
+        """What this observation holds as numbers, for a ``Replica`` in another process (the recording's:
+        ``myod.interfaces.record_process``). This default holds nothing a replica needs: it is for
+        backends whose ``replica`` is None, which have no ground truth and no scene."""
+        return _NOTHING
+
+
+_NOTHING = np.zeros(0)
+
+
+class Replica:
+    """A backend's observations rebuilt in another process from ``Observation.pack``: its ground truth
+    and scene there, byte for byte what the backend's own would say. Picklable (it crosses to the
+    process); ``start`` builds what it needs there. This default is the robot with neither (hardware)."""
+
+    def start(self) -> None:
+        """In the other process, once, before the first ``observation``."""
+
+    def observation(self, packed: np.ndarray) -> Observation:
+        return _EMPTY_OBSERVATION
+
+    @property
+    def has_scene(self) -> bool:
+        return False
+
+
+class _Empty(Observation):
+    def __init__(self) -> None:
+        self._truth, self._scene = None, None
+
+
+_EMPTY_OBSERVATION = _Empty()
+
 
 class Backend(ABC):
     """A robot, real or simulated, as the control loop sees it."""
@@ -130,6 +163,14 @@ class Backend(ABC):
         """``ground_truth`` and ``scene`` as of now, to be read later on another thread. Called on the loop's
         thread every cycle while telemetry runs on its own thread: must be cheap."""
         return Observation(self)
+
+    def replica(self) -> Replica | None:
+        """What rebuilds this backend's observations in another process (``Replica``); None where that
+        is not possible, and the recording stays in the daemon's process. This default suits a backend
+        with no ground truth and no scene (hardware)."""
+        if self.ground_truth() is None and self.scene() is None:
+            return Replica()
+        return None
 
     def tension_n(self, s: np.ndarray) -> np.ndarray | None:
         """Each spring's tension in newtons from its normalised reading ``s`` (config order), where the

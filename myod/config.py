@@ -214,6 +214,9 @@ class ProcessConfig(_Section):
     telemetry_thread: bool = Field(default=True, description="real time: Zenoh, Foxglove, the recording and the "
                                    "status run on a thread of their own; false: on the loop's thread (a control "
                                    "for tools/bench.py)")
+    recording_process: bool = Field(default=True, description="--record: the recording's messages are built "
+                                    "and written by a process of its own (the loop only packs numbers); false: "
+                                    "in the daemon's process (a control for tools/bench.py)")
 
 
 class BackendConfig(_Section):

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 from pydantic import Field, model_validator
 
-from myod.backend import Backend, Command, Measurement, Observation, Scene
+from myod.backend import Backend, Command, Measurement, Observation, Replica, Scene
 from myod.registry import BackendEntry
 from myod.calibration import Calibration
 from myod.config import Config, ConfigError, ConfigModel
@@ -120,6 +120,7 @@ class VirtualArmSetup:
     """
 
     def __init__(self, config: Config, options: SimOptions) -> None:
+        self.config, self.options = config, options  # what a replica in another process is built from
         motor = MotorModel(
             speed_limit_m_s=options.speed_limit_m_s,
             encoder_quantum_m=options.encoder_quantum_m,
@@ -205,6 +206,13 @@ class VirtualArmSetup:
                               None if scenario is None else scenario.string_length_now())
 
 
+    def replica(self) -> "ArmReplica":
+        return ArmReplica(self.config, self.options)
+
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads: the pose, velocities, controls, mocap
+
+
 class ArmObservation(Observation):
     """One cycle's copy of the arm (``VirtualArmSetup.observe``): ground truth and scene built from it on
     demand, on whichever thread reads it; ``release`` gives the buffer back to the pool."""
@@ -221,6 +229,44 @@ class ArmObservation(Observation):
 
     def release(self) -> None:
         self.setup._pool.append(self.data)
+
+    def pack(self) -> np.ndarray:
+        """The arm's state (``mj_getState``), then dislocated, dislocations and the string's length
+        (NaN without one)."""
+        model = self.setup.arm.model
+        packed = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC) + 3)
+        mujoco.mj_getState(model, self.data, packed[:-3], _STATE_SPEC)
+        dislocated, dislocations = self.dislocation
+        packed[-3:] = dislocated, dislocations, np.nan if self.string_length_m is None else self.string_length_m
+        return packed
+
+
+class ArmReplica(Replica):
+    """The virtual arm rebuilt in the recording's process (``Replica``): the same model from the same
+    config, each cycle's state put into it (``mj_setState``, then ``mj_forward`` as the loop's own
+    backend does after its steps), so that ground truth and scene come out as the loop's would."""
+
+    def __init__(self, config: Config, options: SimOptions) -> None:
+        self.config, self.options = config, options
+        self.setup: VirtualArmSetup | None = None
+
+    def start(self) -> None:
+        self.setup = VirtualArmSetup(self.config, self.options)
+
+    @property
+    def has_scene(self) -> bool:
+        return True
+
+    def observation(self, packed: np.ndarray) -> ArmObservation:
+        setup = self.setup
+        assert setup is not None, "start() first"
+        model = setup.arm.model
+        data = setup._pool.pop() if setup._pool else mujoco.MjData(model)
+        mujoco.mj_setState(model, data, packed[:-3], _STATE_SPEC)
+        mujoco.mj_forward(model, data)
+        dislocated, dislocations, string_length = packed[-3:]
+        return ArmObservation(setup, data, (bool(dislocated), int(dislocations)),
+                              None if string_length != string_length else float(string_length))
 
 
 class EmulatedBoardsMixin:
@@ -242,6 +288,9 @@ class EmulatedBoardsMixin:
 
     def observe(self) -> Observation:
         return self.setup.observe()
+
+    def replica(self) -> Replica:
+        return self.setup.replica()
 
     def close(self) -> None:
         try:
@@ -290,6 +339,9 @@ class SimBackend(Backend):
 
     def observe(self) -> Observation:
         return self.setup.observe()
+
+    def replica(self) -> Replica:
+        return self.setup.replica()
 
     def snapshot(self) -> dict:
         return self.arm.snapshot()

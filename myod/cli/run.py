@@ -236,7 +236,13 @@ def observers(loop, config, session, args, foxglove=None):
         from myod.interfaces.record import LoopRecorder
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
-        add(LoopRecorder(args.record, config, loop, builder, epoch))
+        replica = loop.backend.replica() if config.process.recording_process else None
+        if replica is not None:
+            from myod.interfaces.record_process import RecordingProcess
+
+            add(RecordingProcess(args.record, config, loop, builder, replica, epoch))
+        else:
+            add(LoopRecorder(args.record, config, loop, builder, epoch))
     return tracker, add
 
 

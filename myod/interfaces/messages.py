@@ -82,6 +82,15 @@ class Capture:
     def snapshot(self) -> dict:
         return self.loop.snapshot(self.cycle)
 
+    def packed_observation(self) -> np.ndarray:
+        """The backend's observation after this cycle as numbers (``Observation.pack``), for a replica in
+        another process."""
+        observation = self.loop.backend.observe()
+        try:
+            return observation.pack()
+        finally:
+            observation.release()
+
     def release(self) -> None:
         """Read for the last time."""
 
@@ -114,6 +123,9 @@ class HandedCapture(Capture):
             raise RuntimeError(f"no snapshot was taken at cycle {self.cycle.index} (none was due)")
         return self._snapshot
 
+    def packed_observation(self) -> np.ndarray:
+        return self._observed.pack()
+
     def release(self) -> None:
         self._observed.release()
 
@@ -124,7 +136,8 @@ class MessageBuilder:
     needs beyond the cycle record comes from the cycle's ``Capture``: handed over with it by the
     telemetry thread (``hand``), else read live."""
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: ControlLoop, has_scene: bool | None = None) -> None:
+        """``has_scene``: whether the backend has a scene (None: ask it)."""
         self.loop = loop
         self.robot = loop.config.robot
         self.muscles = loop.config.muscle_names
@@ -135,7 +148,7 @@ class MessageBuilder:
         self._last: dict[str, tuple[object, object]] = {}
         config = loop.config
         self.foxglove = FoxgloveMessages(self.muscles, config.sensors.alpha, config.rate_hz, config.foxglove.scene_hz)
-        self.has_scene = loop.backend.scene() is not None
+        self.has_scene = loop.backend.scene() is not None if has_scene is None else has_scene
         self._capture: Capture | None = None
 
     def hand(self, capture: Capture) -> None:
