@@ -214,9 +214,11 @@ class ProcessConfig(_Section):
     telemetry_thread: bool = Field(default=True, description="real time: Zenoh, Foxglove, the recording and the "
                                    "status run on a thread of their own; false: on the loop's thread (a control "
                                    "for tools/bench.py)")
-    recording_process: bool = Field(default=True, description="--record: the recording's messages are built "
-                                    "and written by a process of its own (the loop only packs numbers); false: "
-                                    "in the daemon's process (a control for tools/bench.py)")
+    recording_process: Literal["lockstep", "always", "never"] = Field(
+        default="lockstep", description="--record: when the recording's messages are built and written by a "
+        "process of its own (the loop only packs numbers): in lockstep runs (30 % faster there), always, or "
+        "never (in the daemon's process; in real time on a 2-core machine this keeps the Zenoh state's "
+        "latency tail half as long: docs/benchmarks.md)")
 
 
 class BackendConfig(_Section):

@@ -109,8 +109,9 @@ def test_remote_recorder_over_zenoh(tmp_path):
 
 def test_with_zenoh_and_recording_each_message_is_serialised_once_per_cycle(tmp_path, direct_data, monkeypatch):
     """``myod run``'s observers (myod.cli.run.observers: Zenoh, status, recording) share one message builder:
-    200 cycles serialise 200 state messages, not 400, and what a Zenoh subscriber receives is the
-    recording's message byte for byte, one seq for both."""
+    200 cycles serialise 200 state messages in the daemon, not 400 (the recording's own process builds the
+    file's: lockstep records there), and what a Zenoh subscriber receives is the recording's message byte
+    for byte, one seq for both."""
     from types import SimpleNamespace
 
     from conftest import make_config, plain_session, wait_for

@@ -250,7 +250,7 @@ def _watchers(port: int, foxglove_port: int, foxglove_clients: int, tuis: int, w
                                     cwd=repo) for _ in range(tuis)]
 
 
-def _watched_config(rate_hz: float, port: int, thread: bool):
+def _watched_config(rate_hz: float, port: int, thread: bool, recording_process: bool = True):
     """The default config on ``sim`` at ``rate_hz``, Zenoh on ``port``, Foxglove on a free port."""
     from myod.config import parse_config
 
@@ -258,7 +258,7 @@ def _watched_config(rate_hz: float, port: int, thread: bool):
     data["backend"]["name"], data["rate_hz"] = "sim", rate_hz
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{port}"]
     data["foxglove"].update(enabled=True, port=0)
-    data["process"]["telemetry_thread"] = thread
+    data["process"].update(telemetry_thread=thread, recording_process="always" if recording_process else "never")
     return parse_config(data)
 
 
@@ -274,7 +274,7 @@ def _normal_scheduling() -> None:
 
 
 def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_clients: int = 1,
-                  thread: bool = True, realtime_priority: int | None = None) -> dict:
+                  thread: bool = True, realtime_priority: int | None = None, recording_process: bool = True) -> dict:
     """The daemon's loop (``sim``, real time, in this process) with every observer ``myod run`` has:
     Zenoh (a subscriber in another process measures the state's latency), Foxglove (``foxglove_clients``
     WebSocket clients in another process, each subscribed to every topic), an MCAP recording, and
@@ -282,7 +282,8 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
     lateness, compute, the observers' share of the loop's thread) over ``seconds``, overruns, telemetry
     dropped, the state's latency. ``thread=False``: the observers on the loop's thread (the control);
     ``realtime_priority``: the loop's thread at SCHED_FIFO, as ``process.realtime_priority`` does (needs
-    the permission; normal scheduling again afterwards)."""
+    the permission; normal scheduling again afterwards); ``recording_process=False``: the recording built
+    and written in this process (the control)."""
     import json
     import tempfile
     from pathlib import Path
@@ -296,7 +297,7 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
 
     with socket_port() as port:
         pass
-    config = _watched_config(rate_hz, port, thread)
+    config = _watched_config(rate_hz, port, thread, recording_process)
     session, foxglove = open_session(config.zenoh), start_server(config.foxglove, config.robot)
     loop = ControlLoop(config, create_backend(config))
     with tempfile.TemporaryDirectory() as tmp:
@@ -330,29 +331,33 @@ def observer_load(rate_hz: float, seconds: float, *, tuis: int = 0, foxglove_cli
     return result
 
 
-def recording_and_render(seconds: float) -> tuple[float, float, float]:
-    """(lockstep real-time factor of ``myod run --backend sim --record``; seconds ``myod render`` takes
-    for a 10 s recording at 640x480, 30 fps; the file's MB per simulated minute)."""
+def recording_and_render(seconds: float) -> tuple[float, float, float, float]:
+    """(lockstep real-time factor of ``myod run --backend sim --record``, the same with the recording in the
+    daemon's process (the control); seconds ``myod render`` takes for a 10 s recording at 640x480, 30 fps;
+    the file's MB per simulated minute)."""
     import os
     import re
     import subprocess
     import sys
     import tempfile
 
+    def record(path: str, duration: float, *extra: str) -> float:
+        run = subprocess.run([sys.executable, "-m", "myod.cli", "run", "--backend", "sim", "--lockstep",
+                              "--duration", str(duration), "--no-zenoh", "--record", path, *extra],
+                             capture_output=True, text=True, check=True)
+        return float(re.search(r"real_time_factor\s+([0-9.]+)", run.stdout)[1])
+
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "run.mcap")
-        run = subprocess.run([sys.executable, "-m", "myod.cli", "run", "--backend", "sim", "--lockstep",
-                              "--duration", str(seconds), "--no-zenoh", "--record", path],
-                             capture_output=True, text=True, check=True)
-        rtf = float(re.search(r"real_time_factor\s+([0-9.]+)", run.stdout)[1])
+        rtf = record(path, seconds)
         mb_per_min = os.path.getsize(path) / 1e6 / seconds * 60
+        in_daemon = record(path, seconds, "--set", "process.recording_process=never")
         short = os.path.join(tmp, "short.mcap")
-        subprocess.run([sys.executable, "-m", "myod.cli", "run", "--backend", "sim", "--lockstep", "--duration",
-                        "10", "--no-zenoh", "--record", short], capture_output=True, check=True)
+        record(short, 10)
         start = time.perf_counter()
         subprocess.run([sys.executable, "-m", "myod.cli", "render", short, "--out", os.path.join(tmp, "short.mp4"),
                         "--end", "10"], capture_output=True, check=True)
-        return rtf, time.perf_counter() - start, mb_per_min
+        return rtf, in_daemon, time.perf_counter() - start, mb_per_min
 
 
 def _daemon_on(port: int, repo: str):
@@ -729,10 +734,11 @@ def _report_observers(quick: bool) -> None:
         t = r["timing_ms"]
         print(f"  {rate:3d} Hz, no observers    : late {_ms(t['late'])}  compute {_ms(t['compute'])}  overruns "
               f"{r['overruns']}")
-        for thread in (False, True):
-            r = observer_load(rate, seconds, thread=thread)
+        for thread, process in ((False, False), (True, False), (True, True)):
+            r = observer_load(rate, seconds, thread=thread, recording_process=process)
             t = r["timing_ms"]
-            print(f"  {rate:3d} Hz, {'telemetry thread' if thread else 'loop thread     '}: observers "
+            where = "recording process" if process else "telemetry thread " if thread else "loop thread      "
+            print(f"  {rate:3d} Hz, {where}: observers "
                   f"{_ms(t['observers'])}  late {_ms(t['late'])}  compute {_ms(t['compute'])}  overruns {r['overruns']}"
                   f"  dropped {r['dropped']}  state latency p50 / p99 {r['latency_ms'][0]:.2f} / {r['latency_ms'][1]:.2f}")
     crowd_s = 10.0 if quick else 60.0
@@ -771,8 +777,9 @@ def main() -> None:
     print(f"  MyoMuscle arm, sim:     {lockstep_rtf(with_backend(myoarm, 'sim'), seconds, repeats):6.1f}x real time"
           "   target >= 30x (configs/sim-myoarm.yaml: progressive springs, the shoulder in its cup)")
     print(f"  physics only:           {physics_rtf(config, seconds):6.1f}x real time   (MuJoCo 1 kHz, no Python)")
-    rtf, render_s, mb_per_min = recording_and_render(seconds)
-    print(f"  sim, recording to MCAP: {rtf:6.1f}x real time   ({mb_per_min:.1f} MB per simulated minute)")
+    rtf, in_daemon, render_s, mb_per_min = recording_and_render(seconds)
+    print(f"  sim, recording to MCAP: {rtf:6.1f}x real time   target >= 40x ({mb_per_min:.1f} MB per simulated "
+          f"minute; {in_daemon:.1f}x with the recording in the daemon's process)")
     print(f"myod render, a 10 s recording at 640x480, 30 fps: {render_s:.1f} s   target <= 60 s")
     _report_transports(config, args.quick)
     from drivers.motorboard import motor_board_bus_load

@@ -236,7 +236,9 @@ def observers(loop, config, session, args, foxglove=None):
         from myod.interfaces.record import LoopRecorder
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
-        replica = loop.backend.replica() if config.process.recording_process else None
+        wanted = config.process.recording_process
+        in_process = wanted == "always" or (wanted == "lockstep" and getattr(args, "lockstep", False))
+        replica = loop.backend.replica() if in_process else None
         if replica is not None:
             from myod.interfaces.record_process import RecordingProcess
 

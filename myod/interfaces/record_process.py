@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import signal
 import time
 import traceback
@@ -37,7 +38,8 @@ from myod.interfaces.messages import Capture, MessageBuilder
 log = logging.getLogger(__name__)
 
 BATCH = 64  # items per send: one pipe write for a batch (lockstep sends ~7000 cycles a second)
-FLUSH_S = 0.25  # real time: at most this much of the recording waits in the daemon
+FLUSH_S = 0.1  # real time: at most this much of the recording waits in the daemon
+NICENESS = 10  # below the daemon and its clients: at 100 Hz it needs about 4 % of a core, in bursts
 START_TIMEOUT_S = 60.0  # the process imports numpy, MuJoCo and mcap and rebuilds the arm
 STOP_TIMEOUT_S = 60.0  # what is still in the pipe: seconds of cycles at most
 
@@ -292,6 +294,7 @@ def _record(pipe: Connection, report: Connection, path: str, config: Config, rep
     """The recording's process: replay until told to stop or until the daemon is gone, then close the file."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the daemon decides when the recording ends
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    os.nice(NICENESS)
     replayer = None
     try:
         replayer = _Replayer(path, config, replica, epoch_s)

@@ -1,0 +1,270 @@
+"""The recording in a process of its own (``myod.interfaces.record_process``): it writes what the daemon
+would have written itself, message for message; the cycle record is exact; a recording's process that
+fails or vanishes is named, never silent; it outlives a killed daemon and closes the file properly."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from conftest import MYOD, make_config, summary_of, wait_for
+from myod.backend import SIM_EPOCH_S, Command, Measurement, Replica
+from myod.control.loop import ControlLoop
+from myod.control.observer import Cycle, WatchdogFlags
+from myod.interfaces.messages import MessageBuilder
+from myod.interfaces.record import LoopRecorder, read_messages
+from myod.interfaces.record_process import CycleCodec, RecordingProcess, RecordingProcessError
+from myod.interfaces.telemetry import Telemetry
+from myod.registry import create_backend
+from sim_backend.scenarios import apply_scenario
+
+ALWAYS = ("--set", "process.recording_process=always")  # real time records in the daemon by default
+
+SCENARIOS = {  # ground truth read beyond MuJoCo's state, changing during the run
+    "pendulum": "extends: pendulum\nschedule: [{action: string_length, at: 1.0, length_m: 0.2, ramp_s: 1.0}]\n",
+    "handshake": "extends: handshake\nschedule: [{action: grab, at: 1.0}, {action: release, at: 2.3}]\n",
+}
+
+
+def _recorded(tmp_path, config, name: str, how: str) -> list[tuple[str, float, object]]:
+    """A seeded lockstep run of 3 s with a parameter change, recorded ``how``: "daemon" (the loop's thread
+    builds every message), "process" (the recording's process, fed from the loop's thread) or "telemetry"
+    (the process fed from the telemetry thread, as in real time). (topic, time, message) in file order."""
+    loop = ControlLoop(config, create_backend(config))
+    builder = MessageBuilder(loop)
+    path = tmp_path / name
+    if how == "daemon":
+        recorder = LoopRecorder(path, config, loop, builder, SIM_EPOCH_S)
+    else:
+        recorder = RecordingProcess(str(path), config, loop, builder, loop.backend.replica(), SIM_EPOCH_S)
+    if how == "telemetry":
+        telemetry = Telemetry(loop, builder, capacity_s=100.0)  # room for the whole run: nothing may drop
+        telemetry.add(recorder)
+        loop.add_observer(telemetry)
+    else:
+        loop.add_observer(recorder)
+    loop.run(duration_s=3.0, lockstep=True)
+    loop.apply_params({"kappa": 0.5})  # an event between cycles
+    loop.run(duration_s=0.5, lockstep=True)
+    loop.stop_observers()
+    loop.backend.close()
+    out = []
+    for topic, t, message in read_messages(path):
+        message.pop("stamp", None)  # the wall clock: the same value crosses, but each run has its own
+        out.append((topic, t, message))
+    return out
+
+
+@pytest.mark.parametrize("scenario", [None, *SCENARIOS])
+def test_the_recordings_process_writes_what_the_daemon_would(tmp_path, direct_data, scenario):
+    """Every message (state, controller, snapshot, events, ground truth of a string shortened and of a
+    hand that grabs and lets go) the same from the process as from the daemon's own thread, fed from the
+    loop's thread (lockstep) and from the telemetry thread (real time)."""
+    config = make_config(direct_data, seed=3)
+    if scenario is not None:
+        own = tmp_path / f"{scenario}.yaml"
+        own.write_text("description: x\n" + SCENARIOS[scenario])
+        config = apply_scenario(config, str(own))
+    daemon = _recorded(tmp_path, config, "daemon.mcap", "daemon")
+    topics = {topic for topic, _, _ in daemon}
+    assert {t.split("/")[-1] for t in topics} >= {"state", "ground_truth", "controller", "snapshot", "events"}
+    for how in ("process", "telemetry"):
+        other = _recorded(tmp_path, config, f"{how}.mcap", how)
+        assert len(other) == len(daemon), how
+        for topic in topics:
+            assert [m for t, _, m in other if t == topic] == [m for t, _, m in daemon if t == topic], (how, topic)
+    truths = [m for t, _, m in daemon if t.endswith("/ground_truth")]
+    assert len({tuple(m["tip_position_m"]) for m in truths}) > 300  # the arm moved
+    if scenario == "handshake":
+        assert {m["hand_holding"] for m in truths} == {True, False}
+
+
+def test_the_scene_crosses_exactly(tmp_path, direct_data):
+    """Foxglove's scene (protobuf, not JSON: the test above does not read it) the same bytes."""
+    config = make_config(direct_data, seed=5)
+
+    def scenes(how: str) -> list[bytes]:
+        path = tmp_path / f"{how}.mcap"
+        loop = ControlLoop(config, create_backend(config))
+        builder = MessageBuilder(loop)
+        loop.add_observer(LoopRecorder(path, config, loop, builder, SIM_EPOCH_S) if how == "daemon" else
+                          RecordingProcess(str(path), config, loop, builder, loop.backend.replica(), SIM_EPOCH_S))
+        loop.run(duration_s=1.0, lockstep=True)
+        loop.stop_observers()
+        loop.backend.close()
+        with path.open("rb") as f:
+            return [m.data for _, channel, m in make_reader(f).iter_messages() if channel.topic.endswith(("/scene", "/tf"))]
+
+    daemon = scenes("daemon")
+    assert len(daemon) >= 40 and scenes("process") == daemon
+
+
+def _cycle(rng, n: int, connected: np.ndarray, with_y: bool) -> Cycle:
+    k = int(connected.sum())
+    x = rng.normal(size=n)
+    x[2] = np.nan  # a muscle without a reading
+    return Cycle(
+        index=int(rng.integers(0, 10**9)), measurement=Measurement(float(rng.uniform(0, 1e5)), rng.normal(size=n),
+                                                                    rng.normal(size=n), x, rng.random(n) > 0.3),
+        y=rng.normal(size=k) if with_y else None, command=Command(rng.uniform(-1, 1, n)), state="PAUSED",
+        reason="paused by a client", controlling=not with_y, params={"kappa": 0.4, "tau": 40.0, "r": 0.1},
+        flags=WatchdogFlags(rng.random(n) > 0.5, rng.random(n) > 0.5, rng.random(n) > 0.5),
+        reflexes=int(rng.integers(0, 1000)), overruns=int(rng.integers(0, 1000)),
+        invalid_cycles=int(rng.integers(0, 1000)), nudge=rng.normal(size=k) if with_y else None)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if hasattr(a, "__dataclass_fields__"):
+        return type(a) is type(b) and all(_same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    return a == b
+
+
+@pytest.mark.parametrize("with_y", [True, False])
+def test_a_cycle_record_decodes_to_the_same_cycle(with_y):
+    rng = np.random.default_rng(7)
+    connected = np.array([True] * 9 + [False, True])
+    codec = CycleCodec(11, connected)
+    for _ in range(20):
+        cycle = _cycle(rng, 11, connected, with_y)
+        tension = rng.normal(size=11) if with_y else None
+        observation = rng.normal(size=91)
+        row = codec.encode(cycle, tuple(cycle.params.values()), 1797600000.123456, 0.066 if with_y else None,
+                           tension, observation)
+        decoded, extra = codec.decode(row, tuple(cycle.params), cycle.state, cycle.reason)
+        assert _same(decoded, cycle)
+        assert extra["wall_time"] == 1797600000.123456 and extra["kappa_c"] == (0.066 if with_y else None)
+        assert _same(extra["tension"], tension) and _same(extra["observation"], observation)
+
+
+class _NoArm(Replica):
+    """A replica that cannot be built in the other process."""
+
+    def start(self) -> None:
+        raise ValueError("no arm model here")
+
+
+def _recording_run(tmp_path, direct_data, replica=None) -> tuple[ControlLoop, RecordingProcess]:
+    config = make_config(direct_data)
+    loop = ControlLoop(config, create_backend(config))
+    recorder = RecordingProcess(str(tmp_path / "r.mcap"), config, loop, MessageBuilder(loop),
+                                replica or loop.backend.replica(), SIM_EPOCH_S)
+    loop.add_observer(recorder)
+    return loop, recorder
+
+
+def test_a_recordings_process_that_cannot_start_says_why(tmp_path, direct_data):
+    loop, recorder = _recording_run(tmp_path, direct_data, _NoArm())
+    with pytest.raises(RecordingProcessError, match="no arm model here"):
+        try:
+            loop.run(duration_s=5.0, lockstep=True)  # the pipe fills: the loop finds the process gone
+        finally:
+            loop.stop_observers()
+            loop.backend.close()
+
+
+def test_a_recordings_process_killed_mid_run_ends_a_lockstep_run_naming_it(tmp_path, direct_data):
+    """Lockstep must record every cycle: a run whose recording's process was killed stops with why."""
+    loop, recorder = _recording_run(tmp_path, direct_data)
+    loop.run(duration_s=1.0, lockstep=True)
+    recorder.process.kill()
+    recorder.process.join(10)
+    with pytest.raises(RecordingProcessError, match=r"exit code -9.*killed\?"):
+        try:
+            loop.run(duration_s=5.0, lockstep=True)
+        finally:
+            with pytest.raises(RecordingProcessError):
+                loop.stop_observers()
+            loop.backend.close()
+
+
+def _states(path) -> list[dict]:
+    return [m for topic, _, m in read_messages(path) if topic == "myod/arm/state"]
+
+
+@pytest.mark.realtime
+def test_a_killed_daemons_recording_is_closed_by_its_process(tmp_path):
+    """SIGKILL of the daemon: its recording's process writes what it was handed and the summary; the
+    standard reader finds a complete file, every cycle up to the kill, none twice."""
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path), *ALWAYS],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert wait_for(lambda: proc.poll() is None and path.exists() and path.stat().st_size > 100_000,
+                        timeout=120, step=0.2), proc.poll()
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=30)
+        # The recording's process ends by itself (EOF on its pipe) and closes the file.
+        assert wait_for(lambda: _complete(path), timeout=30, step=0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL) if _group_alive(proc.pid) else None
+    states = _states(path)
+    assert len(states) >= 100 and [s["seq"] for s in states] == list(range(1, len(states) + 1))
+
+
+def _complete(path) -> bool:
+    try:
+        with path.open("rb") as f:
+            return make_reader(f).get_summary() is not None
+    except Exception:  # noqa: BLE001 - still being written
+        return False
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
+@pytest.mark.realtime
+def test_ctrl_c_to_the_whole_group_still_records_the_ramp(tmp_path):
+    """A terminal's Ctrl-C reaches every process of the group: the recording's process ignores it and
+    records the daemon's ramp to the safe posture to its last cycle."""
+    path = tmp_path / "ctrl-c.mcap"
+    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path), *ALWAYS],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert wait_for(lambda: proc.poll() is None and path.exists() and path.stat().st_size > 50_000,
+                        timeout=120, step=0.2), proc.poll()
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert "stopped by SIGINT" in err
+    states = _states(path)
+    assert [s["seq"] for s in states] == list(range(1, len(states) + 1))
+    assert len(states) == int(summary_of(out)["steps"])  # every cycle the daemon ran, the ramp's last too
+    last = states[-1]
+    assert (last["state"], last["reason"]) == ("SAFE_HOLD", "shutdown"), json.dumps(last)[:300]
+    assert time.time() - last["stamp"] < 120
+
+
+@pytest.mark.parametrize("setting, in_process", [(None, True), ("never", False), ("always", True)])
+def test_which_runs_record_in_a_process_of_their_own(tmp_path, setting, in_process):
+    """Lockstep records in a process by default (it is faster there); ``never`` keeps it in the daemon."""
+    path = tmp_path / "run.mcap"
+    extra = [] if setting is None else ["--set", f"process.recording_process={setting}"]
+    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
+                                  "--record", str(path), *extra], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert ("from a process of its own" in proc.stderr) == in_process
+    assert len(_states(path)) == int(summary_of(proc.stdout)["steps"])
+
+
+def test_a_bad_recording_process_setting_is_refused_naming_the_key(tmp_path):
+    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
+                                  "--record", str(tmp_path / "r.mcap"), "--set", "process.recording_process=yes"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "process.recording_process" in proc.stderr, proc.stderr[-1000:]
+    assert not (tmp_path / "r.mcap").exists()
