@@ -40,7 +40,6 @@ log = logging.getLogger(__name__)
 BATCH = 64  # items per send: one pipe write for a batch (lockstep sends ~7000 cycles a second)
 FLUSH_S = 0.1  # real time: at most this much of the recording waits in the daemon
 NICENESS = 10  # below the daemon and its clients: at 100 Hz it needs about 4 % of a core, in bursts
-START_TIMEOUT_S = 60.0  # the process imports numpy, MuJoCo and mcap and rebuilds the arm
 STOP_TIMEOUT_S = 60.0  # what is still in the pipe: seconds of cycles at most
 
 
@@ -147,20 +146,20 @@ class RecordingProcess(Observer):
         try:
             self._pipe.send(batch)
         except OSError as exc:  # the process is gone: say what it said
-            raise self._gone(f"could not hand it cycles ({type(exc).__name__})") from None
+            self.failed = self._failure(f"could not hand it cycles ({type(exc).__name__})", self._read_report(1.0))
+            raise self.failed from None
 
-    def _gone(self, what: str) -> RecordingProcessError:
-        self.process.join(1.0)
-        report = self._read_report()
-        self.failed = RecordingProcessError(f"the recording's process ended (exit code {self.process.exitcode}): "
-                                            f"{what}; {report or 'it said nothing (killed?)'}")
-        return self.failed
-
-    def _read_report(self) -> str | None:
+    def _read_report(self, timeout_s: float) -> str | None:
+        """What the process said at its end ("done" or its error), None if it said nothing."""
         try:
-            return self._report.recv() if self._report.poll(1.0) else None
+            return self._report.recv() if self._report.poll(timeout_s) else None
         except (EOFError, OSError):
             return None
+
+    def _failure(self, what: str, report: str | None) -> RecordingProcessError:
+        self.process.join(1.0)
+        return RecordingProcessError(f"the recording's process ended (exit code {self.process.exitcode}): {what}; "
+                                     f"{report or 'it said nothing (killed?)'}")
 
     def stop(self) -> None:
         """Hand over what waits, let the process write it and close the file; its failure is raised here."""
@@ -169,23 +168,17 @@ class RecordingProcess(Observer):
         try:
             self._flush()
             self._pipe.send([("stop",)])
-        except RecordingProcessError:
-            raise
         except OSError as exc:
-            raise self._gone(f"could not stop it ({type(exc).__name__})") from None
+            raise self._failure(f"could not stop it ({type(exc).__name__})", self._read_report(1.0)) from None
         finally:
             self._pipe.close()
-        report = self._report.recv() if self._report.poll(STOP_TIMEOUT_S) else None
+        report = self._read_report(STOP_TIMEOUT_S)
         self.process.join(STOP_TIMEOUT_S)
         if self.process.is_alive():
             self.process.kill()
             raise RecordingProcessError(f"the recording's process did not finish within {STOP_TIMEOUT_S:g} s")
         if report != "done":
-            raise self._gone_with(report)
-
-    def _gone_with(self, report: str | None) -> RecordingProcessError:
-        return RecordingProcessError(f"the recording's process failed (exit code {self.process.exitcode}): "
-                                     f"{report or 'it said nothing (killed?)'}")
+            raise self._failure("it did not finish the file", report)
 
 
 # -- the recording's process --------------------------------------------------------------------------
