@@ -153,3 +153,53 @@ def test_a_small_tension_still_shows_on_its_side_of_the_bar_and_zero_shows_none(
     assert zero.count("█") == 0 and zero[centre] == "│"
     assert above != zero and above[centre + 1] == "█" and "█" not in above[:centre]
     assert below != zero and below[centre - 1] == "█" and "█" not in below[centre + 1:]
+
+
+def test_a_sparkline_bins_like_array_split_and_leaves_cells_without_samples_blank():
+    """The known answer: each cell the mean of its ``np.array_split`` chunk (NaN left out), as a level."""
+    from myod.interfaces.tui.render import _LEVELS, sparkline
+
+    def by_chunks(values, low, high, width):  # the plain definition, one chunk at a time
+        cells = []
+        for chunk in np.array_split(values, width):
+            chunk = chunk[np.isfinite(chunk)]
+            level = (np.clip(chunk.mean(), low, high) - low) / (high - low) if len(chunk) else None
+            cells.append(" " if level is None else _LEVELS[int(round(level * (len(_LEVELS) - 1)))])
+        return "".join(cells)
+
+    rng = np.random.default_rng(3)
+    for n, width in ((200, 93), (7, 20), (50, 50), (1, 8), (301, 8)):
+        values = 2 * rng.normal(size=n)
+        values[rng.random(n) < 0.3] = np.nan
+        assert sparkline(values, -2.0, 2.0, width).plain == by_chunks(values, -2.0, 2.0, width), (n, width)
+    ramp = sparkline(np.concatenate([np.full(8, np.nan), np.linspace(-1, 1, 8)]), -1.0, 1.0, 16).plain
+    assert ramp == " " * 8 + "▁▂▃▄▅▆▇█"  # a trace not full yet: blank, then the known ramp
+
+
+def test_the_screen_follows_each_new_message_and_nothing_else_redraws_it():
+    """Widgets are redrawn only when what they show changed: a new state, a new C, a new history entry
+    still reach the screen; an unchanged frame renders nothing again."""
+    async def run() -> list[str]:
+        app = MyodTui(connect="tcp/127.0.0.1:9")
+        seen = []
+        async with app.run_test(size=(120, 40)) as pilot:
+            app.robot, app.state, app.controller = "arm", STATE, CONTROLLER
+            app.alive.add("arm")
+            await pilot.pause(0.3)
+            heat = app.query_one("#heat")
+            calls = []
+            real_update = heat.update
+            heat.update = lambda *a, **k: (calls.append(1), real_update(*a, **k))
+            await pilot.pause(0.3)  # several frames, nothing new
+            seen.append(f"unchanged frames updated the heat map {len(calls)} times")
+            app.state = dict(STATE, kappa=0.55, reflexes=7)
+            app.controller = dict(CONTROLLER, eigenvalues=[[0.3, 0.25], [0.3, -0.25]])
+            await pilot.pause(0.3)
+            svg = app.export_screenshot()
+            seen.append(html.unescape("".join(re.findall(r"<text[^>]*>(.*?)</text>", svg))).replace("\xa0", " "))
+            seen.append(f"{len(calls)}")
+        return seen
+    unchanged, text, updates = asyncio.run(run())
+    assert unchanged == "unchanged frames updated the heat map 0 times"
+    assert "kappa 0.55" in text and "reflexes 7" in text and "0.250" in text
+    assert updates == "1"

@@ -41,6 +41,12 @@ def with_keys(text: str) -> str:
     return re.sub(r"\b(clear_fault|resume|hold|estop)\b(?! \()", lambda m: f"{m[1]} ({COMMAND_KEYS[m[1]]})", text)
 
 
+def _shape(renderable) -> tuple:  # noqa: ANN001 - a str or Text
+    """What decides a text's height in its widget: its lines, and the longest (a line may wrap)."""
+    lines = str(renderable).split("\n")
+    return len(lines), max(len(line) for line in lines)
+
+
 class MyodTui(App):
     # Below WIDE_COLUMNS ("narrow"): the muscles with short labels and narrow bars fill the width and the
     # heat map of C is left out; from WIDE_COLUMNS it stands beside them. The keys line wraps, never cut.
@@ -101,6 +107,8 @@ class MyodTui(App):
         self.selected = 0  # the muscle the jog keys move (index in the state's muscles)
         self._jog_goals: dict[str, float] = {}  # what was asked for while PAUSED, so key presses add up
         self._lock = threading.Lock()
+        self._shown: dict[str, tuple] = {}  # per widget, what it shows now (``_show``)
+        self._shapes: dict[str, tuple] = {}  # and the shape of that: a change needs a new layout
 
     def compose(self) -> ComposeResult:
         yield Static(id="robots")
@@ -151,26 +159,43 @@ class MyodTui(App):
         except NoMatches:  # the screen is being torn down (quitting): nothing to draw on
             pass
 
+    def _show(self, widget: str, shows: tuple, build) -> None:  # noqa: ANN001 - a function making a renderable
+        """Static ``widget`` gets ``build()`` only when what it shows (``shows``) changed, and the screen is laid
+        out again only when its shape did: rendering a table costs milliseconds, and laying out renders every
+        auto-sized widget once more to measure it (most of a TUI's CPU, before)."""
+        if self._shown.get(widget) == shows:
+            return
+        self._shown[widget] = shows
+        renderable = build()
+        shape = _shape(renderable)
+        relayout = self._shapes.get(widget) != shape
+        self._shapes[widget] = shape
+        self.query_one(f"#{widget}", Static).update(renderable, layout=relayout)
+
     def _redraw(self) -> None:
         alive = sorted(self.alive)
         robot = self.robot or "-"
-        self.query_one("#robots", Static).update(
-            f"robots alive: {', '.join(alive) or 'none'}   showing: {robot}   ({self.connect})")
+        self._show("robots", (alive, robot), lambda: f"robots alive: {', '.join(alive) or 'none'}   showing: {robot}   "
+                   f"({self.connect})")
         nobody = not alive and time.monotonic() - self._mounted_at > NO_DAEMON_HINT_S
-        self.query_one("#state", Static).update(state_line(self.state, robot in self.alive,
-                                                           self.connect if nobody else None))
-        if self.state is not None and self.state["state"] != "PAUSED":
+        state, up = self.state, robot in self.alive
+        self._show("state", (state, up, nobody), lambda: state_line(state, up, self.connect if nobody else None))
+        if state is not None and state["state"] != "PAUSED":
             self._jog_goals.clear()
-        narrow = self.size.width < WIDE_COLUMNS
+        width = self.size.width
+        narrow = width < WIDE_COLUMNS
         self.screen.set_class(narrow, "narrow")
         short = self.size.height < TALL_ROWS
         self.screen.set_class(short, "short")
+        history, selected = list(self.history), self.selected
         if not short:
-            self.query_one("#traces", Static).update(traces(list(self.history), self.selected, self.size.width))
-        self.query_one("#muscles", Static).update(
-            muscles_table(self.state, self.selected, NARROW_BAR_WIDTH if narrow else BAR_WIDTH, short=True))
-        self.query_one("#heat", Static).update(heat_map(self.controller))
-        self.query_one("#message", Static).update(self.message)
+            self._show("traces", (len(history), history[-1] if history else None, selected, width),
+                       lambda: traces(history, selected, width))
+        self._show("muscles", (state, selected, narrow),
+                   lambda: muscles_table(state, selected, NARROW_BAR_WIDTH if narrow else BAR_WIDTH, short=True))
+        controller = self.controller
+        self._show("heat", (controller,), lambda: heat_map(controller))
+        self._show("message", (self.message,), lambda: self.message)
         log = self.query_one("#events", RichLog)
         while self.events:
             event = self.events.popleft()

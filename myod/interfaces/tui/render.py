@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from rich.table import Table
 from rich.text import Text
 
 from myod.analysis.measures import principal_signal, spectral_peak
@@ -55,19 +54,32 @@ def newtons(state: dict, i: int) -> str:
     return "" if tension is None else f" {tension:4.0f} N"
 
 
+def _columns(rows: list[list[Text]], gap: int = 2) -> Text:
+    """Rows of cells as one Text, each column as wide as its widest cell (a table without rich's Table:
+    rendering that cost a TUI milliseconds a frame, most of its CPU)."""
+    widths = [max(cell.cell_len for cell in column) for column in zip(*rows)]
+    out = Text()
+    for r, row in enumerate(rows):
+        if r:
+            out.append("\n")
+        for c, (cell, width) in enumerate(zip(row, widths)):
+            out.append_text(cell)
+            if c < len(row) - 1:
+                out.append(" " * (width - cell.cell_len + gap))
+    return out
+
+
 def muscles_table(state: dict | None, selected: int | None = None, bar_width: int = BAR_WIDTH,
-                  short: bool = False) -> Table:
-    """One row a muscle; ``selected`` (the one the jog keys move) is marked. ``short``: short labels."""
-    table = Table(title="muscles", title_justify="left", expand=True, pad_edge=False, box=None)
-    for column in ("muscle", "x", "y", "s (tension)", ""):
-        table.add_column(column, no_wrap=True)
+                  short: bool = False) -> Text:
+    """One row a muscle (as aligned text); ``selected`` (the one the jog keys move) is marked. ``short``:
+    short labels."""
+    title = Text("muscles")
     if not state:
-        table.add_row("[dim]no state yet[/dim]", "", "", "", "")
-        return table
-    alpha_floor = -1.0
+        return Text.assemble(title, "\n", Text("no state yet", style="dim"))
+    rows = [[Text(column, style="bold") for column in ("  muscle", "x", "y", "s (tension)", "")]]
     names = short_labels(state["muscles"]) if short else state["muscles"]
+    flags = state["flags"]
     for i, name in enumerate(names):
-        flags = state["flags"]
         marks = " ".join(mark for mark, on in (("[red]reflex[/red]", flags["reflex"][i]),
                                                ("[yellow]blocked[/yellow]", flags["release_blocked"][i]),
                                                ("[magenta]over[/magenta]", flags["over_tension"][i]),
@@ -76,33 +88,34 @@ def muscles_table(state: dict | None, selected: int | None = None, bar_width: in
             marks = "[dim]disconnected[/dim]"
         s = state["s"][i]
         label = Text(f"> {name}", style="bold reverse") if i == selected else Text(f"  {name}")
-        table.add_row(label, bar(state["x"][i], -2.0, 2.0, bar_width), bar(state["y"][i], -1.0, 1.0, bar_width),
-                      Text.assemble(bar(s, alpha_floor, 1.0, bar_width), "   --" if s is None else f" {s:+.2f}",
-                                    newtons(state, i)), marks)
-    return table
+        rows.append([label, bar(state["x"][i], -2.0, 2.0, bar_width), bar(state["y"][i], -1.0, 1.0, bar_width),
+                     Text.assemble(bar(s, -1.0, 1.0, bar_width), "   --" if s is None else f" {s:+.2f}",
+                                   newtons(state, i)), Text.from_markup(marks)])
+    return Text.assemble(title, "\n", _columns(rows))
 
 
-def heat_map(controller: dict | None) -> Table:
-    table = Table(title="C (normalised)", title_justify="left", box=None, show_header=False, pad_edge=False,
-                  padding=(0, 0), collapse_padding=True)
+def heat_map(controller: dict | None) -> Text:
+    """C as coloured cells, a row and a column a muscle, with the colour scale and the largest rotations."""
+    title = Text("C (normalised)")
     if not controller or not controller["C"]:
-        table.add_column("")
-        table.add_row("[dim]no controller data yet[/dim]")
-        return table
+        return Text.assemble(title, "\n", Text("no controller data yet", style="dim"))
     C = controller["C"]
     scale = max(1e-9, max(abs(v) for row in C for v in row))
-    table.add_column("")
-    for _ in C[0]:
-        table.add_column("", width=2)
-    table.add_row("", *[Text(f"{k + 1:>2}", style="dim") for k in range(len(C[0]))])  # column k: muscle k
-    for k, (name, row) in enumerate(zip(short_labels(controller["muscles"]), C)):
-        table.add_row(f"{k + 1:>2} {name:<9} ", *[Text("  ", style=f"on {_colour(v / scale)}") for v in row])
-    table.add_row("", *_scale_row(len(C[0])))
+    labels = [f"{k + 1:>2} {name:<9} " for k, name in enumerate(short_labels(controller["muscles"]))]
+    indent = " " * max(len(label) for label in labels)
+    out = Text.assemble(title, "\n", indent, *[Text(f"{k + 1:>2}", style="dim") for k in range(len(C[0]))])
+    for label, row in zip(labels, C):  # row k: muscle k; column k: muscle k
+        out.append("\n" + label.ljust(len(indent)))
+        for v in row:
+            out.append("  ", style=f"on {_colour(v / scale)}")
+    out.append("\n" + indent)
+    for cell in _scale_row(len(C[0])):
+        out.append_text(cell)
     eig = controller.get("eigenvalues") or []
     pairs = sorted((abs(im) for _, im in eig), reverse=True)
-    table.caption = (f"scale: blue -{scale:.2g} .. 0 .. red +{scale:.2g}   "
-                     f"largest |Im eig|: {', '.join(f'{p:.3f}' for p in pairs[:3]) or '-'}")
-    return table
+    out.append(f"\nscale: blue -{scale:.2g} .. 0 .. red +{scale:.2g}\n"
+               f"largest |Im eig|: {', '.join(f'{p:.3f}' for p in pairs[:3]) or '-'}")
+    return out
 
 
 def _colour(fraction: float) -> str:
@@ -149,29 +162,28 @@ def _against_kappa_c(state: dict) -> Text:
 
 
 def sparkline(values: np.ndarray, low: float, high: float, width: int) -> Text:
-    """``values`` (oldest first) binned into ``width`` cells, each cell's mean as a block from low to high;
-    cells without samples (the trace is not full yet) are blank."""
-    cells = []
-    for chunk in np.array_split(np.asarray(values, dtype=float), width) if len(values) else []:
-        chunk = chunk[np.isfinite(chunk)]
-        if len(chunk) == 0:
-            cells.append(" ")
-            continue
-        level = (np.clip(chunk.mean(), low, high) - low) / (high - low)
-        cells.append(_LEVELS[int(round(level * (len(_LEVELS) - 1)))])
-    return Text("".join(cells).rjust(width), style="cyan")
+    """``values`` (oldest first) binned into ``width`` cells (as ``np.array_split`` would), each cell's mean
+    as a block from low to high; cells without samples (the trace is not full yet) are blank. Cumulative
+    sums, not a loop of ``width`` means: the traces are redrawn 20 times a second."""
+    values = np.asarray(values, dtype=float)
+    if not len(values):
+        return Text(" " * width, style="cyan")
+    q, extra = divmod(len(values), width)
+    edges = np.concatenate([[0], np.cumsum(np.where(np.arange(width) < extra, q + 1, q))])
+    finite = np.isfinite(values)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(finite, values, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(finite)])
+    n = counts[edges[1:]] - counts[edges[:-1]]
+    mean = (sums[edges[1:]] - sums[edges[:-1]]) / np.maximum(n, 1)
+    levels = np.rint((np.clip(mean, low, high) - low) / (high - low) * (len(_LEVELS) - 1)).astype(int)
+    return Text("".join(_LEVELS[k] if c else " " for k, c in zip(levels.tolist(), n.tolist())), style="cyan")
 
 
-def traces(history: list[dict], selected: int, width: int) -> Table:
+def traces(history: list[dict], selected: int, width: int) -> Text:
     """The last TRACE_S seconds of the selected muscle's x, y and s, and the dominant frequency of the
     sensors' common motion (their first principal component), from the view messages in ``history``."""
-    table = Table(title_justify="left", box=None, show_header=False, pad_edge=False, expand=True)
-    table.add_column("", no_wrap=True, width=7)
-    table.add_column("", no_wrap=True, ratio=1, overflow="crop")
-    table.add_column("", no_wrap=True, width=14)
     if len(history) < 2:
-        table.title = "traces: waiting for data"
-        return table
+        return Text("traces: waiting for data")
     end = history[-1]["time"]
     recent = [m for m in history if m["time"] > end - TRACE_S and m["muscles"] == history[-1]["muscles"]]
     span = recent[-1]["time"] - recent[0]["time"]
@@ -181,12 +193,14 @@ def traces(history: list[dict], selected: int, width: int) -> Table:
     rhythm = (f"dominant {peak.frequency_hz:.2f} Hz ({100 * peak.share:.0f} % of the power)"
               if peak is not None and peak.dominant else "no dominant rhythm")
     name = history[-1]["muscles"][selected]
-    table.title = f"last {TRACE_S:g} s of {name} (n/N: another muscle)   {rhythm}"
-    cells = max(8, width - 7 - 14 - 6)  # the label and extent columns, the padding between the three
+    out = Text(f"last {TRACE_S:g} s of {name} (n/N: another muscle)   {rhythm}")
+    cells = max(8, width - 7 - 14 - 6)  # the label and extent columns, the gaps, the widget's edge
     for label, key, low, high in (("x", "x", -2.0, 2.0), ("y", "y", -1.0, 1.0), ("s", "s", -1.0, 1.0)):
         values = np.array([np.nan if m[key][selected] is None else m[key][selected] for m in recent], dtype=float)
         values = np.concatenate([np.full(max(0, round(rate * TRACE_S) - len(values)), np.nan), values])
         finite = values[np.isfinite(values)]
         extent = f"{finite.min():+.2f}..{finite.max():+.2f}" if len(finite) else ""
-        table.add_row(f"{label}", sparkline(values, low, high, cells), extent)
-    return table
+        out.append(f"\n{label:<7}")
+        out.append_text(sparkline(values, low, high, cells))
+        out.append("  " + extent)
+    return out
