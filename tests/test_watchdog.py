@@ -109,6 +109,32 @@ def test_a_slack_tendon_gets_the_reflex_then_trips_after_slack_fault_s(config):
     assert all(trips[k] for k in range(first, len(trips)))  # and keeps saying so
 
 
+@pytest.mark.parametrize("reading", ["stale", "missing"])
+def test_a_reflex_whose_reading_goes_bad_holds_the_tendon_neither_pulled_blind_nor_let_go(config, reading):
+    """A silent board's last reading (stale) or none at all (NaN): the reflex's shortening needs a reading
+    to stop at, so without one the tendon is held where its set point is, whatever the target (the
+    controller or the ramp home would pay it out); with a valid reading again, the reflex goes on."""
+    alpha = config.sensors.alpha
+    watchdog = watchdog_for(config)
+    s = np.zeros(N)
+    s[0] = -alpha
+    run(watchdog, 0.0, s, int(2 * config.safety.slack_debounce_s / config.period_s) + 5)
+    assert watchdog.reflex[0]
+    held = watchdog.last[0]
+    bad = np.ones(N, dtype=bool)
+    bad[0] = False
+    l, s_bad = watchdog.last, s.copy()
+    if reading == "missing":
+        l[0], s_bad[0] = np.nan, np.nan
+    for k in range(50):  # half a second: longer than SAFE_HOLD takes to come, the watchdog's own rule
+        command, _ = watchdog.filter(np.full(N, 0.5), Measurement(1.0 + k * watchdog.dt, l, s_bad, l + s_bad, bad))
+        assert command.setpoint[0] == held, k  # not shortened further, not paid out toward the target
+        assert np.all(np.isfinite(command.setpoint))
+    assert command.setpoint[1] > 0.0  # the others follow their target as before
+    commands, _ = run(watchdog, 0.5, s, 5, t0=2.0)  # its reading is back, still slack: the reflex again
+    assert np.all(np.diff(np.concatenate([[held], commands[:, 0]])) < 0)
+
+
 def test_several_slack_tendons_at_once_trip_after_their_debounce(config):
     safety, alpha = config.safety, config.sensors.alpha
     count, lasting = safety.slack_muscles_fault, safety.slack_muscles_fault_s

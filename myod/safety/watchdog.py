@@ -6,7 +6,8 @@ Every cycle, after the controller and before anything goes out, per muscle:
   calibrated range); disconnected muscles stay at 0;
 - slack: a tendon whose tension is below ``slack_tension_fraction`` of pretension for longer than
   ``slack_debounce_s`` gets the tension reflex: its set point is shortened at ``reflex_rate_per_s``,
-  overriding the controller, until the tension is back above twice that fraction;
+  overriding the controller, until the tension is back above twice that fraction; while its reading is
+  not valid, the tendon is held where its set point is (neither pulled blind nor let go);
 - low tension: a tendon below twice that fraction of pretension may not be paid out further (so no
   command makes a tendon slack in the first place);
 - over-tension: while s is above ``over_tension_level`` the tendon may not be shortened further (its set
@@ -96,46 +97,68 @@ class Watchdog:
     def _tension(self, setpoint: np.ndarray, m: Measurement) -> list[str]:
         s, watched = m.s, m.valid & self.connected
         slack = watched & (s < self.slack_level)
-        self.slack_cycles += bool(slack.any())
+        any_slack = np.count_nonzero(slack) > 0  # count_nonzero: a C call, a quarter of .any()'s cost
+        self.slack_cycles += any_slack
         self.slack_time = np.where(slack, self.slack_time + self.dt, np.where(watched, 0.0, self.slack_time))
         start = ~self.reflex & (self.slack_time > self.safety.slack_debounce_s)
         stop = self.reflex & watched & (s > self.release_level)
+        # With a little hysteresis, so a tendon hovering at the level does not flood the event log.
+        low = watched & ((s < self.release_level) | (self.release_blocked & (s < self.release_level + self._margin)))
+        over = watched & (s > self.safety.over_tension_level)
+        news = (start, stop, low & ~self.release_blocked, over & ~self.over_tension)
+        if np.count_nonzero(news[0] | news[1] | news[2] | news[3]):  # most cycles: nothing to tell
+            self._tell(m, *news)
+        self.reflex = (self.reflex | start) & ~stop
+        self.release_blocked = low
+        self.over_tension = over
+        self._hold(setpoint, m, watched, low, over)
+        return self._trips(slack, any_slack)
+
+    def _tell(self, m: Measurement, start: np.ndarray, stop: np.ndarray, low: np.ndarray, over: np.ndarray) -> None:
+        """This cycle's events, in this order: reflexes starting, ending, tendons newly blocked, newly over."""
+        s = m.s
         for i in np.flatnonzero(start):
             self.reflex_count += 1
             self._event(m, "reflex", f"{self.names[i]} slack (s = {s[i]:+.3f}): taking up the tendon", i,
                         logging.WARNING)
         for i in np.flatnonzero(stop):
             self._event(m, "reflex_end", f"{self.names[i]} taut again (s = {s[i]:+.3f})", i)
-        self.reflex = (self.reflex | start) & ~stop
-        # Relative to where the motor is (l), not where it was told to go: it lags its set point.
-        here = np.minimum(self._last, m.l)
-        # With a little hysteresis, so a tendon hovering at the level does not flood the event log.
-        low = watched & ((s < self.release_level) | (self.release_blocked & (s < self.release_level + self._margin)))
-        for i in np.flatnonzero(low & ~self.release_blocked):
+        for i in np.flatnonzero(low):
             self._event(m, "release_blocked", f"{self.names[i]} losing tension (s = {s[i]:+.3f}): not paid out "
                         "further", i, logging.DEBUG)
-        self.release_blocked = low
-        if low.any():  # never pay out a tendon that is already losing its tension
-            setpoint[low] = np.minimum(setpoint[low], here[low])
-        if self.reflex.any():  # shorten, whatever the controller wanted
-            setpoint[self.reflex] = np.minimum(setpoint[self.reflex], here[self.reflex] - self._reflex_step)
-        over = watched & (s > self.safety.over_tension_level)
-        for i in np.flatnonzero(over & ~self.over_tension):
+        for i in np.flatnonzero(over):
             self._event(m, "over_tension", f"{self.names[i]} over-tension (s = {s[i]:+.3f}): no further shortening",
                         i, logging.WARNING)
-        self.over_tension = over
-        if over.any():  # stop where the motor is: a set point already ahead of it would go on shortening
+
+    def _hold(self, setpoint: np.ndarray, m: Measurement, watched: np.ndarray, low: np.ndarray,
+              over: np.ndarray) -> None:
+        """The set points of tendons losing tension, slack or over-tensioned, against where the motor is."""
+        reflex = self.reflex
+        if np.count_nonzero(low) or np.count_nonzero(reflex):
+            # Relative to where the motor is (l), not where it was told to go: it lags its set point.
+            here = np.minimum(self._last, m.l)
+            # Never pay out a tendon that is already losing its tension.
+            setpoint[low] = np.minimum(setpoint[low], here[low])
+            # Shorten a slack one, whatever the controller wanted.
+            setpoint[reflex] = np.minimum(setpoint[reflex], here[reflex] - self._reflex_step)
+        blind = reflex & ~watched
+        if np.count_nonzero(blind):  # a slack tendon without a reading: held, neither pulled blind nor let go
+            setpoint[blind] = self._last[blind]
+        if np.count_nonzero(over):  # stop where the motor is: a set point already ahead of it would go on shortening
             setpoint[over] = np.maximum(setpoint[over], np.maximum(self._last, m.l)[over])
+
+    def _trips(self, slack: np.ndarray, any_slack: bool) -> list[str]:
         trips = []
-        persistent = np.flatnonzero(self.slack_time >= self.safety.slack_fault_s)
-        if len(persistent):
-            trips.append(f"{', '.join(self.names[i] for i in persistent)} slack for "
+        persistent = self.slack_time >= self.safety.slack_fault_s
+        if np.count_nonzero(persistent):
+            trips.append(f"{', '.join(self.names[i] for i in np.flatnonzero(persistent))} slack for "
                          f"{self.safety.slack_fault_s:g} s despite the reflex")
-        # Debounced: a vigorous swing dips several springs for a moment, which the reflexes answer.
-        lasting = slack & (self.slack_time >= self.safety.slack_muscles_fault_s)
-        if lasting.sum() >= self.safety.slack_muscles_fault:
-            trips.append(f"{int(lasting.sum())} tendons slack at once: "
-                         f"{', '.join(self.names[i] for i in np.flatnonzero(lasting))}")
+        if any_slack:  # debounced: a vigorous swing dips several springs for a moment, which the reflexes answer
+            lasting = slack & (self.slack_time >= self.safety.slack_muscles_fault_s)
+            count = np.count_nonzero(lasting)
+            if count >= self.safety.slack_muscles_fault:
+                trips.append(f"{count} tendons slack at once: "
+                             f"{', '.join(self.names[i] for i in np.flatnonzero(lasting))}")
         return trips
 
     def _event(self, m: Measurement, kind: str, message: str, i: int, level: int = logging.INFO) -> None:
