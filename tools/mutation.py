@@ -41,7 +41,7 @@ MUTMUT = [sys.executable, "-m", "mutmut"]
 # module -> the functions in scope ("Class.method" or "function").
 SCOPE: dict[str, list[str]] = {
     "myod.safety.watchdog": ["Watchdog.__init__", "Watchdog.last", "Watchdog.state", "Watchdog.restore",
-                      "Watchdog.filter", "Watchdog._tension"],
+                      "Watchdog.filter", "Watchdog._tension", "Watchdog._tell", "Watchdog._hold", "Watchdog._trips"],
     "myod.safety.supervisor": ["Supervisor.__init__", "Supervisor.controlling", "Supervisor.ramping_home", "Supervisor._enter",
                         "Supervisor.start", "Supervisor.trip", "Supervisor.fail", "Supervisor.shutdown",
                         "Supervisor.command"],
