@@ -86,8 +86,8 @@ class Observation:
 
     def pack(self) -> np.ndarray:
         """What this observation holds as numbers, for a ``Replica`` in another process (the recording's:
-        ``myod.interfaces.record_process``). This default holds nothing a replica needs: it is for
-        backends whose ``replica`` is None, which have no ground truth and no scene."""
+        ``myod.interfaces.record_process``). This default holds nothing: it is for backends with neither
+        ground truth nor scene (hardware), whose replica is the default ``Replica``."""
         return _NOTHING
 
 

@@ -268,3 +268,34 @@ def test_a_bad_recording_process_setting_is_refused_naming_the_key(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "process.recording_process" in proc.stderr, proc.stderr[-1000:]
     assert not (tmp_path / "r.mcap").exists()
+
+
+@pytest.mark.realtime
+def test_a_robot_without_a_simulator_in_the_daemon_is_recorded_by_the_process_too(tmp_path):
+    """The boards over TCP (``myod sim`` in another process, as a real robot would be): no ground truth or
+    scene in the daemon, so the replica is the empty one; every cycle's state is in the file."""
+    import yaml
+
+    from conftest import REPO, free_port, wait_for_port
+
+    port = free_port()
+    config = yaml.safe_load((REPO / "configs" / "sim-tcp.yaml").read_text())
+    config["backend"]["options"]["bus_kwargs"]["port"] = port
+    config["backend"]["options"]["host_timeout_ms"] = 1000  # a loaded machine's stall is not this test's subject
+    daemon_config = tmp_path / "daemon.yaml"
+    daemon_config.write_text(yaml.safe_dump(config))
+    path = tmp_path / "tcp.mcap"
+    sim = subprocess.Popen(MYOD + ["sim", "--listen", f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for_port(port)
+        run = subprocess.run(MYOD + ["run", "--config", str(daemon_config), "--duration", "3", "--no-zenoh",
+                                     "--record", str(path), *ALWAYS], capture_output=True, text=True, timeout=120)
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=30)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "from a process of its own" in run.stderr
+    topics = {topic for topic, _, _ in read_messages(path)}
+    assert "myod/arm/ground_truth" not in topics and "myod/arm/controller" in topics
+    assert len(_states(path)) == int(summary_of(run.stdout)["steps"])

@@ -3,7 +3,7 @@
 Building a cycle's messages (JSON, Foxglove's protobuf scene) and adding them to the MCAP file costs about
 as much as the cycle itself; in one process it is paid on the loop's thread (lockstep) or on the telemetry
 thread that shares the loop's GIL (real time). ``RecordingProcess`` is an observer that, per cycle, packs
-one compact record (``CycleCodec``: one float64 row, about 1 KB, a few microseconds) with what the
+one compact record (``CycleCodec``: one float64 row, about 2 KB for 11 muscles, a few microseconds) with what the
 messages read beyond it (the backend's observation as numbers, ``Observation.pack``; C when due; the
 snapshot once a second) and sends records in batches through a pipe. The recording's process rebuilds each
 ``Cycle`` from its row, the backend's ground truth and scene from a ``Replica`` (the virtual arm rebuilt
@@ -55,7 +55,6 @@ class CycleCodec:
 
     def __init__(self, n: int, connected: np.ndarray) -> None:
         self.n, self.m = n, int(np.count_nonzero(connected))
-        self._vectors = len(self.HEADER)  # where the per-muscle vectors start (after the parameters)
 
     def encode(self, cycle: Cycle, params: tuple[float, ...], wall_time: float, kappa_c: float | None,
                tension: np.ndarray | None, observation: np.ndarray) -> bytes:
