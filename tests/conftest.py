@@ -225,3 +225,56 @@ def get(session, key, payload=None, timeout=3.0):
 def wait_alive(session, robot: str = "arm", timeout: float = 30.0) -> bool:
     return wait_for(lambda: any(r.ok for r in session.liveliness().get(f"myod/{robot}/alive", timeout=0.5)),
                     timeout=timeout)
+
+
+# Scenarios whose ground truth reads beyond MuJoCo's state and changes during the run (a string shortened,
+# a hand that grabs and lets go): what a copy or a replica of the arm must carry across.
+CHANGING_SCENARIOS = {
+    "pendulum": "extends: pendulum\nschedule: [{action: string_length, at: 1.0, length_m: 0.2, ramp_s: 1.0}]\n",
+    "handshake": "extends: handshake\nschedule: [{action: grab, at: 1.0}, {action: release, at: 2.3}]\n",
+}
+
+
+def with_changing_scenario(tmp_path, config, scenario: str | None):
+    """``config`` with CHANGING_SCENARIOS[scenario] (None: as it is)."""
+    from sim_backend.scenarios import apply_scenario
+
+    if scenario is None:
+        return config
+    own = tmp_path / f"{scenario}.yaml"
+    own.write_text("description: x\n" + CHANGING_SCENARIOS[scenario])
+    return apply_scenario(config, str(own))
+
+
+def recorded_lockstep(tmp_path, config, name: str, *, threaded: bool, in_process: bool = False) -> list:
+    """A seeded lockstep run of 3 s with a parameter change between cycles, recorded by the daemon's own
+    ``LoopRecorder`` or (``in_process``) the recording's process, fed from the loop's thread or
+    (``threaded``) the telemetry thread: (topic, time, message) in file order, the wall-clock stamp left out."""
+    from myod.backend import SIM_EPOCH_S
+    from myod.control.loop import ControlLoop
+    from myod.interfaces.messages import MessageBuilder
+    from myod.interfaces.record import LoopRecorder, read_messages
+    from myod.interfaces.record_process import RecordingProcess
+    from myod.interfaces.telemetry import Telemetry
+    from myod.registry import create_backend
+
+    loop = ControlLoop(config, create_backend(config))
+    builder = MessageBuilder(loop)
+    path = tmp_path / name
+    recorder = (RecordingProcess(str(path), config, loop, builder, loop.backend.replica(), SIM_EPOCH_S)
+                if in_process else LoopRecorder(path, config, loop, builder, SIM_EPOCH_S))
+    telemetry = Telemetry(loop, builder, capacity_s=100.0) if threaded else None  # room for the run: none dropped
+    if telemetry is not None:
+        telemetry.add(recorder)
+    loop.add_observer(telemetry or recorder)
+    loop.run(duration_s=3.0, lockstep=True)
+    loop.apply_params({"kappa": 0.5})  # an event between cycles
+    loop.run(duration_s=0.5, lockstep=True)
+    loop.stop_observers()
+    loop.backend.close()
+    assert telemetry is None or telemetry.dropped == loop.stats.telemetry_dropped == 0
+    out = []
+    for topic, t, message in read_messages(path):
+        message.pop("stamp", None)  # the wall clock
+        out.append((topic, t, message))
+    return out

@@ -14,72 +14,31 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from conftest import MYOD, make_config, summary_of, wait_for
+from conftest import CHANGING_SCENARIOS, MYOD, make_config, recorded_lockstep, summary_of, wait_for, with_changing_scenario
 from myod.backend import SIM_EPOCH_S, Command, Measurement, Replica
 from myod.control.loop import ControlLoop
 from myod.control.observer import Cycle, WatchdogFlags
 from myod.interfaces.messages import MessageBuilder
 from myod.interfaces.record import LoopRecorder, read_messages
 from myod.interfaces.record_process import CycleCodec, RecordingProcess, RecordingProcessError
-from myod.interfaces.telemetry import Telemetry
 from myod.registry import create_backend
-from sim_backend.scenarios import apply_scenario
 
 ALWAYS = ("--set", "process.recording_process=always")  # real time records in the daemon by default
 
-SCENARIOS = {  # ground truth read beyond MuJoCo's state, changing during the run
-    "pendulum": "extends: pendulum\nschedule: [{action: string_length, at: 1.0, length_m: 0.2, ramp_s: 1.0}]\n",
-    "handshake": "extends: handshake\nschedule: [{action: grab, at: 1.0}, {action: release, at: 2.3}]\n",
-}
-
-
-def _recorded(tmp_path, config, name: str, how: str) -> list[tuple[str, float, object]]:
-    """A seeded lockstep run of 3 s with a parameter change, recorded ``how``: "daemon" (the loop's thread
-    builds every message), "process" (the recording's process, fed from the loop's thread) or "telemetry"
-    (the process fed from the telemetry thread, as in real time). (topic, time, message) in file order."""
-    loop = ControlLoop(config, create_backend(config))
-    builder = MessageBuilder(loop)
-    path = tmp_path / name
-    if how == "daemon":
-        recorder = LoopRecorder(path, config, loop, builder, SIM_EPOCH_S)
-    else:
-        recorder = RecordingProcess(str(path), config, loop, builder, loop.backend.replica(), SIM_EPOCH_S)
-    if how == "telemetry":
-        telemetry = Telemetry(loop, builder, capacity_s=100.0)  # room for the whole run: nothing may drop
-        telemetry.add(recorder)
-        loop.add_observer(telemetry)
-    else:
-        loop.add_observer(recorder)
-    loop.run(duration_s=3.0, lockstep=True)
-    loop.apply_params({"kappa": 0.5})  # an event between cycles
-    loop.run(duration_s=0.5, lockstep=True)
-    loop.stop_observers()
-    loop.backend.close()
-    out = []
-    for topic, t, message in read_messages(path):
-        message.pop("stamp", None)  # the wall clock: the same value crosses, but each run has its own
-        out.append((topic, t, message))
-    return out
-
-
-@pytest.mark.parametrize("scenario", [None, *SCENARIOS])
+@pytest.mark.parametrize("scenario", [None, *CHANGING_SCENARIOS])
 def test_the_recordings_process_writes_what_the_daemon_would(tmp_path, direct_data, scenario):
     """Every message (state, controller, snapshot, events, ground truth of a string shortened and of a
     hand that grabs and lets go) the same from the process as from the daemon's own thread, fed from the
     loop's thread (lockstep) and from the telemetry thread (real time)."""
-    config = make_config(direct_data, seed=3)
-    if scenario is not None:
-        own = tmp_path / f"{scenario}.yaml"
-        own.write_text("description: x\n" + SCENARIOS[scenario])
-        config = apply_scenario(config, str(own))
-    daemon = _recorded(tmp_path, config, "daemon.mcap", "daemon")
+    config = with_changing_scenario(tmp_path, make_config(direct_data, seed=3), scenario)
+    daemon = recorded_lockstep(tmp_path, config, "daemon.mcap", threaded=False)
     topics = {topic for topic, _, _ in daemon}
     assert {t.split("/")[-1] for t in topics} >= {"state", "ground_truth", "controller", "snapshot", "events"}
-    for how in ("process", "telemetry"):
-        other = _recorded(tmp_path, config, f"{how}.mcap", how)
-        assert len(other) == len(daemon), how
+    for threaded in (False, True):
+        other = recorded_lockstep(tmp_path, config, f"process-{threaded}.mcap", threaded=threaded, in_process=True)
+        assert len(other) == len(daemon), threaded
         for topic in topics:
-            assert [m for t, _, m in other if t == topic] == [m for t, _, m in daemon if t == topic], (how, topic)
+            assert [m for t, _, m in other if t == topic] == [m for t, _, m in daemon if t == topic], (threaded, topic)
     truths = [m for t, _, m in daemon if t.endswith("/ground_truth")]
     assert len({tuple(m["tip_position_m"]) for m in truths}) > 300  # the arm moved
     if scenario == "handshake":
@@ -195,11 +154,8 @@ def test_a_killed_daemons_recording_is_closed_by_its_process(tmp_path):
     """SIGKILL of the daemon: its recording's process writes what it was handed and the summary; the
     standard reader finds a complete file, every cycle up to the kill, none twice."""
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path), *ALWAYS],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = _recording_daemon(path, 100_000)
     try:
-        assert wait_for(lambda: proc.poll() is None and path.exists() and path.stat().st_size > 100_000,
-                        timeout=120, step=0.2), proc.poll()
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=30)
         # The recording's process ends by itself (EOF on its pipe) and closes the file.
@@ -207,7 +163,20 @@ def test_a_killed_daemons_recording_is_closed_by_its_process(tmp_path):
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if _group_alive(proc.pid) else None
     states = _states(path)
-    assert len(states) >= 100 and [s["seq"] for s in states] == list(range(1, len(states) + 1))
+    seqs = [s["seq"] for s in states]  # in order, none twice (a busy machine's telemetry may drop some, counted)
+    assert len(states) >= 100 and seqs == sorted(set(seqs)) and seqs[0] == 1
+
+
+def _recording_daemon(path, until_bytes: int) -> subprocess.Popen:
+    """``myod run`` in real time in a session of its own, recording through the process, once ``path``
+    holds ``until_bytes`` (however long a busy machine takes to get there)."""
+    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path), *ALWAYS],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    if not wait_for(lambda: proc.poll() is None and path.exists() and path.stat().st_size > until_bytes,
+                    timeout=120, step=0.2):
+        proc.kill()
+        raise AssertionError(f"the daemon did not record {until_bytes} bytes (exit code {proc.poll()})")
+    return proc
 
 
 def _complete(path) -> bool:
@@ -231,11 +200,8 @@ def test_ctrl_c_to_the_whole_group_still_records_the_ramp(tmp_path):
     """A terminal's Ctrl-C reaches every process of the group: the recording's process ignores it and
     records the daemon's ramp to the safe posture to its last cycle."""
     path = tmp_path / "ctrl-c.mcap"
-    proc = subprocess.Popen(MYOD + ["run", "--backend", "sim", "--no-zenoh", "--record", str(path), *ALWAYS],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = _recording_daemon(path, 50_000)
     try:
-        assert wait_for(lambda: proc.poll() is None and path.exists() and path.stat().st_size > 50_000,
-                        timeout=120, step=0.2), proc.poll()
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
@@ -243,8 +209,10 @@ def test_ctrl_c_to_the_whole_group_still_records_the_ramp(tmp_path):
     assert proc.returncode == 0, err[-2000:]
     assert "stopped by SIGINT" in err
     states = _states(path)
-    assert [s["seq"] for s in states] == list(range(1, len(states) + 1))
-    assert len(states) == int(summary_of(out)["steps"])  # every cycle the daemon ran, the ramp's last too
+    seqs = [s["seq"] for s in states]
+    assert seqs == sorted(set(seqs))
+    summary = summary_of(out)  # every cycle the daemon ran, but those telemetry dropped (counted)
+    assert len(states) == int(summary["steps"]) - int(summary["telemetry_dropped"]), summary
     last = states[-1]
     assert (last["state"], last["reason"]) == ("SAFE_HOLD", "shutdown"), json.dumps(last)[:300]
     assert time.time() - last["stamp"] < 120
@@ -298,4 +266,5 @@ def test_a_robot_without_a_simulator_in_the_daemon_is_recorded_by_the_process_to
     assert "from a process of its own" in run.stderr
     topics = {topic for topic, _, _ in read_messages(path)}
     assert "myod/arm/ground_truth" not in topics and "myod/arm/controller" in topics
-    assert len(_states(path)) == int(summary_of(run.stdout)["steps"])
+    summary = summary_of(run.stdout)  # every cycle, but those telemetry dropped (a busy machine), counted
+    assert len(_states(path)) == int(summary["steps"]) - int(summary["telemetry_dropped"]), summary

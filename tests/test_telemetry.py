@@ -10,63 +10,23 @@ import threading
 import numpy as np
 import pytest
 
-from conftest import VirtualClock, make_config, wait_for
+from conftest import CHANGING_SCENARIOS, VirtualClock, make_config, recorded_lockstep, wait_for, with_changing_scenario
 from myod.control.loop import ControlLoop
 from myod.control.observer import Observer
 from myod.events import Event
 from myod.interfaces.messages import MessageBuilder
-from myod.interfaces.record import LoopRecorder, read_messages
 from myod.interfaces.telemetry import SWITCH_INTERVAL_S, Telemetry
 from myod.registry import create_backend
-from myod.backend import SIM_EPOCH_S
-from sim_backend.scenarios import apply_scenario
 
 
-def _recorded(tmp_path, config, name: str, threaded: bool) -> list[tuple[str, float, object]]:
-    """A seeded lockstep run of 3 s recorded with the loop's thread or the telemetry thread building
-    every message: (topic, time, message) in file order, per topic."""
-    loop = ControlLoop(config, create_backend(config))
-    builder = MessageBuilder(loop)
-    recorder = LoopRecorder(tmp_path / name, config, loop, builder, SIM_EPOCH_S)
-    if threaded:  # room for the whole run: in lockstep the loop outruns the thread, and nothing may drop
-        telemetry = Telemetry(loop, builder, capacity_s=100.0)
-        telemetry.add(recorder)
-        loop.add_observer(telemetry)
-    else:
-        loop.add_observer(recorder)
-    loop.run(duration_s=3.0, lockstep=True)
-    loop.apply_params({"kappa": 0.5})  # an event between cycles
-    loop.run(duration_s=0.5, lockstep=True)
-    loop.stop_observers()
-    loop.backend.close()
-    if threaded:
-        assert telemetry.dropped == 0 and loop.stats.telemetry_dropped == 0
-    out = []
-    for topic, t, message in read_messages(tmp_path / name):
-        if isinstance(message, dict):
-            message.pop("stamp", None)  # the wall clock
-        out.append((topic, t, message))
-    return out
-
-
-SCENARIOS = {  # what the scenarios' ground truth reads beyond MuJoCo's data, changing during the run
-    "pendulum": "extends: pendulum\nschedule: [{action: string_length, at: 1.0, length_m: 0.2, ramp_s: 1.0}]\n",
-    "handshake": "extends: handshake\nschedule: [{action: grab, at: 1.0}, {action: release, at: 2.3}]\n",
-}
-
-
-@pytest.mark.parametrize("scenario", [None, *SCENARIOS])
+@pytest.mark.parametrize("scenario", [None, *CHANGING_SCENARIOS])
 def test_the_telemetry_thread_records_what_the_loops_thread_would(tmp_path, direct_data, scenario):
     """Every message built on the other thread from the copies taken at hand-off (C, the simulator's
     state, the snapshot) equals the one built live, cycle for cycle: ground truth (a string shortened,
     a hand that grabs and lets go), controller, snapshot, events in their place."""
-    config = make_config(direct_data, seed=3)
-    if scenario is not None:
-        own = tmp_path / f"{scenario}.yaml"
-        own.write_text("description: x\n" + SCENARIOS[scenario])
-        config = apply_scenario(config, str(own))
-    live = _recorded(tmp_path, config, "live.mcap", threaded=False)
-    handed = _recorded(tmp_path, config, "handed.mcap", threaded=True)
+    config = with_changing_scenario(tmp_path, make_config(direct_data, seed=3), scenario)
+    live = recorded_lockstep(tmp_path, config, "live.mcap", threaded=False)
+    handed = recorded_lockstep(tmp_path, config, "handed.mcap", threaded=True)
     assert len(live) == len(handed)
     for topic in {topic for topic, _, _ in live}:
         assert [m for t, _, m in handed if t == topic] == [m for t, _, m in live if t == topic], topic
