@@ -81,6 +81,22 @@ def _resumed_config(args: argparse.Namespace):
     return parse_config(data, f"{args.resume} (config.yaml)"), snapshot
 
 
+def _check_writable(path: str, option: str) -> None:
+    """A file the run will write, checked before anything is armed: a ConfigError naming ``option`` (the
+    recording is written by a process of its own, which would only find out once the run is under way)."""
+    import os
+
+    from myod.config import ConfigError
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise ConfigError(f"{option}: {path} is a directory")
+    if not os.path.isdir(folder):
+        raise ConfigError(f"{option}: cannot write {path}: there is no directory {folder}")
+    if not os.access(folder, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
+        raise ConfigError(f"{option}: cannot write {path}: permission denied")
+
+
 def _run_config(args: argparse.Namespace):
     """The effective config of ``myod run``: file or recording, then the command line's overrides."""
     from myod.registry import backend_entry
@@ -117,6 +133,8 @@ def _run_config(args: argparse.Namespace):
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
         options = dict(config.backend.options, can_log=args.can_log)
         config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
+    if args.record:
+        _check_writable(args.record, "--record")
     if args.find_kappa is not None:
         from myod.control.kappa_ramp import RampPlan
 
