@@ -270,11 +270,13 @@ def test_a_robot_without_a_simulator_in_the_daemon_is_recorded_by_the_process_to
     assert len(_states(path)) == int(summary["steps"]) - int(summary["telemetry_dropped"]), summary
 
 
+@pytest.mark.parametrize("option, backend", [("--record", "sim"), ("--can-log", "sim-can")])
 @pytest.mark.parametrize("where, said", [("missing/run.mcap", "there is no directory"), (".", "is a directory")])
-def test_a_recording_that_cannot_be_written_is_refused_before_the_run(tmp_path, where, said):
-    """Its process would only find out once the run is under way: the path is checked first, exit 2."""
+def test_a_recording_that_cannot_be_written_is_refused_before_the_run(tmp_path, option, backend, where, said):
+    """The recording's process (or the CAN log's writer) would only find out once the run is under way, or
+    with a traceback: the path is checked first, exit 2 naming the option."""
     path = tmp_path / where
-    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
-                                  "--record", str(path)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "--record" in proc.stderr and said in proc.stderr, proc.stderr[-1000:]
+    proc = subprocess.run(MYOD + ["run", "--backend", backend, "--lockstep", "--duration", "0.5", "--no-zenoh",
+                                  option, str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and option in proc.stderr and said in proc.stderr, proc.stderr[-1000:]
     assert "running arm" not in proc.stderr and "Traceback" not in proc.stderr

@@ -131,6 +131,7 @@ def _run_config(args: argparse.Namespace):
     if args.can_log:
         if "can_log" not in backend_entry(config.backend.name).options.model_fields:
             raise ConfigError(f"--can-log: backend {config.backend.name!r} has no CAN bus")
+        _check_writable(args.can_log, "--can-log")
         options = dict(config.backend.options, can_log=args.can_log)
         config = config.model_copy(update={"backend": config.backend.model_copy(update={"options": options})})
     if args.record:
