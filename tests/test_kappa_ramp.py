@@ -24,6 +24,14 @@ def _loop(default_data, seed: int = 0):
     return ControlLoop(config, create_backend(config))
 
 
+@pytest.fixture
+def loop(default_data):
+    """The virtual arm's loop in lockstep (seed 0), its backend closed afterwards."""
+    loop = _loop(default_data)
+    yield loop
+    loop.backend.close()
+
+
 def _until(loop, ramp, done, limit_s: float = 300.0) -> list:
     """Lockstep cycles through the ramp until ``done(cycle)`` (or the ramp ends, or ``limit_s``)."""
     cycles = []
@@ -45,92 +53,72 @@ def test_a_plan_is_checked_whole():
         RampPlan.parse("0.01:0.6:0.01", dwell_s=0.5)
 
 
-def test_the_ramp_climbs_in_stairs_and_stops_at_the_onset_on_the_virtual_arm(default_data):
-    loop = _loop(default_data)
-    try:
-        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 10.0))
-        cycles = _until(loop, ramp, lambda cycle: False)
-        assert ramp.done and ramp.kappa_c is not None, ramp.outcome
-        # explore's sweep finds 0.066 on this arm (docs/explore.md); the ramp reads a little later
-        assert 0.05 < ramp.kappa_c < 0.1 and loop.kappa_c == ramp.kappa_c
-        running = [c.params["kappa"] for c in cycles if c.state == "RUNNING"]
-        assert running[0] == 0.01  # not one cycle at the config's 0.4
-        changes = [b - a for a, b in zip(running, running[1:]) if b != a]
-        assert changes and all(abs(step - 0.01) < 1e-9 for step in changes)  # one stair at a time, up
-        held = len(running) - running.index(running[-1])
-        assert held >= 0.99 * 10.0 / loop.period_s  # the last stair lasted its dwell
-        assert loop.events.counts.get("kappa_c") == 1 and loop.backend.ground_truth()["dislocations"] == 0
-    finally:
-        loop.backend.close()
+def test_the_ramp_climbs_in_stairs_and_stops_at_the_onset_on_the_virtual_arm(loop):
+    ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 10.0))
+    cycles = _until(loop, ramp, lambda cycle: False)
+    assert ramp.done and ramp.kappa_c is not None, ramp.outcome
+    # explore's sweep finds 0.066 on this arm (docs/explore.md); the ramp reads a little later
+    assert 0.05 < ramp.kappa_c < 0.1 and loop.kappa_c == ramp.kappa_c
+    running = [c.params["kappa"] for c in cycles if c.state == "RUNNING"]
+    assert running[0] == 0.01  # not one cycle at the config's 0.4
+    changes = [b - a for a, b in zip(running, running[1:]) if b != a]
+    assert changes and all(abs(step - 0.01) < 1e-9 for step in changes)  # one stair at a time, up
+    held = len(running) - running.index(running[-1])
+    assert held >= 0.99 * 10.0 / loop.period_s  # the last stair lasted its dwell
+    assert loop.events.counts.get("kappa_c") == 1 and loop.backend.ground_truth()["dislocations"] == 0
 
 
-def test_one_stair_shaken_from_outside_is_not_an_onset(default_data):
+def test_one_stair_shaken_from_outside_is_not_an_onset(loop):
     """A bump (a hand, a door) moves the sensors during one stair only: the ramp climbs on."""
-    loop = _loop(default_data)
-    try:
-        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
-        for _ in range(round(12.0 / loop.period_s)):
-            cycle = loop.step()
-            if cycle.params["kappa"] == 0.03:
-                shaken = cycle.measurement.x + 0.1 * np.sin(cycle.index / 10)
-                cycle = replace(cycle, measurement=replace(cycle.measurement, x=shaken))
-            ramp.on_cycle(cycle)
-        assert max(ramp.amplitudes) > 10 * min(ramp.amplitudes)  # the bump was seen ...
-        assert not ramp.done and ramp.kappas[2:4] == [0.03, 0.04]  # ... and passed over
-    finally:
-        loop.backend.close()
+    ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
+    for _ in range(round(12.0 / loop.period_s)):
+        cycle = loop.step()
+        if cycle.params["kappa"] == 0.03:
+            shaken = cycle.measurement.x + 0.1 * np.sin(cycle.index / 10)
+            cycle = replace(cycle, measurement=replace(cycle.measurement, x=shaken))
+        ramp.on_cycle(cycle)
+    assert max(ramp.amplitudes) > 10 * min(ramp.amplitudes)  # the bump was seen ...
+    assert not ramp.done and ramp.kappas[2:4] == [0.03, 0.04]  # ... and passed over
 
 
 @pytest.mark.parametrize("action", ["hold", "estop"])
-def test_a_hold_or_an_estop_aborts_the_ramp_and_puts_kappa_back(default_data, action):
-    loop = _loop(default_data)
-    try:
-        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
-        _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.04)
-        loop.command(action)
-        _until(loop, ramp, lambda cycle: False, limit_s=1.0)
-        assert ramp.done and ramp.kappa_c is None and ramp.outcome.startswith("aborted: the loop left RUNNING")
-        assert loop.controller.kappa == 0.01
-        if action == "hold":
-            loop.command("resume")
-        else:
-            loop.command("clear_fault")
-            loop.command("resume")
-        cycles = _until(loop, ramp, lambda cycle: False, limit_s=5.0)
-        assert {c.params["kappa"] for c in cycles} == {0.01}  # it does not climb again on resume
-        assert loop.events.counts.get("kappa_ramp_aborted") == 1 and loop.kappa_c is None
-    finally:
-        loop.backend.close()
+def test_a_hold_or_an_estop_aborts_the_ramp_and_puts_kappa_back(loop, action):
+    ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
+    _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.04)
+    loop.command(action)
+    _until(loop, ramp, lambda cycle: False, limit_s=1.0)
+    assert ramp.done and ramp.kappa_c is None and ramp.outcome.startswith("aborted: the loop left RUNNING")
+    assert loop.controller.kappa == 0.01
+    if action == "hold":
+        loop.command("resume")
+    else:
+        loop.command("clear_fault")
+        loop.command("resume")
+    cycles = _until(loop, ramp, lambda cycle: False, limit_s=5.0)
+    assert {c.params["kappa"] for c in cycles} == {0.01}  # it does not climb again on resume
+    assert loop.events.counts.get("kappa_ramp_aborted") == 1 and loop.kappa_c is None
 
 
-def test_a_sensor_without_a_valid_reading_aborts_the_ramp_and_puts_kappa_back(default_data):
+def test_a_sensor_without_a_valid_reading_aborts_the_ramp_and_puts_kappa_back(loop):
     """The onset is judged on every sensor: one without data (a board gone quiet, a latched motor) is no
     reason to climb on blind, whatever the loop's own rules do with that motor."""
-    loop = _loop(default_data)
     biceps = loop.config.muscle_names.index("biceps")
-    try:
-        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
-        _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.03)
-        cycle = loop.step()
-        valid = cycle.measurement.valid.copy()
-        valid[biceps] = False
-        ramp.on_cycle(replace(cycle, measurement=replace(cycle.measurement, valid=valid)))
-        assert ramp.done and ramp.outcome == "aborted: no valid reading from biceps: the onset is judged on every sensor"
-        assert loop.controller.kappa == 0.01
-    finally:
-        loop.backend.close()
+    ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
+    _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.03)
+    cycle = loop.step()
+    valid = cycle.measurement.valid.copy()
+    valid[biceps] = False
+    ramp.on_cycle(replace(cycle, measurement=replace(cycle.measurement, valid=valid)))
+    assert ramp.done and ramp.outcome == "aborted: no valid reading from biceps: the onset is judged on every sensor"
+    assert loop.controller.kappa == 0.01
 
 
-def test_an_operators_kappa_stops_the_ramp_and_is_kept(default_data):
-    loop = _loop(default_data)
-    try:
-        ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
-        _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.03)
-        loop.apply_params({"kappa": 0.2})  # as the TUI's + key would, through the requests
-        _until(loop, ramp, lambda cycle: False, limit_s=1.0)
-        assert ramp.done and "changed to 0.2 by someone else" in ramp.outcome and loop.controller.kappa == 0.2
-    finally:
-        loop.backend.close()
+def test_an_operators_kappa_stops_the_ramp_and_is_kept(loop):
+    ramp = KappaRamp(loop, RampPlan(0.01, 0.6, 0.01, 2.0))
+    _until(loop, ramp, lambda cycle: cycle.params["kappa"] >= 0.03)
+    loop.apply_params({"kappa": 0.2})  # as the TUI's + key would, through the requests
+    _until(loop, ramp, lambda cycle: False, limit_s=1.0)
+    assert ramp.done and "changed to 0.2 by someone else" in ramp.outcome and loop.controller.kappa == 0.2
 
 
 def _find(*args: str) -> subprocess.CompletedProcess:
