@@ -164,6 +164,15 @@ class Backend(ABC):
         thread every cycle while telemetry runs on its own thread: must be cheap."""
         return Observation(self)
 
+    def packed_observation(self) -> np.ndarray:
+        """``observe().pack()`` as of now, on the loop's thread (simulators pack their live state, without
+        the copy ``observe`` makes for another thread)."""
+        observation = self.observe()
+        try:
+            return observation.pack()
+        finally:
+            observation.release()
+
     def replica(self) -> Replica | None:
         """What rebuilds this backend's observations in another process (``Replica``); None where that
         is not possible, and the recording stays in the daemon's process. This default suits a backend

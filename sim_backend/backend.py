@@ -206,11 +206,28 @@ class VirtualArmSetup:
                               None if scenario is None else scenario.string_length_now())
 
 
+    def packed_observation(self) -> np.ndarray:
+        """What ``observe().pack()`` gives, read off the live arm (no copy)."""
+        scenario = self.arm.scenario
+        return _pack(self.arm.model, self.arm.data, (self.arm.dislocated, self.arm.dislocations),
+                     None if scenario is None else scenario.string_length_now())
+
     def replica(self) -> "ArmReplica":
         return ArmReplica(self.config, self.options)
 
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads: the pose, velocities, controls, mocap
+
+
+def _pack(model: mujoco.MjModel, data: mujoco.MjData, dislocation: tuple[bool, int],
+          string_length_m: float | None) -> np.ndarray:
+    """The arm's state (``mj_getState``), then dislocated, dislocations and the string's length (NaN
+    without one): an observation as numbers, for ``ArmReplica``."""
+    packed = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC) + 3)
+    mujoco.mj_getState(model, data, packed[:-3], _STATE_SPEC)
+    dislocated, dislocations = dislocation
+    packed[-3:] = dislocated, dislocations, np.nan if string_length_m is None else string_length_m
+    return packed
 
 
 class ArmObservation(Observation):
@@ -231,14 +248,7 @@ class ArmObservation(Observation):
         self.setup._pool.append(self.data)
 
     def pack(self) -> np.ndarray:
-        """The arm's state (``mj_getState``), then dislocated, dislocations and the string's length
-        (NaN without one)."""
-        model = self.setup.arm.model
-        packed = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC) + 3)
-        mujoco.mj_getState(model, self.data, packed[:-3], _STATE_SPEC)
-        dislocated, dislocations = self.dislocation
-        packed[-3:] = dislocated, dislocations, np.nan if self.string_length_m is None else self.string_length_m
-        return packed
+        return _pack(self.setup.arm.model, self.data, self.dislocation, self.string_length_m)
 
 
 class ArmReplica(Replica):
@@ -288,6 +298,9 @@ class EmulatedBoardsMixin:
 
     def observe(self) -> Observation:
         return self.setup.observe()
+
+    def packed_observation(self) -> np.ndarray:
+        return self.setup.packed_observation()
 
     def replica(self) -> Replica:
         return self.setup.replica()
@@ -339,6 +352,9 @@ class SimBackend(Backend):
 
     def observe(self) -> Observation:
         return self.setup.observe()
+
+    def packed_observation(self) -> np.ndarray:
+        return self.setup.packed_observation()
 
     def replica(self) -> Replica:
         return self.setup.replica()

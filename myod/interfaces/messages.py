@@ -85,11 +85,7 @@ class Capture:
     def packed_observation(self) -> np.ndarray:
         """The backend's observation after this cycle as numbers (``Observation.pack``), for a replica in
         another process."""
-        observation = self.loop.backend.observe()
-        try:
-            return observation.pack()
-        finally:
-            observation.release()
+        return self.loop.backend.packed_observation()
 
     def release(self) -> None:
         """Read for the last time."""
