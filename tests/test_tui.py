@@ -203,3 +203,15 @@ def test_the_screen_follows_each_new_message_and_nothing_else_redraws_it():
     assert unchanged == "unchanged frames updated the heat map 0 times"
     assert "kappa 0.55" in text and "reflexes 7" in text and "0.250" in text
     assert updates == "1"
+
+
+def test_a_redraw_that_fires_while_the_app_is_torn_down_draws_nothing_and_does_not_crash():
+    """The 20 Hz timer can fire once more after the screens are gone (seen in CI: ScreenStackError failed a
+    test); quitting must not end in a traceback."""
+    async def run() -> MyodTui:
+        app = MyodTui(connect="tcp/127.0.0.1:9")
+        async with app.run_test(size=(120, 40)) as pilot:
+            await pilot.pause(0.1)
+        return app
+    app = asyncio.run(run())
+    app.refresh_view()  # no screen on the stack now: the same state the late timer found

@@ -13,7 +13,7 @@ import time
 from collections import deque
 from pathlib import Path
 
-from textual.app import App, ComposeResult
+from textual.app import App, ComposeResult, ScreenStackError
 from textual.binding import Binding
 from textual.css.query import NoMatches
 from textual.containers import Horizontal
@@ -156,7 +156,7 @@ class MyodTui(App):
     def refresh_view(self) -> None:
         try:
             self._redraw()
-        except NoMatches:  # the screen is being torn down (quitting): nothing to draw on
+        except (NoMatches, ScreenStackError):  # the screens are being torn down (quitting): nothing to draw on
             pass
 
     def _show(self, widget: str, shows: tuple, build) -> None:  # noqa: ANN001 - a function making a renderable
