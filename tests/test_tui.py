@@ -215,3 +215,4 @@ def test_a_redraw_that_fires_while_the_app_is_torn_down_draws_nothing_and_does_n
         return app
     app = asyncio.run(run())
     app.refresh_view()  # no screen on the stack now: the same state the late timer found
+    app._on_alive("arm", True)  # and a robot announced by Zenoh's thread just then: no one to subscribe for

@@ -140,7 +140,10 @@ class MyodTui(App):
             (self.alive.add if alive else self.alive.discard)(robot)
             if self.robot is None and alive:
                 self.robot = robot
-                self.call_from_thread(self._subscribe)
+                try:
+                    self.call_from_thread(self._subscribe)
+                except RuntimeError:  # the app quit while this news was on its way: no one to subscribe for
+                    pass
 
     def _subscribe(self) -> None:
         client, robot = self.client, self.robot
