@@ -11,13 +11,14 @@ import sys
 import mujoco
 import numpy as np
 import pytest
+import yaml
 
 from conftest import REPO, make_config
 from myod.registry import create_backend
 from myod.config import ConfigError, load_config
 from myod.control.loop import ControlLoop
 from myod.analysis.measures import dominant_frequency
-from myod.interfaces.record import read_messages
+from myod.interfaces.record import read_attachments, read_messages
 from sim_backend.scenarios import Bottle, apply_scenario, load_scenario, scenario_names
 
 MYOD = [sys.executable, "-m", "myod.cli"]
@@ -315,6 +316,16 @@ def test_the_report_counts_a_safety_trip_and_runs_a_soak_with_settings(tmp_path)
     states = [m["message"] for topic, _, m in read_messages(tmp_path / "runs" / "free-s0.mcap")
               if topic.endswith("/events") and m["kind"] == "state"]
     assert any("slack at once" in s for s in states), states
+    # As many runs at once as cores (the default --jobs): each records in its own daemon, not in a process
+    # of its own that would take a core from the other run.
+    effective = yaml.safe_load(read_attachments(tmp_path / "runs" / "free-s0.mcap")["config.yaml"])
+    assert effective["process"]["recording_process"] == "never"
+
+
+def test_the_report_gives_a_recording_its_own_process_only_where_a_core_is_free():
+    where = _experiments_module().recording_process_for
+    assert where(2, cores=2) == "never" and where(1, cores=2) == "lockstep"
+    assert where(4, cores=8) == "lockstep" and where(5, cores=8) == "never"
 
 
 def _experiments_module():

@@ -48,17 +48,27 @@ SWEEP_S = 60.0
 
 
 # -- one run ---------------------------------------------------------------------------------------
+def recording_process_for(jobs: int, cores: int | None = None) -> str:
+    """``process.recording_process`` for ``jobs`` recorded runs at once: a recording's own process only
+    pays where a core would otherwise idle. With as many runs as cores it costs CPU the others need
+    (measured on 2 cores, two 60 s runs at once: 12.0-12.8x each with it, 18.3-18.9x without)."""
+    cores = cores or os.cpu_count() or 1
+    return "lockstep" if 2 * jobs <= cores else "never"
+
+
 def run_one(name: str, seed: int, out: Path, config: Path | None, reuse: bool = False,
-            duration_s: float | None = None) -> dict:
+            duration_s: float | None = None, recording_process: str = "lockstep") -> dict:
     """Run and record one scenario with one seed, then measure it (in a worker process); with ``reuse``
-    a recording already in ``out`` is measured again instead."""
+    a recording already in ``out`` is measured again instead. ``recording_process``: where the recording
+    is written (``recording_process_for``)."""
     path = out / f"{Path(name).stem}-s{seed}.mcap"
     started = time.monotonic()
     if reuse and path.is_file():
         return {"scenario": name, "seed": seed, "path": str(path), "wall_s": 0.0,
                 **measure(analyze.load(path), family_of(name))}
     command = [sys.executable, "-m", "myod.cli", "--log-level", "error", "run", "--scenario", name, "--backend", "sim",
-               "--lockstep", "--seed", str(seed), "--no-zenoh", "--record", str(path)]
+               "--lockstep", "--seed", str(seed), "--no-zenoh", "--record", str(path),
+               "--set", f"process.recording_process={recording_process}"]
     if config is not None:
         command[command.index("run") + 1:command.index("run") + 1] = ["--config", str(config)]
     if duration_s is not None:
@@ -412,7 +422,8 @@ def run_all(jobs: list[tuple[str, int]], out: Path, config: Path | None, args: a
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
     with Progress(*columns) as progress, ProcessPoolExecutor(max_workers=args.jobs) as pool:
         task = progress.add_task("scenarios x seeds", total=len(jobs))
-        futures = {pool.submit(run_one, n, s, out, config, args.reuse, args.duration): (n, s) for n, s in jobs}
+        where = recording_process_for(args.jobs)
+        futures = {pool.submit(run_one, n, s, out, config, args.reuse, args.duration, where): (n, s) for n, s in jobs}
         for future in as_completed(futures):
             row = future.result()
             rows.append(row)
