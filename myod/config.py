@@ -216,7 +216,8 @@ class ProcessConfig(_Section):
                                    "for tools/bench.py)")
     recording_process: Literal["lockstep", "always", "never"] = Field(
         default="lockstep", description="--record: when the recording's messages are built and written by a "
-        "process of its own (the loop only packs numbers): in lockstep runs (a fifth faster there), always, or "
+        "process of its own (the loop only packs numbers): in lockstep runs where this process may use more than "
+        "one CPU (a fifth faster there, given a core to itself), always, or "
         "never (in the daemon's process; in real time on a 2-core machine this keeps the Zenoh state's "
         "latency tail half as long: docs/benchmarks.md)")
 

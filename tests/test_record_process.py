@@ -218,13 +218,21 @@ def test_ctrl_c_to_the_whole_group_still_records_the_ramp(tmp_path):
     assert time.time() - last["stamp"] < 120
 
 
-@pytest.mark.parametrize("setting, in_process", [(None, True), ("never", False), ("always", True)])
-def test_which_runs_record_in_a_process_of_their_own(tmp_path, setting, in_process):
-    """Lockstep records in a process by default (it is faster there); ``never`` keeps it in the daemon."""
+SEVERAL_CPUS = len(os.sched_getaffinity(0)) > 1
+
+
+@pytest.mark.parametrize("setting, cpus, in_process", [
+    (None, None, SEVERAL_CPUS), ("never", None, False), ("always", None, True),
+    (None, 1, False), ("always", 1, True)])
+def test_which_runs_record_in_a_process_of_their_own(tmp_path, setting, cpus, in_process):
+    """Lockstep records in a process by default where it may use a second CPU (it is faster there);
+    pinned to one CPU it records in the daemon; ``never`` keeps it there, ``always`` moves it out."""
     path = tmp_path / "run.mcap"
     extra = [] if setting is None else ["--set", f"process.recording_process={setting}"]
+    pin = None if cpus is None else (lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}))
     proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
-                                  "--record", str(path), *extra], capture_output=True, text=True, timeout=120)
+                                  "--record", str(path), *extra], capture_output=True, text=True, timeout=120,
+                          preexec_fn=pin)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert ("from a process of its own" in proc.stderr) == in_process
     assert len(_states(path)) == int(summary_of(proc.stdout)["steps"])

@@ -256,7 +256,8 @@ def observers(loop, config, session, args, foxglove=None):
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
         wanted = config.process.recording_process
-        in_process = wanted == "always" or (wanted == "lockstep" and getattr(args, "lockstep", False))
+        in_process = wanted == "always" or (wanted == "lockstep" and getattr(args, "lockstep", False)
+                                            and _usable_cpus() > 1)
         replica = loop.backend.replica() if in_process else None
         if replica is not None:
             from myod.interfaces.record_process import RecordingProcess
@@ -265,6 +266,14 @@ def observers(loop, config, session, args, foxglove=None):
         else:
             add(LoopRecorder(args.record, config, loop, builder, epoch))
     return tracker, add
+
+
+def _usable_cpus() -> int:
+    """The CPUs this process may run on (a container's or taskset's limit, not the machine's count): with
+    one, a recording's own process would only take turns with the loop."""
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _drive(loop, config, session, args, foxglove=None, ramp=None):
