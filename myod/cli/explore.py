@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
 
 from myod.cli.common import EXIT_OK, log, signals, with_backend_name
+from myod.service.realtime import usable_cpus
 
 MAX_POINTS = 2000  # runs in one sweep: a typo in a range must not start a week of work
 
@@ -141,7 +141,7 @@ def explore(args: argparse.Namespace) -> int:
         raise ConfigError(f"{len(jobs)} runs: more than {MAX_POINTS}; sweep fewer kappas, taus or seeds")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    workers = args.jobs or os.cpu_count() or 1
+    workers = args.jobs or usable_cpus()
     log.info("exploring %s: %d kappas x %d taus x %d seeds, %g s each, %d at a time", config.backend.name,
              len(args.kappas), len(args.taus), args.seeds, args.duration, workers)
     rows = _sweep(config.model_dump(), jobs, args.duration, workers)

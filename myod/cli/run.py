@@ -255,9 +255,12 @@ def observers(loop, config, session, args, foxglove=None):
         from myod.interfaces.record import LoopRecorder
 
         epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
+        from myod.service.realtime import usable_cpus
+
         wanted = config.process.recording_process
+        # On one CPU a recording's own process would only take turns with the loop.
         in_process = wanted == "always" or (wanted == "lockstep" and getattr(args, "lockstep", False)
-                                            and _usable_cpus() > 1)
+                                            and usable_cpus() > 1)
         replica = loop.backend.replica() if in_process else None
         if replica is not None:
             from myod.interfaces.record_process import RecordingProcess
@@ -266,14 +269,6 @@ def observers(loop, config, session, args, foxglove=None):
         else:
             add(LoopRecorder(args.record, config, loop, builder, epoch))
     return tracker, add
-
-
-def _usable_cpus() -> int:
-    """The CPUs this process may run on (a container's or taskset's limit, not the machine's count): with
-    one, a recording's own process would only take turns with the loop."""
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _drive(loop, config, session, args, foxglove=None, ramp=None):

@@ -16,6 +16,11 @@ import os
 log = logging.getLogger(__name__)
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (a container's or taskset's limit, not the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _threads() -> list[int]:
     """This process's thread ids (Linux); [0], the calling thread, where /proc is not there."""
     try:
