@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -219,6 +220,9 @@ def test_ctrl_c_to_the_whole_group_still_records_the_ramp(tmp_path):
 
 
 SEVERAL_CPUS = len(os.sched_getaffinity(0)) > 1
+# ``myod`` pinned to one CPU, as ``taskset -c 0`` or a container's limit would have it (the pin is inherited).
+ON_ONE_CPU = [sys.executable, "-c", "import os, sys; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
+              "os.execv(sys.executable, [sys.executable, '-m', 'myod.cli', *sys.argv[1:]])"]
 
 
 @pytest.mark.parametrize("setting, cpus, in_process", [
@@ -229,10 +233,9 @@ def test_which_runs_record_in_a_process_of_their_own(tmp_path, setting, cpus, in
     pinned to one CPU it records in the daemon; ``never`` keeps it there, ``always`` moves it out."""
     path = tmp_path / "run.mcap"
     extra = [] if setting is None else ["--set", f"process.recording_process={setting}"]
-    pin = None if cpus is None else (lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}))
-    proc = subprocess.run(MYOD + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
-                                  "--record", str(path), *extra], capture_output=True, text=True, timeout=120,
-                          preexec_fn=pin)
+    myod = MYOD if cpus is None else ON_ONE_CPU
+    proc = subprocess.run(myod + ["run", "--backend", "sim", "--lockstep", "--duration", "0.5", "--no-zenoh",
+                                  "--record", str(path), *extra], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert ("from a process of its own" in proc.stderr) == in_process
     assert len(_states(path)) == int(summary_of(proc.stdout)["steps"])
