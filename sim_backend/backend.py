@@ -199,18 +199,22 @@ class VirtualArmSetup:
     def observe(self) -> "ArmObservation":
         """The arm after this cycle, copied into a buffer of a pool (``mj_copyData``: about 12 us on the
         development VM, where building the ground truth takes 65 us and the scene 240)."""
-        data = self._pool.pop() if self._pool else mujoco.MjData(self.arm.model)
+        data = self._buffer()
         mujoco.mj_copyData(data, self.arm.model, self.arm.data)
-        scenario = self.arm.scenario
-        return ArmObservation(self, data, (self.arm.dislocated, self.arm.dislocations),
-                              None if scenario is None else scenario.string_length_now())
-
+        return ArmObservation(self, data, *self._beside_data())
 
     def packed_observation(self) -> np.ndarray:
         """What ``observe().pack()`` gives, read off the live arm (no copy)."""
+        return _pack(self.arm.model, self.arm.data, *self._beside_data())
+
+    def _buffer(self) -> mujoco.MjData:
+        """An MjData from the pool (``ArmObservation.release`` gives them back), or a new one."""
+        return self._pool.pop() if self._pool else mujoco.MjData(self.arm.model)
+
+    def _beside_data(self) -> tuple[tuple[bool, int], float | None]:
+        """What an observation holds beside MjData: (dislocated, dislocations), the string's length now."""
         scenario = self.arm.scenario
-        return _pack(self.arm.model, self.arm.data, (self.arm.dislocated, self.arm.dislocations),
-                     None if scenario is None else scenario.string_length_now())
+        return (self.arm.dislocated, self.arm.dislocations), None if scenario is None else scenario.string_length_now()
 
     def replica(self) -> "ArmReplica":
         return ArmReplica(self.config, self.options)
@@ -270,8 +274,7 @@ class ArmReplica(Replica):
     def observation(self, packed: np.ndarray) -> ArmObservation:
         setup = self.setup
         assert setup is not None, "start() first"
-        model = setup.arm.model
-        data = setup._pool.pop() if setup._pool else mujoco.MjData(model)
+        model, data = setup.arm.model, setup._buffer()
         mujoco.mj_setState(model, data, packed[:-3], _STATE_SPEC)
         mujoco.mj_forward(model, data)
         dislocated, dislocations, string_length = packed[-3:]

@@ -251,24 +251,28 @@ def observers(loop, config, session, args, foxglove=None):
     tracker = StatusTracker(loop, loop.backend, builder)
     add(tracker)
     if args.record:
-        from myod.backend import SIM_EPOCH_S
-        from myod.interfaces.record import LoopRecorder
-
-        epoch = SIM_EPOCH_S if getattr(args, "lockstep", False) else None  # lockstep: reproducible times
-        from myod.service.realtime import usable_cpus
-
-        wanted = config.process.recording_process
-        # On one CPU a recording's own process would only take turns with the loop.
-        in_process = wanted == "always" or (wanted == "lockstep" and getattr(args, "lockstep", False)
-                                            and usable_cpus() > 1)
-        replica = loop.backend.replica() if in_process else None
-        if replica is not None:
-            from myod.interfaces.record_process import RecordingProcess
-
-            add(RecordingProcess(args.record, config, loop, builder, replica, epoch))
-        else:
-            add(LoopRecorder(args.record, config, loop, builder, epoch))
+        add(_recorder(loop, config, args, builder))
     return tracker, add
+
+
+def _recorder(loop, config, args, builder):  # noqa: ANN001, ANN202 - an Observer writing args.record
+    """The recording's observer: written by a process of its own (``process.recording_process``; in
+    lockstep only where a second CPU is there: on one it would only take turns with the loop), else in
+    the daemon's process."""
+    from myod.backend import SIM_EPOCH_S
+    from myod.interfaces.record import LoopRecorder
+    from myod.service.realtime import usable_cpus
+
+    lockstep = getattr(args, "lockstep", False)
+    epoch = SIM_EPOCH_S if lockstep else None  # lockstep: reproducible times
+    wanted = config.process.recording_process
+    in_process = wanted == "always" or (wanted == "lockstep" and lockstep and usable_cpus() > 1)
+    replica = loop.backend.replica() if in_process else None
+    if replica is None:
+        return LoopRecorder(args.record, config, loop, builder, epoch)
+    from myod.interfaces.record_process import RecordingProcess
+
+    return RecordingProcess(args.record, config, loop, builder, replica, epoch)
 
 
 def _drive(loop, config, session, args, foxglove=None, ramp=None):
